@@ -1,0 +1,120 @@
+"""Face detection: MediaPipe FaceLandmarker (Tasks API), offline, from a packaged model file.
+
+Gives, per face, 478 landmarks (468 mesh points + 10 iris points) in pixels with relative
+depth, the 52 ARKit-named blendshape scores and the 4x4 facial transformation matrix.
+"""
+from __future__ import annotations
+
+import os
+import threading
+from functools import lru_cache
+
+import numpy as np
+
+from .assets import FACE_LANDMARKER, SELFIE_SEGMENTER, ModelFile, load_model
+from .errors import ModelFileError, NoFaceError
+from .types import FaceObservation, LoadedImage
+
+MIN_FACE_PX = 40          # narrower faces are refused
+SMALL_FACE_PX = 120       # narrower faces get a warning
+MAX_FACES = 8
+
+_lock = threading.Lock()
+
+
+def _quiet_native_logs() -> None:
+    os.environ.setdefault("GLOG_minloglevel", "2")
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+
+@lru_cache(maxsize=4)
+def _landmarker(model: ModelFile):
+    _quiet_native_logs()
+    from mediapipe.tasks.python import BaseOptions, vision
+
+    opts = vision.FaceLandmarkerOptions(
+        base_options=BaseOptions(model_asset_buffer=model.data),
+        output_face_blendshapes=True,
+        output_facial_transformation_matrixes=True,
+        num_faces=MAX_FACES,
+        min_face_detection_confidence=0.4,
+        min_face_presence_confidence=0.4,
+    )
+    try:
+        return vision.FaceLandmarker.create_from_options(opts)
+    except Exception as exc:  # mediapipe raises RuntimeError/ValueError on a bad model
+        raise ModelFileError(f"{model.path}: MediaPipe could not load it as a face landmarker ({exc})") from exc
+
+
+@lru_cache(maxsize=4)
+def _segmenter(model: ModelFile):
+    _quiet_native_logs()
+    from mediapipe.tasks.python import BaseOptions, vision
+
+    opts = vision.ImageSegmenterOptions(
+        base_options=BaseOptions(model_asset_buffer=model.data),
+        output_confidence_masks=True,
+        output_category_mask=False,
+    )
+    try:
+        return vision.ImageSegmenter.create_from_options(opts)
+    except Exception as exc:
+        raise ModelFileError(f"{model.path}: MediaPipe could not load it as an image segmenter ({exc})") from exc
+
+
+def _mp_image(pixels: np.ndarray):
+    import mediapipe as mp
+
+    return mp.Image(image_format=mp.ImageFormat.SRGB, data=np.ascontiguousarray(pixels))
+
+
+def person_mask(pixels: np.ndarray, model_path: str | None = None) -> np.ndarray:
+    """(h, w) float32 in [0, 1]: probability that a pixel shows the person (selfie segmenter)."""
+    seg = _segmenter(load_model(SELFIE_SEGMENTER, model_path))
+    with _lock:
+        result = seg.segment(_mp_image(pixels))
+    mask = np.asarray(result.confidence_masks[0].numpy_view(), dtype=np.float32)
+    return mask.reshape(pixels.shape[:2])
+
+
+def detect_faces(image: LoadedImage, model_path: str | None = None) -> list[FaceObservation]:
+    """All faces MediaPipe finds, largest (by landmark bounding-box area) first."""
+    model = load_model(FACE_LANDMARKER, model_path)
+    w, h = image.size
+    with _lock:
+        result = _landmarker(model).detect(_mp_image(image.pixels))
+    faces = []
+    for k, lms in enumerate(result.face_landmarks):
+        pts = np.array([[p.x * w, p.y * h, p.z * w] for p in lms], dtype=np.float64)
+        scores = {c.category_name: float(c.score) for c in result.face_blendshapes[k]} if result.face_blendshapes else {}
+        mat = np.asarray(result.facial_transformation_matrixes[k], dtype=np.float64) if result.facial_transformation_matrixes else np.eye(4)
+        faces.append((pts, scores, mat))
+    faces.sort(key=lambda f: -np.prod(np.ptp(f[0][:, :2], axis=0)))
+    return [FaceObservation(p, s, m, (w, h), face_index=i, num_faces=len(faces)) for i, (p, s, m) in enumerate(faces)]
+
+
+def detect_face(image: LoadedImage, *, face_index: int = 0, model_path: str | None = None,
+                segmenter_path: str | None = None, with_mask: bool = True) -> tuple[FaceObservation, list[str]]:
+    """The chosen face (0 = largest) plus warnings; raises NoFaceError naming the image."""
+    faces = detect_faces(image, model_path)
+    if not faces:
+        raise NoFaceError(f"{image.source}: no face found (MediaPipe found none; a frontal or three-quarter "
+                          "face at least ~100 px wide works best)")
+    if face_index < 0 or face_index >= len(faces):
+        raise NoFaceError(f"{image.source}: face index {face_index} requested but only {len(faces)} "
+                          f"face(s) found (valid: 0..{len(faces) - 1})")
+    obs = faces[face_index]
+    warnings = []
+    width = float(np.ptp(obs.landmarks[:, 0]))
+    if width < MIN_FACE_PX:
+        raise NoFaceError(f"{image.source}: the face is only {width:.0f} px wide; at least {MIN_FACE_PX} px "
+                          "is needed (use a larger or closer crop)")
+    if width < SMALL_FACE_PX:
+        warnings.append(f"small face ({width:.0f} px wide): detail and texture will be coarse")
+    if len(faces) > 1:
+        warnings.append(f"{len(faces)} faces found; using face {face_index} (largest first; --face-index to choose)")
+    if with_mask:
+        mask = person_mask(image.pixels, segmenter_path)
+        obs = FaceObservation(obs.landmarks, obs.blendshapes, obs.transform, obs.image_size,
+                              obs.face_index, obs.num_faces, mask)
+    return obs, warnings

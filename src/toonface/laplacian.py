@@ -1,0 +1,105 @@
+"""Mesh Laplacians and Laplacian deformation (paper Sec. 3.2.2, Eq. 9-10).
+
+Convention: the *uniform* Laplacian of the paper's Eq. 9, ``L = I - D^-1 A``, so that
+``(L @ V)[i] = v_i - mean(neighbours of i)``: the diagonal is +1 and each row sums to 0.
+Everything here is linear in the vertex positions, so a deformation commutes with any rigid
+motion applied to both the mesh and its targets.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+
+def adjacency(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
+    """(n, n) symmetric 0/1 vertex adjacency of a triangle mesh."""
+    f = np.asarray(faces, dtype=np.int64)
+    i = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    j = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    a = sp.coo_matrix((np.ones(i.size), (i, j)), shape=(n_vertices, n_vertices)).tocsr()
+    a = a + a.T
+    a.data[:] = 1.0
+    return a.tocsr()
+
+
+def uniform_laplacian(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
+    """Paper Eq. 9: ``delta_i = v_i - sum_j w_ij v_j`` with ``w_ij = 1 / deg(i)``.
+
+    Returns the (n, n) sparse matrix ``L = I - D^-1 A`` (diagonal +1, rows sum to 0).
+    Isolated vertices get a zero row.
+    """
+    a = adjacency(n_vertices, faces)
+    deg = np.asarray(a.sum(axis=1)).ravel()
+    inv = np.divide(1.0, deg, out=np.zeros_like(deg), where=deg > 0)
+    return (sp.diags((deg > 0).astype(float)) - sp.diags(inv) @ a).tocsr()
+
+
+def _factorize(matrix: sp.spmatrix):
+    """Factor a sparse symmetric positive definite matrix once; returns ``solve(rhs)``."""
+    return spla.factorized(sp.csc_matrix(matrix))
+
+
+@dataclass(frozen=True)
+class LaplacianSystem:
+    """Precomputed normal equations of Eq. 10 for one mesh and one anchor set.
+
+    Minimises ``||L V' - delta||^2 + w^2 * sum_a ||v'_a - c_a||^2`` (paper Eq. 10) where the
+    anchors ``a`` are vertex indices.  One factorisation serves x, y and z, and any number of
+    target sets.
+    """
+
+    laplacian: sp.csr_matrix
+    anchors: np.ndarray
+    weight: float
+    _solve: object
+
+    def solve(self, delta: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """(n, d) new positions for Laplacian coordinates ``delta`` (n, d) and anchor targets (k, d)."""
+        rhs = self.laplacian.T @ delta
+        np.add.at(rhs, self.anchors, (self.weight ** 2) * targets)
+        return np.column_stack([self._solve(rhs[:, c]) for c in range(rhs.shape[1])])
+
+
+def laplacian_system(laplacian: sp.csr_matrix, anchors: np.ndarray, weight: float) -> LaplacianSystem:
+    """Factor ``L^T L + w^2 S^T S`` (S selects the anchor vertices) for Eq. 10."""
+    anchors = np.asarray(anchors, dtype=np.int64)
+    n = laplacian.shape[0]
+    sel = sp.coo_matrix((np.full(anchors.size, weight ** 2), (anchors, anchors)), shape=(n, n))
+    normal = (laplacian.T @ laplacian + sel).tocsc()
+    return LaplacianSystem(laplacian, anchors, float(weight), _factorize(normal))
+
+
+def laplacian_deform(vertices: np.ndarray, faces: np.ndarray, anchors: np.ndarray,
+                     targets: np.ndarray, weight: float = 10.0) -> np.ndarray:
+    """Move ``vertices[anchors]`` towards ``targets`` keeping the uniform Laplacian coordinates
+    of the rest (paper Eq. 9-10).  (n, 3) in, (n, 3) out."""
+    lap = uniform_laplacian(len(vertices), faces)
+    system = laplacian_system(lap, anchors, weight)
+    return system.solve(lap @ vertices, targets)
+
+
+def solve_with_fixed(quadratic: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,
+                     free_rhs: np.ndarray | None = None) -> np.ndarray:
+    """Minimise ``x^T Q x`` (Q symmetric PSD, (n, n)) with ``x[fixed] = fixed_values``.
+
+    The general form of handle-based editing (libigl's min_quad_with_fixed without linear
+    constraints): solves ``Q_ff x_f = -Q_fk x_k (+ free_rhs)``.  (n, d) result.
+    """
+    n = quadratic.shape[0]
+    fixed = np.asarray(fixed, dtype=np.int64)
+    free = np.setdiff1d(np.arange(n), fixed)
+    q = sp.csr_matrix(quadratic)
+    q_ff = q[free][:, free]
+    q_fk = q[free][:, fixed]
+    values = np.asarray(fixed_values, dtype=np.float64).reshape(len(fixed), -1)
+    rhs = -(q_fk @ values)
+    if free_rhs is not None:
+        rhs = rhs + free_rhs
+    solve = _factorize(q_ff)
+    out = np.zeros((n, values.shape[1]))
+    out[fixed] = values
+    out[free] = np.column_stack([solve(rhs[:, c]) for c in range(values.shape[1])])
+    return out
