@@ -281,6 +281,37 @@ def test_context_is_cached():
     assert get_context() is get_context()
 
 
+def test_render_from_another_thread():
+    import threading
+
+    v, f, uv = grid(-0.1, 0.1, -0.1, 0.1)
+    out = {}
+
+    def work():
+        out["rgb"], _ = render_meshes([(v, f, uv, solid(GREEN))], orbit_view(v, 0.0), (32, 32))
+
+    t = threading.Thread(target=work)
+    t.start()
+    t.join()
+    assert close(out["rgb"][16, 16], GREEN)
+
+
+def test_unavailable_is_reported(monkeypatch):
+    import moderngl
+
+    def fail(**kwargs):
+        raise Exception(f"no display for {kwargs.get('backend', 'default')}")
+
+    monkeypatch.setattr(render, "_ctx", None)
+    monkeypatch.setattr(render, "_ctx_error", None)
+    monkeypatch.setattr(moderngl, "create_context", fail)
+    with pytest.raises(RenderUnavailable, match="EGL standalone.*no display for egl.*default standalone"):
+        get_context()
+    with pytest.raises(RenderUnavailable):  # remembered, fails fast
+        render_meshes([], np.eye(4), (8, 8))
+    assert isinstance(RenderUnavailable("x"), RuntimeError)
+
+
 def test_render_speed_512():
     import time
 

@@ -15,6 +15,15 @@ from .errors import OutputError
 from .types import Eyeball, Pose, Texture
 
 
+def _apply_umask(folder: Path) -> None:
+    """mkdtemp makes 0700 folders and 0600 files; give them the user's usual permissions."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(folder, 0o777 & ~umask)
+    for p in folder.iterdir():
+        os.chmod(p, 0o666 & ~umask)
+
+
 @dataclass
 class Avatar:
     """A textured, animatable head in the model frame (metres, +y up, looking along +z).
@@ -78,6 +87,7 @@ class Avatar:
             report["files"] = sorted(p.name for p in tmp.iterdir()) + ["report.json"]
             (tmp / "report.json").write_text(json.dumps(report, indent=1))
             self.report = report
+            _apply_umask(tmp)
             if outdir.exists():
                 if not overwrite:
                     raise OutputError(f"{outdir}: already exists (pass overwrite=True / --force)")

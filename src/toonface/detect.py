@@ -5,8 +5,10 @@ depth, the 52 ARKit-named blendshape scores and the 4x4 facial transformation ma
 """
 from __future__ import annotations
 
+import atexit
 import os
 import threading
+from contextlib import contextmanager
 from functools import lru_cache
 
 import numpy as np
@@ -27,6 +29,43 @@ def _quiet_native_logs() -> None:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 
+@contextmanager
+def _native_stderr_silenced():
+    """MediaPipe's C++ side logs start-up chatter straight to file descriptor 2; hide it while
+    a graph is created and first run (Python exceptions still carry their messages).
+    ``TOONFACE_NATIVE_LOGS=1`` shows it."""
+    if os.environ.get("TOONFACE_NATIVE_LOGS") == "1":
+        yield
+        return
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
+_open_tasks: list = []
+
+
+@atexit.register
+def _close_tasks() -> None:
+    """Close MediaPipe tasks before interpreter teardown (their __del__ fails late in shutdown)."""
+    while _open_tasks:
+        task = _open_tasks.pop()
+        try:
+            task.close()
+        except Exception:
+            pass
+
+
 @lru_cache(maxsize=4)
 def _landmarker(model: ModelFile):
     _quiet_native_logs()
@@ -41,9 +80,13 @@ def _landmarker(model: ModelFile):
         min_face_presence_confidence=0.4,
     )
     try:
-        return vision.FaceLandmarker.create_from_options(opts)
+        with _native_stderr_silenced():
+            task = vision.FaceLandmarker.create_from_options(opts)
+            task.detect(_mp_image(np.zeros((64, 64, 3), np.uint8)))  # first run logs too
     except Exception as exc:  # mediapipe raises RuntimeError/ValueError on a bad model
         raise ModelFileError(f"{model.path}: MediaPipe could not load it as a face landmarker ({exc})") from exc
+    _open_tasks.append(task)
+    return task
 
 
 @lru_cache(maxsize=4)
@@ -57,9 +100,13 @@ def _segmenter(model: ModelFile):
         output_category_mask=False,
     )
     try:
-        return vision.ImageSegmenter.create_from_options(opts)
+        with _native_stderr_silenced():
+            task = vision.ImageSegmenter.create_from_options(opts)
+            task.segment(_mp_image(np.zeros((64, 64, 3), np.uint8)))
     except Exception as exc:
         raise ModelFileError(f"{model.path}: MediaPipe could not load it as an image segmenter ({exc})") from exc
+    _open_tasks.append(task)
+    return task
 
 
 def _mp_image(pixels: np.ndarray):

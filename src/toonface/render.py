@@ -36,8 +36,6 @@ __all__ = [
     "vertex_normals",
 ]
 
-Mesh = tuple  # (vertices (n, 3), faces (f, 3), uv (n, 2), texture (h, w, 3) uint8)
-
 AMBIENT = 0.55
 DIFFUSE = 0.45
 PREVIEW_BACKGROUND = (232, 232, 232)

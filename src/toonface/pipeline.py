@@ -1,0 +1,199 @@
+"""The whole pipeline as one call: image in, :class:`Avatar` out (paper Fig. 2).
+
+    load -> detect -> coarse (3.1) -> eye refinement (3.2.1) -> fine (3.2.2) -> texture (3.2.3)
+         -> eyeballs (4.3) -> Avatar
+
+Each stage is a plain function in its own module; this file only sequences them, times them
+and collects warnings.
+"""
+from __future__ import annotations
+
+import os
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import numpy as np
+
+from . import mediapipe_topology as mpt
+from .assets import FACE_LANDMARKER, SELFIE_SEGMENTER, load_model
+from .avatar import Avatar
+from .coarse import fit_coarse, project_orthographic
+from .detect import detect_face
+from .eyes import build_eyeball, refine_eye_landmarks
+from .fine import fit_fine
+from .io_image import load_image
+from .texture import build_texture
+from .types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage
+
+ProgressFn = Callable[[str, int, int], None]
+STAGES = ("load", "detect", "template", "coarse", "fine", "texture", "eyes")
+
+
+@dataclass
+class Options:
+    """Everything ``make`` can be told.  Mirrors the CLI flags of ``toonface make``."""
+
+    face_index: int = 0
+    template: str = "builtin"
+    eye_refine: bool = True
+    max_side: int = 2048
+    landmarker_model: str | None = None
+    segmenter_model: str | None = None
+    person_mask: bool = True
+
+
+@dataclass
+class Timer:
+    """Wall-clock seconds per stage, and a progress callback called as each stage starts."""
+
+    progress: ProgressFn | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        if self.progress:
+            self.progress(name, list(STAGES).index(name) + 1 if name in STAGES else 0, len(STAGES))
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+
+
+def get_template(name: str) -> FaceModel:
+    """A FaceModel by name: ``builtin`` (MediaPipe canonical mesh)."""
+    from .errors import TemplateError
+
+    if name == "builtin":
+        from .template_builtin import builtin_template
+
+        return builtin_template()
+    raise TemplateError(f"{name}: unknown template (available: builtin)")
+
+
+def mesh_landmarks(model: FaceModel, fine: FineFit, coarse: CoarseFit, obs: FaceObservation) -> tuple[np.ndarray, np.ndarray]:
+    """The final mesh's iBUG-68 and MediaPipe-478 points projected into the working image (px).
+
+    Landmarks that are mesh vertices come from the mesh; the 10 iris points of the built-in
+    template (no vertex) are the detected ones."""
+    lm68 = landmarks68_px(model, fine.vertices, coarse.pose)
+    lm478 = obs.landmarks[:, :2].copy()
+    has = model.landmark_vertices >= 0
+    lm478[has] = project_orthographic(coarse.pose, fine.vertices[model.landmark_vertices[has]])
+    return lm68, lm478
+
+
+def build_eyeballs(model: FaceModel, vertices: np.ndarray, coarse: CoarseFit, image: np.ndarray,
+                   obs: FaceObservation, lm2d: np.ndarray):
+    """Both eyeballs behind the fitted eye openings, textured from the detected irises."""
+    eyes = []
+    for side, opening, contour, centre, ring in (
+        ("right", "right_eye_opening", mpt.RIGHT_EYE, mpt.RIGHT_IRIS_CENTER, mpt.RIGHT_IRIS),
+        ("left", "left_eye_opening", mpt.LEFT_EYE, mpt.LEFT_IRIS_CENTER, mpt.LEFT_IRIS),
+    ):
+        width = float(np.linalg.norm(vertices[contour[0]] - vertices[contour[8]]))
+        eyes.append(build_eyeball(side, vertices[model.parts[opening]], width, coarse.pose, image,
+                                  obs.landmarks[centre, :2], obs.landmarks[ring, :2], lm2d[contour]))
+    return tuple(eyes)
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """The geometric stages' outputs for one image (what ``toonface eval`` compares)."""
+
+    model: FaceModel
+    observation: FaceObservation
+    coarse: CoarseFit
+    fine: FineFit
+    warnings: tuple[str, ...]
+
+
+def landmarks68_px(model: FaceModel, vertices: np.ndarray, pose) -> np.ndarray:
+    """(68, 2) image pixels of the template's iBUG-68 surface points on ``vertices``."""
+    return project_orthographic(pose, model.landmarks68.evaluate(vertices, model.faces))
+
+
+def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | None = None) -> FitResult:
+    """detect -> coarse -> eye refinement -> fine on a loaded image."""
+    opt = options or Options()
+    timer = timer or Timer()
+    warnings = list(image.warnings)
+    with timer.stage("detect"):
+        obs, notes = detect_face(image, face_index=opt.face_index, model_path=opt.landmarker_model,
+                                 segmenter_path=opt.segmenter_model, with_mask=opt.person_mask)
+        warnings += notes
+    with timer.stage("template"):
+        model = get_template(opt.template)
+    with timer.stage("coarse"):
+        coarse = fit_coarse(model, obs)
+    with timer.stage("fine"):
+        targets = obs.landmarks[:, :2]
+        snapped = np.zeros(0, np.int64)
+        if opt.eye_refine:
+            targets, snapped, notes = refine_eye_landmarks(image.pixels, targets)
+            warnings += notes
+        fine = fit_fine(model, coarse, targets, snapped)
+    return FitResult(model, obs, coarse, fine, tuple(warnings))
+
+
+def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer | None = None) -> Avatar:
+    """Run detect..eyes on a loaded image."""
+    opt = options or Options()
+    timer = timer or Timer()
+    fit = fit_face(image, opt, timer)
+    model, obs, coarse, fine = fit.model, fit.observation, fit.coarse, fit.fine
+    warnings = list(fit.warnings)
+    with timer.stage("texture"):
+        texture = build_texture(model, coarse.pose, fine.vertices, image.pixels, obs)
+    lm68, lm478 = mesh_landmarks(model, fine, coarse, obs)
+    with timer.stage("eyes"):
+        eyeballs = build_eyeballs(model, fine.vertices, coarse, image.pixels, obs, lm478)
+    inv = 1.0 / image.scale
+    report = {
+        "toonface_version": _version(),
+        "input": {"source": image.source, "original_size": list(image.original_size),
+                  "working_size": list(image.size), "scale": image.scale},
+        "template": {"name": model.name, "version": model.version, "vertices": int(len(model.vertices)),
+                     "faces": int(len(model.faces))},
+        "face": {"index": obs.face_index, "faces_found": obs.num_faces,
+                 "bbox_px": [round(v * inv, 2) for v in obs.bbox]},
+        "pose": {"rotation": np.round(coarse.pose.rotation, 6).tolist(), "scale_px_per_m": coarse.pose.scale * inv,
+                 "translation_px": np.round(coarse.pose.translation * inv, 3).tolist()},
+        "fit": {"coarse_residual_px": coarse.residual_px * inv, "fine_residual_px": fine.residual_px * inv,
+                "eye_landmarks_snapped": int(len(fine.eye_snapped))},
+        "expression_scores": {k: round(v, 4) for k, v in obs.blendshapes.items()},
+        "models": [load_model(FACE_LANDMARKER, opt.landmarker_model).describe()]
+        + ([load_model(SELFIE_SEGMENTER, opt.segmenter_model).describe()] if opt.person_mask else []),
+        "timings_s": timer.timings,
+        "warnings": warnings,
+        "landmark_units": "pixels of the original input image (x right, y down)",
+    }
+    return Avatar(name="toonface_head", vertices=fine.vertices, faces=model.faces, texture=texture,
+                  eyeballs=eyeballs, pose=coarse.pose, input_image=image.pixels,
+                  landmarks68=lm68 * inv, landmarks478=lm478 * inv, report=report)
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def make_avatar(image, *, options: Options | None = None, progress: ProgressFn | None = None, **kwargs) -> Avatar:
+    """Portrait -> :class:`Avatar`.
+
+    image : a path, bytes, a PIL image, an (h, w[, c]) array, or a :class:`LoadedImage`.
+    options / kwargs : :class:`Options` fields (``face_index=1``, ``eye_refine=False``, ...).
+    progress : called as ``progress(stage, index, total)`` when each stage starts.
+    """
+    opt = options or Options(**kwargs)
+    timer = Timer(progress)
+    if isinstance(image, LoadedImage):
+        loaded = image
+        timer.timings["load"] = 0.0
+    else:
+        with timer.stage("load"):
+            loaded = load_image(image, max_side=opt.max_side)
+    return reconstruct(loaded, opt, timer)
