@@ -7,8 +7,8 @@ cache directory.  Nothing derived from it is committed.
 
 The eye and mouth fill triangles are removed (the rig needs the openings).
 Subdivision keeps every original vertex (MediaPipe landmark ``i`` stays vertex ``i``), so the
-landmark correspondence is exact; new vertices are placed by a biharmonic fill with the
-originals fixed, which gives a smooth surface through them.
+landmark correspondence is exact; new vertices are placed by an interpolating edge rule with the
+originals fixed (Loop's edge mask), which gives a smooth surface through them.
 """
 from __future__ import annotations
 
@@ -26,11 +26,10 @@ import trimesh
 from . import mediapipe_topology as mpt
 from .assets import FACE_LANDMARKER, load_model
 from .errors import TemplateError
-from .laplacian import solve_with_fixed, uniform_laplacian
 from .protobuf_lite import parse_message, repeated_float32, repeated_varint
 from .types import FaceModel, SurfacePoints
 
-BUILDER_VERSION = 4
+BUILDER_VERSION = 5
 CENTIMETRES_TO_METRES = 0.01
 GEOMETRY_ENTRY = "geometry_pipeline_metadata_landmarks.binarypb"
 
@@ -67,18 +66,43 @@ def read_canonical_mesh(task_bytes: bytes) -> tuple[np.ndarray, np.ndarray, np.n
     return buf[:, :3], buf[:, 3:], faces
 
 
-def subdivide_keep_vertices(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, levels: int):
-    """Midpoint-subdivide ``levels`` times, then place the new vertices by a biharmonic fill
-    (uniform bi-Laplacian energy, originals fixed).  Original vertices keep their indices."""
-    n0 = len(vertices)
+def subdivide_interpolating(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, smooth: bool = True):
+    """One level of 1-to-4 subdivision that keeps the old vertices where they are.
+
+    Each edge gets a new vertex by Loop's edge mask, ``3/8 (a + b) + 1/8 (c + d)`` with ``c, d``
+    the opposite corners (the plain midpoint on boundary edges, and everywhere when ``smooth``
+    is False), so the surface bulges smoothly
+    between the landmarks instead of staying faceted.  UVs use midpoints.  Old vertex ``i`` stays
+    vertex ``i``; new vertices follow in the order of the unique edges.
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    n = len(vertices)
+    half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])       # (3f, 2) directed edges
+    opposite = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+    key = np.sort(half, axis=1)
+    edges, inverse = np.unique(key, axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    count = np.bincount(inverse, minlength=len(edges))
+    opp_sum = np.zeros((len(edges), 3))
+    np.add.at(opp_sum, inverse, vertices[opposite])
+    a, b = vertices[edges[:, 0]], vertices[edges[:, 1]]
+    interior = ((count == 2) & smooth)[:, None]
+    new_v = np.where(interior, 0.375 * (a + b) + 0.125 * opp_sum, 0.5 * (a + b))
+    new_uv = 0.5 * (uv[edges[:, 0]] + uv[edges[:, 1]])
+    mid = (inverse + n).reshape(3, -1).T                                       # (f, 3): edges 01, 12, 20
+    m01, m12, m20 = mid[:, 0], mid[:, 1], mid[:, 2]
+    new_f = np.concatenate([
+        np.stack([f[:, 0], m01, m20], 1), np.stack([m01, f[:, 1], m12], 1),
+        np.stack([m20, m12, f[:, 2]], 1), np.stack([m01, m12, m20], 1)])
+    return np.vstack([vertices, new_v]), new_f, np.vstack([uv, new_uv])
+
+
+def subdivide_keep_vertices(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, levels: int,
+                            smooth: bool = True):
+    """``levels`` rounds of :func:`subdivide_interpolating`; original vertices keep their indices."""
     v, f, t = vertices, faces, uv
     for _ in range(levels):
-        vt = np.hstack([v, t])
-        vt, f = trimesh.remesh.subdivide(vt, f)
-        v, t = vt[:, :3], vt[:, 3:]
-    lap = uniform_laplacian(len(v), f)
-    bilap = (lap.T @ lap).tocsr()
-    v = solve_with_fixed(bilap, np.arange(n0), vertices)
+        v, f, t = subdivide_interpolating(v, f, t, smooth)
     return v, f, t
 
 

@@ -1,0 +1,32 @@
+# toonface: `make demo` builds an avatar from the sample portrait, `make test` runs the tests.
+# Both create .venv (Python >= 3.11) and install pinned dependencies on first use.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+VALIDATOR := tools/gltf-validator/node_modules/.installed
+
+.PHONY: demo test install validator clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[test]"
+	touch $(STAMP)
+
+validator: $(VALIDATOR)
+
+$(VALIDATOR): tools/gltf-validator/package.json tools/gltf-validator/package-lock.json
+	cd tools/gltf-validator && npm ci --no-audit --no-fund --silent
+	touch $(VALIDATOR)
+
+demo: $(STAMP)
+	$(VENV)/bin/toonface make --sample -o out/
+
+test: $(STAMP) $(VALIDATOR)
+	$(PY) -m pytest -q
+
+clean:
+	rm -rf $(VENV) out tools/gltf-validator/node_modules .pytest_cache
