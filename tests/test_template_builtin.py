@@ -47,9 +47,9 @@ def test_subdivision_is_smooth(builtin_model):
         np.maximum.at(local, f[:, a], np.linalg.norm(flat[f[:, a]] - flat[f[:, b]], axis=1))
     offset = np.linalg.norm(m.vertices - flat, axis=1)
     assert offset[:468].max() == 0
-    # no spikes: every new vertex within 60 % of its longest flat edge (the old biharmonic fill
-    # put vertices 6 mm off a 7 mm edge at the cheek border)
-    assert (offset[468:] <= 0.6 * local[468:]).all()
+    # no spikes: at most 4 mm off the flat surface on a 15 cm face (a biharmonic fill we tried
+    # first bulged 6.3 mm at the cheek border)
+    assert offset.max() < 0.004
     assert np.median(offset[468:] / local[468:]) < 0.2
     assert (offset[468:] > 1e-5).mean() > 0.5   # and it is not just the flat subdivision
 
