@@ -115,6 +115,25 @@ def landmarks68_px(model: FaceModel, vertices: np.ndarray, pose) -> np.ndarray:
     return project_orthographic(pose, model.landmarks68.evaluate(vertices, model.faces))
 
 
+def detector_landmarks68(model: FaceModel, obs: FaceObservation) -> np.ndarray:
+    """The raw-detector baseline: the same iBUG-68 definitions (data/ibug68_mediapipe.json mixes)
+    evaluated directly on the detected MediaPipe points, (68, 2) working-image pixels."""
+    return ibug68_mixing_matrix() @ obs.landmarks[:, :2]
+
+
+def ibug68_mixing_matrix() -> np.ndarray:
+    """(68, 478) weights: each iBUG-68 point as a normalised mix of MediaPipe landmarks."""
+    import json
+    from importlib import resources
+
+    table = json.loads(resources.files("toonface").joinpath("data/ibug68_mediapipe.json").read_text())
+    mix = np.zeros((68, 478))
+    for k, entries in enumerate(table["points"]):
+        for idx, w in entries:
+            mix[k, idx] += w
+    return mix / mix.sum(axis=1, keepdims=True)
+
+
 def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | None = None) -> FitResult:
     """detect -> coarse -> eye refinement -> fine on a loaded image."""
     opt = options or Options()

@@ -111,6 +111,14 @@ class FaceModel:
     identity_basis : (k, n, 3) float or None.
     pose_landmarks : (m,) int MediaPipe landmark ids that are stable under expression, used to
         estimate the rigid pose; pose_weights : (m,) float their weights.
+    weld : (n,) int or None.  Templates whose UV seams split vertices (ICT-FaceKit): the
+        representative vertex of each vertex's position, with ``vertices[weld] == vertices``;
+        ``weld[faces]`` is the seamless topology (build Laplacians on it, then copy
+        ``V[weld]``).  None when no vertex is split.
+    landmarks478 : MediaPipe's landmarks as surface points (a dense correspondence), or None
+        where ``landmark_vertices`` is exact (the built-in template).
+    ict_expressions : ICT-FaceKit's own shape names (``_L``/``_R`` halves) -> (n, 3) float
+        displacement; empty for other templates.
     version : a string naming the source and its checksum, for reports.
     """
 
@@ -126,6 +134,10 @@ class FaceModel:
     pose_landmarks: np.ndarray | None = None
     pose_weights: np.ndarray | None = None
     version: str = ""
+    # --- added for the ICT-FaceKit template (optional, defaults keep the built-in unchanged) ---
+    weld: np.ndarray | None = None
+    landmarks478: SurfacePoints | None = None
+    ict_expressions: Mapping[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -151,12 +163,17 @@ class CoarseFit:
     vertices : (n, 3) float, the fitted shape in the model frame (metres).
     expression : the detected expression scores, kept so the rig can neutralise the face.
     residual_px : RMS 2D distance of the landmark vertices to the detections, pixels.
+    identity_coefficients : (k,) float, morphable fits: the identity PCA coefficients (~N(0, 1)).
+    expression_coefficients : morphable fits: ARKit name -> fitted weight of the model's shape.
     """
 
     pose: Pose
     vertices: np.ndarray
     expression: Mapping[str, float]
     residual_px: float
+    # --- morphable-model fits only (coarse_morphable.py); None for the built-in template ---
+    identity_coefficients: np.ndarray | None = None
+    expression_coefficients: Mapping[str, float] | None = None
 
 
 @dataclass(frozen=True)
