@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import os
-import platform
 import resource
 import statistics
 import sys
@@ -58,13 +56,14 @@ def main(argv=None) -> int:
     rss0 = _peak_rss_mib()
     with tempfile.TemporaryDirectory(prefix="bench-make-") as tmp:
         t0 = time.perf_counter()
-        warm = run_once(png, Path(tmp) / "warm", not args.no_preview)
+        run_once(png, Path(tmp) / "warm", not args.no_preview)
         cold_s = time.perf_counter() - t0
         runs = [run_once(png, Path(tmp) / f"r{i}", not args.no_preview) for i in range(args.repeats)]
     stages = [k for k in runs[0] if k != "total"] + ["total"]
     print(f"toonface {toonface.__version__} make on sample_portrait({args.size}) "
           f"({args.size}x{args.size}, {len(png) / 1024:.0f} KiB PNG), {args.repeats} runs after 1 warm-up")
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}")
+    from toonface.evaluate import _machine
+    print(f"machine: {_machine()}")
     print(f"{'stage':<10} {'median s':>9} {'min s':>8} {'max s':>8}")
     for st in stages:
         vals = [r.get(st, 0.0) for r in runs]

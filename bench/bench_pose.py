@@ -10,8 +10,6 @@ Prints the median over REPEATS timing windows of SECONDS each, in poses/s and ms
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
@@ -55,7 +53,8 @@ def main(argv=None) -> int:
     named_rate = 200 / (time.perf_counter() - t0)
     med = statistics.median(rates)
     print(f"toonface {toonface.__version__} pose_vertices: {n} vertices, {k} shapes from {basis}")
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, numpy {np.__version__}")
+    from toonface.evaluate import _machine
+    print(f"machine: {_machine()}, numpy {np.__version__}")
     print(f"array weights: median {med:.0f} poses/s ({1000 / med:.2f} ms/pose) over {args.repeats} x {args.seconds:.1f} s "
           f"windows (min {min(rates):.0f}, max {max(rates):.0f})")
     print(f"dict weights:  {named_rate:.0f} poses/s ({1000 / named_rate:.2f} ms/pose)")

@@ -25,12 +25,18 @@ def test_subdivided_keeps_landmarks_and_opens_eyes_and_mouth(builtin_model):
                       ("mouth_opening", mpt.INNER_LIPS), ("face_oval", mpt.FACE_OVAL)):
         loop = m.parts[name]
         assert np.isin(ids, loop).all(), name
-    # boundary edges: 4 loops, every loop vertex on exactly two boundary edges
+    # the boundary is the face oval and the two eye openings; the mouth opening is closed by
+    # the mouth cavity behind it (so jawOpen never shows the background)
     e = np.sort(np.vstack([m.faces[:, [0, 1]], m.faces[:, [1, 2]], m.faces[:, [2, 0]]]), axis=1)
     uniq, cnt = np.unique(e, axis=0, return_counts=True)
+    assert cnt.max() == 2                                          # manifold
     bverts = np.unique(uniq[cnt == 1])
-    loops = np.concatenate([m.parts[k] for k in ("right_eye_opening", "left_eye_opening", "mouth_opening", "face_oval")])
+    loops = np.concatenate([m.parts[k] for k in ("right_eye_opening", "left_eye_opening", "face_oval")])
     assert set(bverts.tolist()) == set(loops.tolist())
+    bag = m.parts["mouth_bag"]
+    lips = m.vertices[m.parts["mouth_opening"]]
+    assert m.vertices[bag, 2].mean() < lips[:, 2].mean() - 0.01            # 1 cm behind the lips
+    assert np.abs(m.vertices[bag, 0]).max() <= np.abs(lips[:, 0]).max()    # and no wider
 
 
 def test_subdivision_is_smooth(builtin_model):
@@ -41,11 +47,11 @@ def test_subdivision_is_smooth(builtin_model):
     m = builtin_model
     v0, uv0, f0 = read_canonical_mesh(load_model(FACE_LANDMARKER).data)
     flat, f, _ = subdivide_keep_vertices(v0 * 0.01, open_eyes_and_mouth(f0), uv0, 2, smooth=False)
-    assert np.array_equal(f, m.faces)
+    assert np.array_equal(f, m.faces[: len(f)])   # the mouth cavity's triangles follow
     local = np.zeros(len(flat))
     for a, b in ((0, 1), (1, 2), (2, 0)):
         np.maximum.at(local, f[:, a], np.linalg.norm(flat[f[:, a]] - flat[f[:, b]], axis=1))
-    offset = np.linalg.norm(m.vertices - flat, axis=1)
+    offset = np.linalg.norm(m.vertices[: len(flat)] - flat, axis=1)
     assert offset[:468].max() == 0
     # no spikes: at most 4 mm off the flat surface on a 15 cm face (a biharmonic fill we tried
     # first bulged 6.3 mm at the cheek border)

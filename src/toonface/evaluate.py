@@ -39,10 +39,10 @@ import statistics
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -440,7 +440,7 @@ def evaluate_image(sample: Sample, variants: Sequence[str] = VARIANTS, template:
     error and the stage timings).  Landmark errors are in original-image pixels."""
     from .errors import ToonfaceError
     from .io_image import load_image
-    from .pipeline import Options, Timer, fit_face, get_template, landmarks68_px, reconstruct
+    from .pipeline import Options, Timer, fit_face, landmarks68_px, reconstruct
 
     rec: dict = {"image": str(sample.image), "annotation": str(sample.annotation), "dataset": sample.dataset,
                  "variants": {}, "errors": {}, "warnings": [], "timings_s": {}}

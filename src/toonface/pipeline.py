@@ -63,14 +63,21 @@ class Timer:
 
 
 def get_template(name: str) -> FaceModel:
-    """A FaceModel by name: ``builtin`` (MediaPipe canonical mesh)."""
+    """A FaceModel by name: ``builtin`` (MediaPipe canonical mesh) or ``ict:PATH`` (an
+    ICT-FaceKit checkout, see template_ict.py)."""
     from .errors import TemplateError
 
     if name == "builtin":
         from .template_builtin import builtin_template
 
         return builtin_template()
-    raise TemplateError(f"{name}: unknown template (available: builtin)")
+    # --- ICT-FaceKit template (template_ict.py) ---
+    if name.startswith("ict:"):
+        from .template_ict import load_ict_template
+
+        return load_ict_template(name[4:])
+    # --- end ICT-FaceKit ---
+    raise TemplateError(f"{name}: unknown template (available: builtin, ict:PATH)")
 
 
 def mesh_landmarks(model: FaceModel, fine: FineFit, coarse: CoarseFit, obs: FaceObservation) -> tuple[np.ndarray, np.ndarray]:
@@ -146,14 +153,24 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
     with timer.stage("template"):
         model = get_template(opt.template)
     with timer.stage("coarse"):
-        coarse = fit_coarse(model, obs)
+        if model.identity_basis is not None:  # --- morphable model (coarse_morphable.py) ---
+            from .coarse_morphable import fit_coarse_morphable
+
+            coarse = fit_coarse_morphable(model, obs)
+        else:
+            coarse = fit_coarse(model, obs)
     with timer.stage("fine"):
         targets = obs.landmarks[:, :2]
         snapped = np.zeros(0, np.int64)
         if opt.eye_refine:
             targets, snapped, notes = refine_eye_landmarks(image.pixels, targets)
             warnings += notes
-        fine = fit_fine(model, coarse, targets, snapped)
+        if model.weld is not None or model.identity_basis is not None:  # --- full head (fine_head.py) ---
+            from .fine_head import fit_fine_head
+
+            fine = fit_fine_head(model, coarse, targets, snapped)
+        else:
+            fine = fit_fine(model, coarse, targets, snapped)
     return FitResult(model, obs, coarse, fine, tuple(warnings))
 
 
@@ -168,7 +185,10 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
         texture = build_texture(model, coarse.pose, fine.vertices, image.pixels, obs)
     lm68, lm478 = mesh_landmarks(model, fine, coarse, obs)
     with timer.stage("eyes"):
-        eyeballs = build_eyeballs(model, fine.vertices, coarse, image.pixels, obs, lm478)
+        if model.identity_basis is not None:  # --- ICT: the eyeballs are part of the head mesh ---
+            eyeballs = ()
+        else:
+            eyeballs = build_eyeballs(model, fine.vertices, coarse, image.pixels, obs, lm478)
     inv = 1.0 / image.scale
     report = {
         "toonface_version": _version(),

@@ -29,7 +29,7 @@ from .errors import TemplateError
 from .protobuf_lite import parse_message, repeated_float32, repeated_varint
 from .types import FaceModel, SurfacePoints
 
-BUILDER_VERSION = 5
+BUILDER_VERSION = 6
 CENTIMETRES_TO_METRES = 0.01
 GEOMETRY_ENTRY = "geometry_pipeline_metadata_landmarks.binarypb"
 
@@ -181,19 +181,64 @@ def open_eyes_and_mouth(faces: np.ndarray) -> np.ndarray:
     return faces[~fill]
 
 
+MOUTH_BAG_RINGS = ((0.35, 0.92), (0.7, 0.8), (1.0, 0.62))  # (depth in mouth widths x 0.3, shrink)
+
+
+def add_mouth_bag(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, loop: np.ndarray):
+    """Close the mouth opening with a cavity behind it (the mouth interior that jawOpen reveals).
+
+    Rings of the opening loop are pushed back and shrunk towards its centre, then capped.  The
+    new triangles continue the face's winding, so their front side faces into the mouth.
+    Returns the new vertices, faces, uv and the (m,) ids of the cavity vertices.
+    """
+    ring0 = vertices[loop]
+    centre = ring0.mean(axis=0)
+    width = float(np.ptp(ring0[:, 0]))
+    rings, ids, next_id = [loop], [], len(vertices)
+    new_v = []
+    for depth, shrink in MOUTH_BAG_RINGS:
+        pts = centre + (ring0 - centre) * np.array([shrink, shrink * 0.9 + 0.1, 1.0])
+        pts[:, 2] = ring0[:, 2] - depth * 0.3 * width - (1 - shrink) * 0.05 * width
+        r = np.arange(next_id, next_id + len(loop))
+        new_v.append(pts)
+        rings.append(r)
+        ids.append(r)
+        next_id += len(loop)
+    tip = next_id
+    new_v.append((centre - np.array([0, 0, 0.36 * width]))[None])
+    ids.append(np.array([tip]))
+    k = len(loop)
+    new_f = []
+    for a, b in zip(rings[:-1], rings[1:]):
+        for j in range(k):
+            j1 = (j + 1) % k
+            new_f.append((a[j1], a[j], b[j]))
+            new_f.append((a[j1], b[j], b[j1]))
+    last = rings[-1]
+    for j in range(k):
+        new_f.append((last[(j + 1) % k], last[j], tip))
+    v = np.vstack([vertices] + new_v)
+    f = np.vstack([faces, np.array(new_f, dtype=np.int64)])
+    t = np.vstack([uv, np.tile(uv[loop].mean(axis=0), (v.shape[0] - len(vertices), 1))])
+    return v, f, t, np.concatenate(ids)
+
+
 def _build(task_bytes: bytes, levels: int) -> dict[str, np.ndarray]:
     v0, uv0, f0 = read_canonical_mesh(task_bytes)
     f0 = open_eyes_and_mouth(f0)
     v, f, uv = subdivide_keep_vertices(v0, f0, uv0, levels)
     v = v * CENTIMETRES_TO_METRES
+    loops = _named_loops(f)
+    v, f, uv, bag = add_mouth_bag(v, f, uv, loops["mouth_opening"])
     mesh = trimesh.Trimesh(v, f, process=False)
     table = json.loads(resources.files("toonface").joinpath("data/ibug68_mediapipe.json").read_text())
     lm68 = _surface_points(table["points"], v, mesh)
     pose_ids, pose_w = read_procrustes_landmarks(task_bytes)
     arrays = {"vertices": v, "faces": f, "uv": uv, "lm68_faces": lm68.faces, "lm68_bary": lm68.bary,
               "pose_ids": pose_ids, "pose_weights": pose_w}
-    for name, loop in _named_loops(f).items():
+    for name, loop in loops.items():
         arrays[f"part_{name}"] = loop
+    arrays["part_mouth_bag"] = bag
     return arrays
 
 

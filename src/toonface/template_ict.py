@@ -17,14 +17,16 @@ Conventions of the resulting :class:`~toonface.types.FaceModel`
   belongs to, so ``vertices[weld] == vertices`` always holds and ``weld[faces]`` is the seamless
   topology to build Laplacians on.  The ICT vertex ranges of the README (face ``[0:9408]``...)
   therefore stay valid as model vertex ids; ``parts`` lists every copy.
-* ``uv`` is in the glTF convention (origin top-left): ``(u, 1 - v)`` of the OBJ's ``vt``.
+* ``uv`` is in the glTF convention (origin top-left): ``(u, 1 - v)`` of the OBJ's ``vt``, with
+  ICT's UDIM tiles packed into one 4 x 2 atlas (:func:`atlas_uv`, ``ATLAS_CELLS``).
 * Quads are split along their 0-2 diagonal: ``(a, b, c, d) -> (a, b, c), (a, c, d)``.
 * ``identity_basis`` (k, n, 3): ``identityNNN.obj - neutral`` for however many modes are
   present (ICT ships 100; each is one standard deviation, so coefficients are ~N(0, 1)).
 * ``expressions``: ARKit's names (``eyeBlink_L`` -> ``eyeBlinkLeft``; ``browInnerUp`` and
   ``cheekPuff`` are the sums of ICT's halves), displacements from the neutral.  ICT's own 53
   split shapes are in ``ict_expressions``.  ``tongueOut`` has no ICT shape.
-* ``landmarks68``: ICT's Multi-PIE 68 vertex indices (README).  ``landmark_vertices`` /
+* ``landmarks68``: ICT's Multi-PIE 68 vertex indices (README) for points 17-67; the jaw
+  (0-16) as the built-in template defines it, carried over (see :func:`_landmarks68`).  ``landmark_vertices`` /
   ``landmarks478``: MediaPipe's 468 mesh points registered onto ICT's face (see
   :func:`register_mediapipe`); the 10 iris points are -1 (they sit on the eyeballs, which
   the fit does not anchor).
@@ -43,7 +45,7 @@ from scipy.spatial import cKDTree
 from .errors import TemplateError
 from .types import FaceModel, SurfacePoints
 
-BUILDER_VERSION = 1
+BUILDER_VERSION = 2
 CENTIMETRES_TO_METRES = 0.01
 ICT_VERTEX_COUNT = 26719
 NEUTRAL_FILE = "generic_neutral_mesh.obj"
@@ -207,13 +209,13 @@ def checkout_files(path: str | os.PathLike) -> tuple[Path, list[Path], dict[str,
     missing = []
     if not neutral.is_file():
         missing.append(f"FaceXModel/{NEUTRAL_FILE}")
-    expr = {name: model_dir / f"{name}.obj" for name in ICT_EXPRESSIONS}
-    missing += [f"FaceXModel/{p.name}" for p in expr.values() if not p.is_file()]
     identities = []
     while (model_dir / f"identity{len(identities):03d}.obj").is_file():
         identities.append(model_dir / f"identity{len(identities):03d}.obj")
     if not identities:
         missing.append("FaceXModel/identity000.obj (at least one identity mode)")
+    expr = {name: model_dir / f"{name}.obj" for name in ICT_EXPRESSIONS}
+    missing += [f"FaceXModel/{p.name}" for p in expr.values() if not p.is_file()]
     if missing:
         shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
         raise TemplateError(f"ict:{path}: not an ICT-FaceKit checkout (missing {shown}); "
@@ -340,8 +342,22 @@ def _build(neutral_path: Path, identity_paths: list[Path], expr_paths: dict[str,
     mask = np.zeros(len(pos), dtype=bool)
     mask[slice(*ICT_PARTS["face"])] = True
     corr = register_mediapipe(verts_m, welded_faces, mask)
+    corr.update(_jaw_points(verts_m, welded_faces, mask, corr))
     return {"positions": verts_m, "faces": faces, "weld": weld, "uv": vuv, "identity": ident,
             "ict_expressions": ict_expr, **corr}
+
+
+def _jaw_points(vertices: np.ndarray, faces: np.ndarray, face_mask: np.ndarray, corr: dict) -> dict:
+    """The iBUG jaw points 0-16 as the built-in template defines them (mixes of MediaPipe's
+    face-oval points, data/ibug68_mediapipe.json) carried over by the registration and put on
+    ICT's face surface: ``jaw17_faces`` (17,) rows of ``faces``, ``jaw17_bary`` (17, 3)."""
+    from .pipeline import ibug68_mixing_matrix
+
+    mp = SurfacePoints(corr["lm478_faces"], corr["lm478_bary"]).evaluate(vertices, faces)
+    pts = ibug68_mixing_matrix()[:17] @ mp
+    rows = np.flatnonzero(np.all(face_mask[faces], axis=1))
+    tri, bary = _knn_faces_closest(vertices, faces[rows], pts)
+    return {"jaw17_faces": rows[tri], "jaw17_bary": bary}
 
 
 def _load_arrays(path: Path) -> dict[str, np.ndarray] | None:
@@ -350,6 +366,32 @@ def _load_arrays(path: Path) -> dict[str, np.ndarray] | None:
             return {k: z[k] for k in z.files}
     except (OSError, ValueError, EOFError):
         return None
+
+
+# ICT's UVs are UDIM tiles (u's integer part = tile: 0-1 face and head, 2 gums and tongue,
+# 3 teeth, 4-5 lacrimal fluid, 6 lashes; eyeballs, eye blend and occlusion reuse tile 0 under
+# their own materials).  The model packs them into one atlas of 4 x 2 square cells (an image
+# twice as wide as high), cell = column + 4 * row, glTF orientation:
+ATLAS_COLUMNS, ATLAS_ROWS = 4, 2
+ATLAS_CELLS = {  # part -> cell; parts not named use their UDIM tile
+    "gums_tongue": 2, "teeth": 3, "eyeball_left": 4, "eyeball_right": 4,
+    "lacrimal_left": 5, "lacrimal_right": 5, "eye_blend_left": 5, "eye_blend_right": 5,
+    "eyelashes_left": 6, "eyelashes_right": 6, "eye_occlusion_left": 7, "eye_occlusion_right": 7,
+}
+
+
+def atlas_uv(udim_uv: np.ndarray, weld: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pack ICT's UDIM uv (n, 2) (glTF v orientation) into the [0, 1] atlas; (n, 2) uv and (n,) cell."""
+    tile = np.clip(np.floor(udim_uv[:, 0]), 0, ATLAS_COLUMNS * ATLAS_ROWS - 1).astype(np.int64)
+    cell = tile.copy()
+    for name, c in ATLAS_CELLS.items():
+        lo, hi = ICT_PARTS[name]
+        cell[(weld >= lo) & (weld < hi)] = c
+    local_u = np.clip(udim_uv[:, 0] - tile, 0.0, 1.0)
+    local_v = np.clip(udim_uv[:, 1], 0.0, 1.0)
+    uv = np.column_stack([(cell % ATLAS_COLUMNS + local_u) / ATLAS_COLUMNS,
+                          (cell // ATLAS_COLUMNS + local_v) / ATLAS_ROWS])
+    return uv, cell
 
 
 def _face_of_vertex(faces: np.ndarray, vertex_ids: np.ndarray) -> SurfacePoints:
@@ -363,6 +405,20 @@ def _face_of_vertex(faces: np.ndarray, vertex_ids: np.ndarray) -> SurfacePoints:
         raise TemplateError("ICT template: a landmark vertex is in no triangle")
     bary = (faces[tri] == np.asarray(vertex_ids)[:, None]).astype(np.float64)
     return SurfacePoints(tri, bary)
+
+
+def _landmarks68(faces: np.ndarray, a: dict[str, np.ndarray]) -> SurfacePoints:
+    """ICT's Multi-PIE vertices for points 17-67; for the jaw (0-16) the built-in template's
+    definition carried over (see :func:`_jaw_points`): a mesh's jaw points are view dependent,
+    and MediaPipe's face oval, which the fine stage pins to the detected silhouette, is what
+    the built-in template's jaw follows too.  ICT's own jaw vertices stay in
+    ``parts["landmarks68_vertices"]`` for the coarse contour fit."""
+    own = _face_of_vertex(faces, ICT_LANDMARKS68)
+    tri = own.faces.copy()
+    bary = own.bary.copy()
+    tri[:17] = a["jaw17_faces"]
+    bary[:17] = a["jaw17_bary"]
+    return SurfacePoints(tri.astype(np.int64), bary)
 
 
 def load_ict_template(path: str | os.PathLike, *, use_cache: bool = True) -> FaceModel:
@@ -381,6 +437,9 @@ def load_ict_template(path: str | os.PathLike, *, use_cache: bool = True) -> Fac
     landmarker = load_model(FACE_LANDMARKER)
     key = hashlib.sha256(f"{files_key(files)}:{len(identities)}:{BUILDER_VERSION}:"
                          f"{landmarker.sha256}:{BUILTIN_VERSION}".encode()).hexdigest()[:16]
+    hit = _LOADED.get(key) if use_cache else None
+    if hit is not None:
+        return hit
     cache = cache_dir() / f"ict-{key}.npz"
     arrays = _load_arrays(cache) if use_cache and cache.is_file() else None
     if arrays is None:
@@ -393,7 +452,14 @@ def load_ict_template(path: str | os.PathLike, *, use_cache: bool = True) -> Fac
                 os.replace(tmp, cache)
             except OSError:
                 pass  # a read-only cache only costs a rebuild next time
-    return _model_from_arrays(arrays, Path(path), key)
+    model = _model_from_arrays(arrays, Path(path), key)
+    if use_cache:
+        _LOADED.clear()  # one ICT model in memory at a time (about 100 MB of shapes)
+        _LOADED[key] = model
+    return model
+
+
+_LOADED: dict[str, FaceModel] = {}
 
 
 def _model_from_arrays(a: dict[str, np.ndarray], path: Path, key: str) -> FaceModel:
@@ -415,6 +481,11 @@ def _model_from_arrays(a: dict[str, np.ndarray], path: Path, key: str) -> FaceMo
     parts["jaw_right"] = ICT_JAW_RIGHT
     parts["jaw_left"] = ICT_JAW_LEFT
     parts["landmarks68_vertices"] = ICT_LANDMARKS68
+    # MediaPipe landmark-id groups (ids into the 478 detections, as in the built-in template)
+    from . import mediapipe_topology as mpt
+
+    for name in ("RIGHT_EYE", "LEFT_EYE", "INNER_LIPS", "OUTER_LIPS", "RIGHT_BROW", "LEFT_BROW", "FACE_OVAL"):
+        parts[f"lm_{name.lower()}"] = getattr(mpt, name)
     # MediaPipe's rigid-pose (procrustes) landmarks, as for the built-in template
     from .assets import FACE_LANDMARKER, load_model
     from .template_builtin import read_procrustes_landmarks
@@ -427,9 +498,9 @@ def _model_from_arrays(a: dict[str, np.ndarray], path: Path, key: str) -> FaceMo
         name="ict",
         vertices=vertices,
         faces=faces,
-        uv=a["uv"],
+        uv=atlas_uv(a["uv"], weld)[0],
         landmark_vertices=lm_vertex,
-        landmarks68=_face_of_vertex(faces, ICT_LANDMARKS68),
+        landmarks68=_landmarks68(faces, a),
         parts=parts,
         expressions=expressions,
         identity_basis=identity,

@@ -100,4 +100,17 @@ def build_texture(model: FaceModel, pose: Pose, vertices: np.ndarray, image: np.
     filled = bfs_diffuse(small, known_small)
     tex = np.clip(np.rint(filled), 0, 255).astype(np.uint8)
     uv = project_uv(pose, vertices, crop)
+    if "mouth_bag" in model.parts:
+        uv[model.parts["mouth_bag"]] = paint_mouth_interior(tex)
     return Texture(uv=uv, image=np.ascontiguousarray(tex))
+
+
+MOUTH_INTERIOR_RGB = (58, 18, 22)
+
+
+def paint_mouth_interior(tex: np.ndarray, patch: int = 16) -> np.ndarray:
+    """Paint a dark mouth-interior patch into the texture's bottom-left corner (far from the
+    face, which sits in the crop's centre) and return the (2,) uv of its centre."""
+    h, w = tex.shape[:2]
+    tex[h - patch:, :patch] = MOUTH_INTERIOR_RGB
+    return np.array([(patch / 2) / w, (h - patch / 2) / h])

@@ -1,0 +1,543 @@
+"""The 52 ARKit expression templates of the built-in template, authored in code.
+
+The paper's templates were sculpted by artists; ours are built from handles on semantic vertex
+groups (lid and lip contours, lip corners, brows, jaw, cheeks) moved by documented amounts, with
+the rest of each shape's region following through a biharmonic fill (the same Laplacian
+machinery as the fine stage: ``laplacian.solve_with_fixed`` on ``L^T L``) and everything outside
+the region fixed.  Right-side shapes are exact mirrors of the left ones (the canonical mesh is
+symmetric), so Left/Right pairs mirror each other by construction.
+
+Directions are the subject's: ``Left`` is the subject's left, at +x in the model frame.
+Amounts are in millimetres on the canonical face (153 mm wide, eye opening 6.7 mm high, mouth
+49 mm wide).  Each shape records the FACS action unit it stands for.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from . import mediapipe_topology as mpt
+from .laplacian import solve_with_fixed, uniform_laplacian
+from .types import FaceModel
+
+MM = 0.001
+
+
+@dataclass(frozen=True)
+class ShapeSpec:
+    """How one expression is authored: ``build(ctx) -> (handle ids, (k, 3) displacements,
+    region mask (n,))``; ``au`` is the FACS action unit."""
+
+    name: str
+    au: str
+    build: Callable
+
+
+class Context:
+    """Precomputed groups of the template used by the shape builders."""
+
+    def __init__(self, model: FaceModel):
+        self.model = model
+        self.v = model.vertices
+        self.n = len(self.v)
+        self.face_width = float(np.ptp(self.v[:468, 0]))
+        self.lap = uniform_laplacian(self.n, model.faces)
+        self.bilap = (self.lap.T @ self.lap).tocsr()
+        self.mirror = mirror_map(self.v)
+
+    # -- groups -----------------------------------------------------------------------------
+    def arc(self, loop_name: str, a: int, b: int, through: int) -> np.ndarray:
+        """Vertex ids of the part of an ordered loop from ``a`` to ``b`` that passes ``through``."""
+        loop = list(self.model.parts[loop_name])
+        ia, ib = loop.index(a), loop.index(b)
+        fwd = [loop[(ia + k) % len(loop)] for k in range(((ib - ia) % len(loop)) + 1)]
+        if through in fwd:
+            return np.array(fwd)
+        back = [loop[(ia - k) % len(loop)] for k in range(((ia - ib) % len(loop)) + 1)]
+        return np.array(back)
+
+    def lids(self, side: str) -> tuple[np.ndarray, np.ndarray]:
+        """(upper, lower) lid arcs of the subject's ``side`` eye opening, corner to corner."""
+        if side == "left":
+            outer, inner, up, lo = mpt.LEFT_EYE_OUTER, mpt.LEFT_EYE_INNER, 386, 374
+        else:
+            outer, inner, up, lo = mpt.RIGHT_EYE_OUTER, mpt.RIGHT_EYE_INNER, 159, 145
+        name = f"{side}_eye_opening"
+        return self.arc(name, outer, inner, up), self.arc(name, outer, inner, lo)
+
+    def lips(self) -> tuple[np.ndarray, np.ndarray]:
+        """(upper, lower) arcs of the mouth opening (inner lip contour), corner to corner."""
+        return (self.arc("mouth_opening", 78, 308, 13), self.arc("mouth_opening", 78, 308, 14))
+
+    def within(self, centre: np.ndarray, radius: float) -> np.ndarray:
+        return np.linalg.norm(self.v - centre, axis=1) < radius
+
+    def falloff(self, centre: np.ndarray, radius: float) -> np.ndarray:
+        """(n,) smooth weights, 1 at ``centre`` falling to 0 at ``radius`` ((1 - d^2/r^2)^2)."""
+        d2 = np.sum((self.v - centre) ** 2, axis=1) / radius ** 2
+        return np.clip(1 - d2, 0, None) ** 2
+
+    def eye_centre(self, side: str) -> np.ndarray:
+        ids = mpt.LEFT_EYE if side == "left" else mpt.RIGHT_EYE
+        return self.v[ids].mean(axis=0)
+
+    def mouth_centre(self) -> np.ndarray:
+        return self.v[mpt.INNER_LIPS].mean(axis=0)
+
+
+def mirror_map(vertices: np.ndarray) -> np.ndarray:
+    """(n,) index of each vertex's mirror image across x = 0 (nearest vertex)."""
+    mirrored = vertices * np.array([-1.0, 1.0, 1.0])
+    _, idx = cKDTree(vertices).query(mirrored)
+    return idx
+
+
+def brush(ctx: Context, centre: np.ndarray, radius: float, disp_mm) -> tuple[np.ndarray, np.ndarray]:
+    """Handles: every vertex inside ``radius / 2`` moves by ``disp`` times the falloff."""
+    w = ctx.falloff(centre, radius)
+    ids = np.flatnonzero(w > 0.5625)  # (1 - 1/4)^2: inside half the radius
+    return ids, w[ids, None] * np.asarray(disp_mm, dtype=float) * MM
+
+
+def combine(*parts: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Merge handle sets; where ids repeat, the later set wins."""
+    out: dict[int, np.ndarray] = {}
+    for ids, disp in parts:
+        for i, d in zip(ids.tolist(), disp):
+            out[i] = d
+    ids = np.array(sorted(out), dtype=np.int64)
+    return ids, np.array([out[i] for i in ids]).reshape(-1, 3)
+
+
+def solve_shape(ctx: Context, ids: np.ndarray, disp: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """Biharmonic fill: (n, 3) displacement equal to ``disp`` on the handles, 0 outside
+    ``region``, as smooth as possible in between."""
+    region = region.copy()
+    region[ids] = True
+    zero = np.flatnonzero(~region)
+    fixed = np.concatenate([ids, zero])
+    values = np.vstack([disp, np.zeros((len(zero), 3))])
+    return solve_with_fixed(ctx.bilap, fixed, values)
+
+
+# -- eyes -----------------------------------------------------------------------------------
+
+def _lid_meeting(ctx: Context, side: str, closure: float, depth_mm: float = 1.5):
+    """Handles that bring the lids together: the meeting line sits ``closure`` of the way up
+    from the lower lid; the closed lid bulges to stay ``depth_mm`` in front of the eyeball."""
+    from .eyes import fit_eyeball_sphere
+
+    upper, lower = ctx.lids(side)
+    v = ctx.v
+    order = np.argsort(v[lower, 0])
+    lx, ly = v[lower, 0][order], v[lower, 1][order]
+    uorder = np.argsort(v[upper, 0])
+    ux, uy = v[upper, 0][uorder], v[upper, 1][uorder]
+    loop = v[ctx.model.parts[f"{side}_eye_opening"]]
+    width = float(np.ptp(loop[:, 0]))
+    centre, radius, _ = fit_eyeball_sphere(loop, width)
+
+    def targets(ids):
+        x = v[ids, 0]
+        y_lo, y_up = np.interp(x, lx, ly), np.interp(x, ux, uy)
+        y = y_lo + closure * (y_up - y_lo)
+        zz = radius ** 2 - (x - centre[0]) ** 2 - (y - centre[1]) ** 2
+        z_ball = centre[2] + np.sqrt(np.clip(zz, 0, None)) + depth_mm * MM
+        z = np.maximum(v[ids, 2], z_ball)
+        return np.column_stack([np.zeros(len(ids)), y - v[ids, 1], z - v[ids, 2]])
+
+    return upper, targets(upper), lower, targets(lower)
+
+
+def eye_blink(ctx: Context, side: str):
+    """AU45: upper lid comes down to meet the lower lid a quarter of the way up."""
+    up, dup, lo, dlo = _lid_meeting(ctx, side, 0.25)
+    ids, disp = combine((up, dup), (lo, dlo))
+    return ids, disp, ctx.within(ctx.eye_centre(side), 24 * MM)
+
+
+def eye_squint(ctx: Context, side: str):
+    """AU7 (+AU6): lower lid up 35 % of the eye height, upper lid down 10 %, cheek below up."""
+    up, lo = ctx.lids(side)
+    h = float(np.ptp(ctx.v[np.concatenate([up, lo]), 1]))
+    w_up = np.sin(np.linspace(0, np.pi, len(up)))
+    w_lo = np.sin(np.linspace(0, np.pi, len(lo)))
+    cheek = ctx.eye_centre(side) + np.array([0, -14, 2]) * MM
+    ids, disp = combine(brush(ctx, cheek, 16 * MM, (0, 2.0, 0.5)),
+                        (up, np.outer(w_up, [0, -0.10 * h, 0])), (lo, np.outer(w_lo, [0, 0.35 * h, 0])))
+    return ids, disp, ctx.within(ctx.eye_centre(side), 28 * MM)
+
+
+def eye_wide(ctx: Context, side: str):
+    """AU5: upper lid raised 45 % of the eye height (pulled back a little over the ball)."""
+    up, lo = ctx.lids(side)
+    h = float(np.ptp(ctx.v[np.concatenate([up, lo]), 1]))
+    w = np.sin(np.linspace(0, np.pi, len(up)))
+    ids, disp = combine((lo, np.zeros((len(lo), 3))), (up, np.outer(w, [0, 0.45 * h, -0.1 * h])))
+    return ids, disp, ctx.within(ctx.eye_centre(side), 22 * MM)
+
+
+def eye_still(ctx: Context, side: str):
+    """eyeLook*: the eyeballs turn (morph targets on the eyeball meshes, see rig.py); the lids
+    follow slightly: here the face part is zero by design."""
+    return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(ctx.n, bool)
+
+
+# -- brows ----------------------------------------------------------------------------------
+
+def _brow(ctx: Context, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ids = mpt.LEFT_BROW if side == "left" else mpt.RIGHT_BROW
+    pts = ctx.v[ids]
+    inner = pts[np.argmin(np.abs(pts[:, 0]))]
+    outer = pts[np.argmax(np.abs(pts[:, 0]))]
+    return pts.mean(axis=0), inner, outer
+
+
+def brow_down(ctx: Context, side: str):
+    """AU4: brow lowered 5 mm and drawn 3 mm towards the midline."""
+    c, inner, _ = _brow(ctx, side)
+    towards = -np.sign(c[0]) * 3.0
+    ids, disp = brush(ctx, (c + inner) / 2, 34 * MM, (towards, -5.0, 0.5))
+    return ids, disp, ctx.within(c, 36 * MM) & (ctx.v[:, 1] > ctx.eye_centre(side)[1] + 3 * MM)
+
+
+def brow_inner_up():
+    def build(ctx: Context):
+        """AU1: both inner brows raised 7 mm."""
+        parts, region = [], np.zeros(ctx.n, bool)
+        for side in ("left", "right"):
+            c, inner, _ = _brow(ctx, side)
+            parts.append(brush(ctx, inner, 26 * MM, (0, 7.0, 0)))
+            region |= ctx.within(inner, 34 * MM)
+        ids, disp = combine(*parts)
+        return ids, disp, region & (ctx.v[:, 1] > ctx.eye_centre("left")[1] + 3 * MM)
+    return build
+
+
+def brow_outer_up(ctx: Context, side: str):
+    """AU2: outer brow raised 6 mm."""
+    _, _, outer = _brow(ctx, side)
+    ids, disp = brush(ctx, outer, 26 * MM, (0, 6.0, 0))
+    return ids, disp, ctx.within(outer, 34 * MM) & (ctx.v[:, 1] > ctx.eye_centre(side)[1] + 2 * MM)
+
+
+# -- cheeks and nose ------------------------------------------------------------------------
+
+def _cheek_centre(ctx: Context, side: str) -> np.ndarray:
+    return ctx.v[280 if side == "left" else 50]
+
+
+def cheek_puff():
+    def build(ctx: Context):
+        """AU34: both cheeks puffed out 7 mm (sideways and forward)."""
+        parts, region = [], np.zeros(ctx.n, bool)
+        for side in ("left", "right"):
+            c = _cheek_centre(ctx, side) + np.array([0, -14, 0]) * MM
+            parts.append(brush(ctx, c, 30 * MM, (np.sign(c[0]) * 6.0, 0, 3.5)))
+            region |= ctx.within(c, 38 * MM)
+        ids, disp = combine(*parts)
+        lips = np.concatenate(ctx.lips())
+        ids, disp = combine((ids, disp), (lips, np.zeros((len(lips), 3))))
+        return ids, disp, region
+    return build
+
+
+def cheek_squint(ctx: Context, side: str):
+    """AU6: cheek raised 4 mm towards the eye."""
+    c = _cheek_centre(ctx, side)
+    up, lo = ctx.lids(side)
+    ids, disp = combine(brush(ctx, c, 28 * MM, (0, 4.0, 1.0)), (up, np.zeros((len(up), 3))))
+    return ids, disp, ctx.within(c, 34 * MM)
+
+
+def nose_sneer(ctx: Context, side: str):
+    """AU9: the nose wing and the skin beside it pulled up 4 mm."""
+    wing = ctx.v[327 if side == "left" else 98] + np.array([np.sign(ctx.v[327 if side == "left" else 98][0]) * 4, 4, -2]) * MM
+    ids, disp = brush(ctx, wing, 20 * MM, (0, 4.0, 0.5))
+    return ids, disp, ctx.within(wing, 28 * MM)
+
+
+# -- jaw and mouth --------------------------------------------------------------------------
+
+JAW_HINGE_MM = np.array([0.0, 0.0, -35.0])
+JAW_OPEN_DEG = 18.0
+
+
+def _lower_face_weights(ctx: Context) -> np.ndarray:
+    """(n,) how much a vertex belongs to the jaw: 1 below the lower lip, 0 above the upper lip,
+    blended across the mouth-corner band."""
+    up, lo = ctx.lips()
+    v = ctx.v
+    y_corner = v[[78, 308], 1].mean()
+    y_lo = v[lo, 1].min()
+    t = (y_corner - v[:, 1]) / max(y_corner - y_lo, 1e-6)
+    return np.clip(t, 0.0, 1.0)
+
+
+def _jaw_motion(ctx: Context, rot: np.ndarray, shift_mm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Handles moving the jaw rigidly (rotation about the hinge, then a shift), upper lip and
+    everything above the nose base fixed."""
+    v = ctx.v
+    hinge = JAW_HINGE_MM * MM
+    moved = (v - hinge) @ rot.T + hinge + np.asarray(shift_mm) * MM
+    jaw = _lower_face_weights(ctx)
+    up, lo = ctx.lips()
+    corners = np.array([78, 308])
+    lower_lip = np.setdiff1d(lo, corners)
+    jaw_ids = np.flatnonzero((jaw >= 1.0) & (v[:, 1] < v[lo, 1].min() - 4 * MM))
+    jaw_ids = np.union1d(jaw_ids, lower_lip)
+    ids, disp = combine((jaw_ids, (moved - v)[jaw_ids]), (up, np.zeros((len(up), 3))))
+    region = v[:, 1] < v[[98, 327], 1].mean()
+    return ids, disp, region
+
+
+def jaw_open(ctx: Context):
+    """AU26/27: the jaw rotates 18 degrees about a hinge 35 mm behind the face centre."""
+    rot = Rotation.from_euler("x", JAW_OPEN_DEG, degrees=True).as_matrix()
+    return _jaw_motion(ctx, rot, (0, 0, 0))
+
+
+def jaw_shift(ctx: Context, side: str):
+    """AU30: jaw shifted 7 mm to the subject's side."""
+    return _jaw_motion(ctx, np.eye(3), (7.0 if side == "left" else -7.0, 0, 0))
+
+
+def jaw_forward(ctx: Context):
+    """AU29: jaw thrust 6 mm forward."""
+    return _jaw_motion(ctx, np.eye(3), (0, 0, 6.0))
+
+
+def mouth_close(ctx: Context):
+    """Lips together while the jaw is open: the lower lip does the inverse of jawOpen's lip
+    motion, the chin stays (used together with jawOpen, as in ARKit)."""
+    ids_j, disp_j, region = jaw_open(ctx)
+    up, lo = ctx.lips()
+    lower_lip = np.setdiff1d(lo, [78, 308])
+    lookup = dict(zip(ids_j.tolist(), disp_j))
+    lip_disp = -np.array([lookup[i] for i in lower_lip])
+    chin = np.flatnonzero(ctx.v[:, 1] < ctx.v[lo, 1].min() - 10 * MM)
+    ids, disp = combine((lower_lip, lip_disp), (up, np.zeros((len(up), 3))), (chin, np.zeros((len(chin), 3))))
+    return ids, disp, region
+
+
+def _lip_ids(ctx: Context) -> tuple[np.ndarray, np.ndarray]:
+    """Inner contour plus outer lip landmarks: (upper, lower) vertex ids."""
+    up, lo = ctx.lips()
+    outer_up = np.array([185, 40, 39, 37, 0, 267, 269, 270, 409])
+    outer_lo = np.array([146, 91, 181, 84, 17, 314, 405, 321, 375])
+    return np.union1d(up, outer_up), np.union1d(lo, outer_lo)
+
+
+def _mouth_region(ctx: Context, radius_mm: float = 40) -> np.ndarray:
+    return ctx.within(ctx.mouth_centre(), radius_mm * MM) & (ctx.v[:, 1] < ctx.v[[98, 327], 1].mean())
+
+
+def mouth_pucker(ctx: Context):
+    """AU18: lips drawn towards the centre (corners in 30 % of the half-width) and forward 8 mm."""
+    up, lo = _lip_ids(ctx)
+    ids = np.union1d(up, lo)
+    v, c = ctx.v[ids], ctx.mouth_centre()
+    disp = np.column_stack([-(v[:, 0] - c[0]) * 0.3, -(v[:, 1] - c[1]) * 0.1, np.full(len(ids), 8 * MM)])
+    return ids, disp, _mouth_region(ctx)
+
+
+def mouth_funnel(ctx: Context):
+    """AU22: lips pushed forward 6 mm and flared into an O (inner contour opens 2.5 mm)."""
+    up, lo = ctx.lips()
+    inner = np.union1d(up, lo)
+    v, c = ctx.v[inner], ctx.mouth_centre()
+    radial = (v - c) * np.array([0.15, 1.0, 0])
+    radial = radial / np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
+    disp = radial * 2.5 * MM + np.array([0, 0, 6.0]) * MM
+    disp[:, 0] -= (v[:, 0] - c[0]) * 0.15
+    return inner, disp, _mouth_region(ctx)
+
+
+def mouth_shift(ctx: Context, side: str):
+    """AU14 + AU20 combination: the whole mouth moved 6 mm to the subject's side."""
+    up, lo = _lip_ids(ctx)
+    ids = np.union1d(up, lo)
+    return ids, np.tile([(6.0 if side == "left" else -6.0) * MM, 0, 0], (len(ids), 1)), _mouth_region(ctx, 45)
+
+
+def _corner(ctx: Context, side: str) -> np.ndarray:
+    return ctx.v[mpt.MOUTH_LEFT if side == "left" else mpt.MOUTH_RIGHT]
+
+
+def _corner_brush(ctx: Context, side: str, disp_mm, radius_mm=20.0):
+    c = _corner(ctx, side)
+    s = 1.0 if side == "left" else -1.0
+    d = np.array(disp_mm, dtype=float) * np.array([s, 1, 1])
+    ids, disp = brush(ctx, c, radius_mm * MM, d)
+    return ids, disp, c
+
+
+def mouth_smile(ctx: Context, side: str):
+    """AU12: lip corner pulled up 7 mm, out 5 mm and back 2 mm."""
+    ids, disp, c = _corner_brush(ctx, side, (5.0, 7.0, -2.0))
+    return ids, disp, ctx.within(c, 34 * MM)
+
+
+def mouth_frown(ctx: Context, side: str):
+    """AU15: lip corner pulled down 5 mm."""
+    ids, disp, c = _corner_brush(ctx, side, (0.5, -5.0, 0.0))
+    return ids, disp, ctx.within(c, 30 * MM)
+
+
+def mouth_dimple(ctx: Context, side: str):
+    """AU14: lip corner drawn back 3 mm and out 2.5 mm."""
+    ids, disp, c = _corner_brush(ctx, side, (2.5, 0.5, -3.0), 16)
+    return ids, disp, ctx.within(c, 26 * MM)
+
+
+def mouth_stretch(ctx: Context, side: str):
+    """AU20: lip corner stretched out 6 mm and down 2 mm."""
+    ids, disp, c = _corner_brush(ctx, side, (6.0, -2.0, -1.0))
+    return ids, disp, ctx.within(c, 32 * MM)
+
+
+def _half(ctx: Context, ids: np.ndarray, side: str) -> np.ndarray:
+    """Weights (k,) for a left/right half of the lips: 1 on that side, 0.5 at the midline."""
+    x = ctx.v[ids, 0] / (0.5 * np.ptp(ctx.v[mpt.OUTER_LIPS, 0]))
+    s = 1.0 if side == "left" else -1.0
+    return np.clip(0.5 + s * x * 1.5, 0, 1)
+
+
+def mouth_press(ctx: Context, side: str):
+    """AU24: lips pressed together on one side (upper lip down, lower up 1.5 mm, thinner)."""
+    up, lo = _lip_ids(ctx)
+    wu, wl = _half(ctx, up, side), _half(ctx, lo, side)
+    ids, disp = combine((up, np.outer(wu, [0, -1.5 * MM, -0.5 * MM])), (lo, np.outer(wl, [0, 1.5 * MM, -0.5 * MM])))
+    return ids, disp, _mouth_region(ctx, 35)
+
+
+def mouth_lower_down(ctx: Context, side: str):
+    """AU16: lower lip pulled down 4.5 mm on one side."""
+    up, lo = _lip_ids(ctx)
+    w = _half(ctx, lo, side)
+    ids, disp = combine((lo, np.outer(w, [0, -4.5 * MM, 0.5 * MM])), (ctx.lips()[0], np.zeros((len(ctx.lips()[0]), 3))))
+    return ids, disp, _mouth_region(ctx, 35)
+
+
+def mouth_upper_up(ctx: Context, side: str):
+    """AU10: upper lip raised 4 mm on one side."""
+    up, lo = _lip_ids(ctx)
+    w = _half(ctx, up, side)
+    ids, disp = combine((up, np.outer(w, [0, 4.0 * MM, 0.5 * MM])), (ctx.lips()[1], np.zeros((len(ctx.lips()[1]), 3))))
+    return ids, disp, _mouth_region(ctx, 35)
+
+
+def mouth_roll(ctx: Context, which: str):
+    """AU28: one lip rolled in over the teeth: back 4 mm and towards the other lip 1.5 mm."""
+    up, lo = _lip_ids(ctx)
+    ids = up if which == "upper" else lo
+    dy = -1.5 if which == "upper" else 1.5
+    w = np.clip(1 - np.abs(ctx.v[ids, 0] - ctx.mouth_centre()[0]) / (0.5 * np.ptp(ctx.v[mpt.OUTER_LIPS, 0])), 0.2, 1)
+    other = lo if which == "upper" else up
+    combined = combine((other, np.zeros((len(other), 3))), (ids, np.outer(w, [0, dy * MM, -4 * MM])))
+    return combined[0], combined[1], _mouth_region(ctx, 32)
+
+
+def mouth_shrug(ctx: Context, which: str):
+    """AU17 (lower: lower lip and chin up 3.5 mm) / upper lip raised 2.5 mm."""
+    up, lo = _lip_ids(ctx)
+    if which == "lower":
+        chin = ctx.v[mpt.CHIN] + np.array([0, 22, 4]) * MM
+        ids, disp = combine(brush(ctx, chin, 26 * MM, (0, 3.5, 1.0)), (lo, np.tile([0, 3.5 * MM, 1 * MM], (len(lo), 1))))
+        return ids, disp, ctx.within(chin, 36 * MM)
+    ids, disp = combine((up, np.tile([0, 2.5 * MM, 0.8 * MM], (len(up), 1))), (lo, np.zeros((len(lo), 3))))
+    return ids, disp, _mouth_region(ctx, 32)
+
+
+def tongue_out(ctx: Context):
+    """tongueOut (AU19): the tongue is a separate part of the mouth interior (rig.py); the face
+    itself opens the jaw a little (a quarter of jawOpen) so the tongue can pass."""
+    rot = Rotation.from_euler("x", JAW_OPEN_DEG * 0.25, degrees=True).as_matrix()
+    return _jaw_motion(ctx, rot, (0, 0, 0))
+
+
+def _sided(fn, side):
+    return lambda ctx: fn(ctx, side)
+
+
+def _shape_specs() -> list[ShapeSpec]:
+    """Left-side (and unsided) specs; right-side shapes are mirrored from the left ones."""
+    L = "left"
+    return [
+        ShapeSpec("browDownLeft", "AU4", _sided(brow_down, L)),
+        ShapeSpec("browInnerUp", "AU1", brow_inner_up()),
+        ShapeSpec("browOuterUpLeft", "AU2", _sided(brow_outer_up, L)),
+        ShapeSpec("cheekPuff", "AU34", cheek_puff()),
+        ShapeSpec("cheekSquintLeft", "AU6", _sided(cheek_squint, L)),
+        ShapeSpec("eyeBlinkLeft", "AU45", _sided(eye_blink, L)),
+        ShapeSpec("eyeLookDownLeft", "AU64", _sided(eye_still, L)),
+        ShapeSpec("eyeLookInLeft", "AU61/62", _sided(eye_still, L)),
+        ShapeSpec("eyeLookOutLeft", "AU61/62", _sided(eye_still, L)),
+        ShapeSpec("eyeLookUpLeft", "AU63", _sided(eye_still, L)),
+        ShapeSpec("eyeSquintLeft", "AU7", _sided(eye_squint, L)),
+        ShapeSpec("eyeWideLeft", "AU5", _sided(eye_wide, L)),
+        ShapeSpec("jawForward", "AU29", jaw_forward),
+        ShapeSpec("jawLeft", "AU30", _sided(jaw_shift, L)),
+        ShapeSpec("jawOpen", "AU26/27", jaw_open),
+        ShapeSpec("mouthClose", "AU26 counter (lips together, jaw open)", mouth_close),
+        ShapeSpec("mouthDimpleLeft", "AU14", _sided(mouth_dimple, L)),
+        ShapeSpec("mouthFrownLeft", "AU15", _sided(mouth_frown, L)),
+        ShapeSpec("mouthFunnel", "AU22", mouth_funnel),
+        ShapeSpec("mouthLeft", "AU14+AU20 (one side)", _sided(mouth_shift, L)),
+        ShapeSpec("mouthLowerDownLeft", "AU16", _sided(mouth_lower_down, L)),
+        ShapeSpec("mouthPressLeft", "AU24", _sided(mouth_press, L)),
+        ShapeSpec("mouthPucker", "AU18", mouth_pucker),
+        ShapeSpec("mouthRollLower", "AU28 (lower)", lambda c: mouth_roll(c, "lower")),
+        ShapeSpec("mouthRollUpper", "AU28 (upper)", lambda c: mouth_roll(c, "upper")),
+        ShapeSpec("mouthShrugLower", "AU17", lambda c: mouth_shrug(c, "lower")),
+        ShapeSpec("mouthShrugUpper", "AU10 (slight, both sides)", lambda c: mouth_shrug(c, "upper")),
+        ShapeSpec("mouthSmileLeft", "AU12", _sided(mouth_smile, L)),
+        ShapeSpec("mouthStretchLeft", "AU20", _sided(mouth_stretch, L)),
+        ShapeSpec("mouthUpperUpLeft", "AU10", _sided(mouth_upper_up, L)),
+        ShapeSpec("noseSneerLeft", "AU9", _sided(nose_sneer, L)),
+        ShapeSpec("tongueOut", "AU19", tongue_out),
+    ]
+
+
+MIRROR_PAIRS = {"jawLeft": "jawRight", "mouthLeft": "mouthRight"}
+
+
+def right_name(name: str) -> str | None:
+    """The mirrored shape's name for a left-side shape, else None."""
+    if name in MIRROR_PAIRS:
+        return MIRROR_PAIRS[name]
+    if name.endswith("Left"):
+        return name[:-4] + "Right"
+    return None
+
+
+def mirror_displacement(disp: np.ndarray, mirror: np.ndarray) -> np.ndarray:
+    """The displacement field reflected across x = 0: (n, 3) -> (n, 3)."""
+    return disp[mirror] * np.array([-1.0, 1.0, 1.0])
+
+
+ACTION_UNITS: dict[str, str] = {}
+
+
+def build_expressions(model: FaceModel) -> dict[str, np.ndarray]:
+    """All 52 ARKit shapes as (n, 3) displacements of ``model`` (built-in topology), in ARKit order."""
+    ctx = Context(model)
+    shapes: dict[str, np.ndarray] = {}
+    for spec in _shape_specs():
+        ids, disp, region = spec.build(ctx)
+        d = solve_shape(ctx, ids, disp, region) if len(ids) else np.zeros((ctx.n, 3))
+        if spec.name.endswith("Left") or spec.name in MIRROR_PAIRS:
+            shapes[spec.name] = d
+            shapes[right_name(spec.name)] = mirror_displacement(d, ctx.mirror)
+            ACTION_UNITS[right_name(spec.name)] = spec.au
+        else:
+            # unsided shapes are symmetrised so that their halves agree exactly
+            shapes[spec.name] = 0.5 * (d + mirror_displacement(d, ctx.mirror))
+        ACTION_UNITS[spec.name] = spec.au
+    missing = set(mpt.ARKIT_NAMES) - set(shapes)
+    assert not missing, missing
+    return {name: shapes[name] for name in mpt.ARKIT_NAMES}
