@@ -29,7 +29,7 @@ from .errors import TemplateError
 from .protobuf_lite import parse_message, repeated_float32, repeated_varint
 from .types import FaceModel, SurfacePoints
 
-BUILDER_VERSION = 6
+BUILDER_VERSION = 7
 CENTIMETRES_TO_METRES = 0.01
 GEOMETRY_ENTRY = "geometry_pipeline_metadata_landmarks.binarypb"
 
@@ -181,7 +181,9 @@ def open_eyes_and_mouth(faces: np.ndarray) -> np.ndarray:
     return faces[~fill]
 
 
-MOUTH_BAG_RINGS = ((0.35, 0.92), (0.7, 0.8), (1.0, 0.62))  # (depth in mouth widths x 0.3, shrink)
+# (depth behind the lips in mouth widths, shrink towards the centre) of each cavity ring
+MOUTH_BAG_RINGS = ((0.15, 0.92), (0.3, 0.8), (0.45, 0.62))
+MOUTH_BAG_DEPTH = 0.5
 
 
 def add_mouth_bag(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, loop: np.ndarray):
@@ -198,14 +200,14 @@ def add_mouth_bag(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, loop:
     new_v = []
     for depth, shrink in MOUTH_BAG_RINGS:
         pts = centre + (ring0 - centre) * np.array([shrink, shrink * 0.9 + 0.1, 1.0])
-        pts[:, 2] = ring0[:, 2] - depth * 0.3 * width - (1 - shrink) * 0.05 * width
+        pts[:, 2] = ring0[:, 2] - depth * width
         r = np.arange(next_id, next_id + len(loop))
         new_v.append(pts)
         rings.append(r)
         ids.append(r)
         next_id += len(loop)
     tip = next_id
-    new_v.append((centre - np.array([0, 0, 0.36 * width]))[None])
+    new_v.append((centre - np.array([0, 0, MOUTH_BAG_DEPTH * width]))[None])
     ids.append(np.array([tip]))
     k = len(loop)
     new_f = []
