@@ -84,7 +84,7 @@ def make_avatar(*, expressions: bool = True, seed: int = 0) -> Avatar:
         faces=faces,
         texture=Texture(uv=uv, image=rng.integers(0, 256, (32, 24, 3), dtype=np.uint8)),
         eyeballs=eyes,
-        pose=Pose(rotation=np.eye(3), scale=1000.0, translation=np.zeros(3)),
+        camera=Pose(rotation=np.eye(3), scale=1000.0, translation=np.zeros(3)),
         input_image=np.zeros((8, 8, 3), np.uint8),
         landmarks68=np.zeros((68, 2)),
         landmarks478=np.zeros((478, 2)),

@@ -108,7 +108,7 @@ def test_fine_mesh_landmarks_not_worse_than_detector_on_caricatures():
     for img_path, txt in _caricatures(10):
         gt = read_xy_txt(txt)
         try:
-            fit = fit_face(load_image(img_path))
+            fit = fit_face(load_image(img_path), Options(style="none"))
         except NoFaceError:
             continue
         det.append(nme(detector_landmarks68(fit.model, fit.observation), gt))
@@ -124,7 +124,7 @@ def test_real_portraits_are_accurate():
     errs = []
     for pts in sorted(root.glob("*.pts"))[:6]:
         gt = np.loadtxt(pts).reshape(-1, 2)
-        fit = fit_face(load_image(pts.with_suffix(".jpg")))
+        fit = fit_face(load_image(pts.with_suffix(".jpg")), Options(style="none"))
         errs.append(nme(landmarks68_px(fit.model, fit.fine.vertices, fit.coarse.pose) / 1.0 / 1.0
                         / _scale(pts.with_suffix(".jpg")), gt))
     assert np.mean(errs) < 0.08, errs

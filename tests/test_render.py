@@ -242,7 +242,7 @@ def fake_avatar():
         faces=f,
         texture=Texture(uv=uv, image=tex),
         eyeballs=tuple(eyes),
-        pose=pose,
+        camera=pose,
         input_image=image,
         landmarks68=np.zeros((68, 2)),
         landmarks478=np.zeros((478, 2)),
@@ -252,7 +252,7 @@ def fake_avatar():
 def test_render_avatar_overlays_input_image():
     av = fake_avatar()
     w, h = 200, 300
-    rgb, mask = render_avatar(av, image_view(av.pose, (w, h)), (w, h), shading="unlit")
+    rgb, mask = render_avatar(av, image_view(av.camera, (w, h)), (w, h), shading="unlit")
     assert rgb.shape == (h, w, 3)
     rows, cols = np.nonzero(mask)
     # the sphere of radius 0.09 m * 1000 px/m centred at (100, 150)

@@ -182,7 +182,7 @@ def test_ict_fine_68_not_worse_than_builtin():
         gt = _labels(i, image.scale)
         iod = np.linalg.norm(gt[36] - gt[45])
         for key, tpl in (("builtin", "builtin"), ("ict", f"ict:{ICT}")):
-            fit = fit_face(image, Options(template=tpl))
+            fit = fit_face(image, Options(template=tpl, style="none"))
             lm = landmarks68_px(fit.model, fit.fine.vertices, fit.coarse.pose)
             errs[key].append(np.linalg.norm(lm - gt, axis=1).mean() / iod)
     b, c = np.mean(errs["builtin"]), np.mean(errs["ict"])

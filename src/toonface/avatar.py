@@ -33,7 +33,7 @@ class Avatar:
     texture : per-vertex UVs and the texture image.
     eyeballs : the subject's left and right eyeballs.
     expressions : ARKit name -> (n, 3) float displacement (paper Eq. 13 basis B).
-    pose : model -> camera similarity of the input image.
+    camera : model -> camera similarity of the input image (``camera.to_camera(v)``).
     input_image : (h, w, 3) uint8, the working image the face was fitted to.
     landmarks68 : (68, 2) float, the final mesh's iBUG-68 points in input-image pixels.
     landmarks478 : (478, 2) float, the final mesh's MediaPipe points in input-image pixels.
@@ -45,7 +45,7 @@ class Avatar:
     faces: np.ndarray
     texture: Texture
     eyeballs: tuple[Eyeball, ...]
-    pose: Pose
+    camera: Pose
     input_image: np.ndarray
     landmarks68: np.ndarray
     landmarks478: np.ndarray
@@ -105,28 +105,76 @@ class Avatar:
             raise
         return outdir
 
-    # -- animation -----------------------------------------------------------------
+    # -- animation (paper Eq. 13) ----------------------------------------------------------
     @property
     def expression_names(self) -> list[str]:
         return list(self.expressions)
 
-    def pose_vertices(self, weights: Mapping[str, float] | np.ndarray | None = None) -> np.ndarray:
-        """Vertices for expression weights (paper Eq. 13: S = S0 + B beta), weights clamped to [0, 1].
+    def _basis(self) -> np.ndarray:
+        """(k, n*3) float32 expression basis, built once per expressions dict."""
+        key = id(self.expressions), len(self.expressions)
+        cached = self.__dict__.get("_basis_cache")
+        if cached is None or cached[0] != key:
+            names = self.expression_names
+            basis = np.stack([np.asarray(self.expressions[n], np.float32).reshape(-1) for n in names]) \
+                if names else np.zeros((0, self.vertices.size), np.float32)
+            cached = (key, basis, self.vertices.astype(np.float32).reshape(-1))
+            self.__dict__["_basis_cache"] = cached
+        return cached[1]
 
-        weights : ARKit name -> weight, or an array in ``expression_names`` order.
-        """
-        if weights is None or not self.expressions:
-            return self.vertices.copy()
+    def weights_array(self, weights: Mapping[str, float] | np.ndarray | None) -> np.ndarray:
+        """Weights by ARKit name (unknown names are an error) or as an array in
+        ``expression_names`` order -> (k,) float32 clamped to [0, 1]."""
         names = self.expression_names
+        if weights is None:
+            return np.zeros(len(names), np.float32)
         if isinstance(weights, Mapping):
-            unknown = set(weights) - set(names)
-            if unknown:
-                raise KeyError(f"unknown expression names: {sorted(unknown)}")
-            beta = np.array([weights.get(n, 0.0) for n in names], dtype=np.float64)
+            index = {n: i for i, n in enumerate(names)}
+            beta = np.zeros(len(names), np.float32)
+            for name, w in weights.items():
+                if name not in index:
+                    raise KeyError(f"unknown expression name {name!r} (known: {', '.join(names[:5])}, ...)")
+                beta[index[name]] = w
         else:
-            beta = np.asarray(weights, dtype=np.float64).reshape(-1)
+            beta = np.asarray(weights, dtype=np.float32).reshape(-1)
             if beta.shape[0] != len(names):
                 raise ValueError(f"expected {len(names)} weights, got {beta.shape[0]}")
-        beta = np.clip(beta, 0.0, 1.0)
-        basis = np.stack([self.expressions[n] for n in names])  # (k, n, 3)
-        return self.vertices + np.tensordot(beta, basis, axes=1)
+        return np.clip(beta, 0.0, 1.0)
+
+    def pose(self, weights: Mapping[str, float] | np.ndarray | None = None) -> np.ndarray:
+        """(n, 3) float32 face vertices for expression weights: paper Eq. 13,
+        ``S = S0 + B beta`` with ``beta`` clamped to [0, 1].
+
+        weights : ARKit name -> weight, or an array in ``expression_names`` order.
+        Only the non-zero weights are multiplied, so sparse expressions are cheap.
+        """
+        basis = self._basis()
+        rest = self.__dict__["_basis_cache"][2]
+        beta = self.weights_array(weights)
+        active = np.flatnonzero(beta)
+        if active.size == 0:
+            return rest.reshape(-1, 3).copy()
+        return (rest + beta[active] @ basis[active]).reshape(-1, 3)
+
+    def pose_batch(self, weights: np.ndarray) -> np.ndarray:
+        """(m, k) weight rows -> (m, n, 3) float32 vertices (one matrix product for all rows)."""
+        basis = self._basis()
+        rest = self.__dict__["_basis_cache"][2]
+        beta = np.clip(np.asarray(weights, np.float32), 0.0, 1.0)
+        return (rest + beta @ basis).reshape(len(beta), -1, 3)
+
+    def pose_eyes(self, weights: Mapping[str, float] | np.ndarray | None = None) -> list[np.ndarray]:
+        """Each eyeball's (m, 3) vertices for the same weights (its eyeLook* morph targets)."""
+        beta = dict(zip(self.expression_names, self.weights_array(weights)))
+        out = []
+        for eye in self.eyeballs:
+            v = np.asarray(eye.vertices, np.float64).copy()
+            for name, disp in eye.expressions.items():
+                w = float(beta.get(name, 0.0))
+                if w:
+                    v += w * disp
+            out.append(v)
+        return out
+
+    # kept for callers of the first API
+    pose_vertices = pose

@@ -476,7 +476,7 @@ def evaluate_image(sample: Sample, variants: Sequence[str] = VARIANTS, template:
     needs_noeye = want & {"detector", "coarse", "fine-noeye", "adjust-exp", "adjust-id-exp"}
     if needs_noeye:
         try:
-            fit = fit_face(image, Options(face_index=face_index, template=template, eye_refine=False, max_side=max_side))
+            fit = fit_face(image, Options(face_index=face_index, template=template, style="none", eye_refine=False, max_side=max_side))
         except ToonfaceError as exc:
             for v in needs_noeye:
                 rec["errors"][v] = f"{type(exc).__name__}: {exc}"
@@ -506,7 +506,7 @@ def evaluate_image(sample: Sample, variants: Sequence[str] = VARIANTS, template:
     if "fine" in want or photometric:
         timer = Timer()
         try:
-            avatar = reconstruct(image, Options(face_index=face_index, template=template, eye_refine=True,
+            avatar = reconstruct(image, Options(face_index=face_index, template=template, style="none", eye_refine=True,
                                                 max_side=max_side), timer)
         except ToonfaceError as exc:
             rec["errors"]["fine"] = f"{type(exc).__name__}: {exc}"
@@ -542,7 +542,7 @@ def _photometric(rec: dict, avatar, image) -> None:
 
     try:
         t0 = time.perf_counter()
-        rgb, mask = render_avatar(avatar, image_view(avatar.pose, image.size), image.size, shading="unlit", samples=1)
+        rgb, mask = render_avatar(avatar, image_view(avatar.camera, image.size), image.size, shading="unlit", samples=1)
         region = face_region_mask(mask, 2)
         mae, n = photometric_error(rgb, image.pixels, region)
         rec["photometric"] = {"mae_0_255": mae, "pixels": n, "render_s": time.perf_counter() - t0}

@@ -126,6 +126,32 @@ def solve_shape(ctx: Context, ids: np.ndarray, disp: np.ndarray, region: np.ndar
 
 # -- eyes -----------------------------------------------------------------------------------
 
+def close_lips_handles(ctx: Context):
+    """Handles that bring the inner lip contours together half way (the lips-closed rest pose
+    of a face photographed with its mouth open).  Returns (ids, (k, 3) displacements, region)."""
+    up, lo = ctx.lips()
+    v = ctx.v
+    order_l, order_u = np.argsort(v[lo, 0]), np.argsort(v[up, 0])
+    lx, ly = v[lo, 0][order_l], v[lo, 1][order_l]
+    ux, uy = v[up, 0][order_u], v[up, 1][order_u]
+
+    def meet(ids):
+        x = v[ids, 0]
+        y = 0.5 * (np.interp(x, lx, ly) + np.interp(x, ux, uy))
+        return np.column_stack([np.zeros(len(ids)), y - v[ids, 1], np.zeros(len(ids))])
+
+    ids, disp = combine((up, meet(up)), (lo, meet(lo)))
+    return ids, disp, _mouth_region(ctx, 45)
+
+
+def lip_gap(ctx: Context) -> float:
+    """Largest vertical distance between the inner lip contours (metres)."""
+    up, lo = ctx.lips()
+    v = ctx.v
+    order_l = np.argsort(v[lo, 0])
+    return float(np.max(v[up, 1] - np.interp(v[up, 0], v[lo, 0][order_l], v[lo, 1][order_l])))
+
+
 def _lid_meeting(ctx: Context, side: str, closure: float, depth_mm: float = 1.5):
     """Handles that bring the lids together: the meeting line sits ``closure`` of the way up
     from the lower lid; the closed lid bulges to stay ``depth_mm`` in front of the eyeball."""

@@ -159,30 +159,32 @@ def _inside_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     return out
 
 
-def iris_texture(image: np.ndarray, iris_center: np.ndarray, iris_radius_px: float, theta_iris: float,
-                 img_dirs: np.ndarray, eye_polygon: np.ndarray, size: tuple[int, int] = (256, 128)) -> np.ndarray:
-    """Lat-long eyeball texture (h, w, 3) uint8: inside ``theta_iris`` of the front pole the
-    pixels come from the photo's iris (sampled radially around its centre); outside it is white
-    sclera.  img_dirs : (2, 2) image-plane directions of the sphere's local x and y axes."""
-    tw, th_ = size
-    theta = (np.arange(th_) + 0.5) / th_ * np.pi
-    phi = (np.arange(tw) + 0.5) / tw * 2 * np.pi
-    T, P = np.meshgrid(theta, phi, indexing="ij")
-    rr = np.clip(np.sin(T) / max(np.sin(theta_iris), 1e-6), 0, 1) * iris_radius_px
-    dirs = np.cos(P)[..., None] * img_dirs[0] + np.sin(P)[..., None] * img_dirs[1]
-    pts = iris_center + rr[..., None] * dirs
-    sampled = cv2.remap(image, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32),
+def eyeball_texture(image: np.ndarray, sphere_px: np.ndarray, front: np.ndarray, theta: np.ndarray,
+                   theta_iris: float, eye_polygon: np.ndarray) -> np.ndarray:
+    """Lat-long eyeball texture (h, w, 3) uint8 from the photo.
+
+    sphere_px : (h, w, 2) image position of each texel's point on the sphere (orthographic, the
+    fitted pose); front : (h, w) bool, texel faces the camera; theta : (h, w) polar angle from the
+    eye's axis.  Texels that project inside the eye opening take the photo's pixels (so the rest
+    pose reproduces the photo's eye); the rest of the iris disc (``theta < theta_iris``) takes the
+    mean iris colour, and everything else the sclera colour seen in the photo.
+    """
+    sampled = cv2.remap(image, sphere_px[..., 0].astype(np.float32), sphere_px[..., 1].astype(np.float32),
                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    visible = _inside_polygon(pts, eye_polygon)
-    iris_zone = T < theta_iris
-    use = iris_zone & visible
-    mean_iris = sampled[use].mean(axis=0) if use.any() else np.array([70.0, 50.0, 35.0])
-    tex = np.empty((th_, tw, 3), np.float32)
-    tex[:] = (236.0, 234.0, 228.0)
+    visible = front & _inside_polygon(sphere_px, eye_polygon)
+    iris_zone = theta < theta_iris
+    seen_iris = visible & iris_zone
+    mean_iris = sampled[seen_iris].mean(axis=0) if seen_iris.sum() > 4 else np.array([70.0, 50.0, 35.0])
+    seen_sclera = visible & ~iris_zone
+    sclera = np.array([236.0, 234.0, 228.0])
+    if seen_sclera.sum() > 4:
+        bright = sampled[seen_sclera]
+        bright = bright[bright.sum(axis=1) >= np.percentile(bright.sum(axis=1), 60)]
+        sclera = 0.5 * sclera + 0.5 * bright.mean(axis=0)
+    tex = np.empty(theta.shape + (3,), np.float32)
+    tex[:] = sclera
     tex[iris_zone] = mean_iris
-    tex[use] = sampled[use]
-    limbus = np.abs(T - theta_iris) < 0.04
-    tex[limbus] = 0.6 * tex[limbus] + 0.4 * mean_iris * 0.6
+    tex[visible] = sampled[visible]
     return np.clip(tex, 0, 255).astype(np.uint8)
 
 
@@ -198,8 +200,13 @@ def build_eyeball(side: str, opening: np.ndarray, eye_width: float, pose: Pose, 
     verts = centre + radius * unit @ frame
     iris_r_px = float(np.mean(np.linalg.norm(iris_ring_px - iris_center_px, axis=1)))
     theta_iris = float(np.arcsin(np.clip(iris_r_px / (pose.scale * radius), 0.05, 0.95)))
-    proj = project_orthographic(pose, np.stack([centre, centre + ex, centre + ey]))
-    dirs = proj[1:] - proj[0]
-    dirs /= np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-9)
-    tex = iris_texture(image, iris_center_px, iris_r_px, theta_iris, dirs, eye_polygon_px)
+    tw, th_ = 256, 128
+    theta = (np.arange(th_) + 0.5) / th_ * np.pi
+    phi = (np.arange(tw) + 0.5) / tw * 2 * np.pi
+    T, P = np.meshgrid(theta, phi, indexing="ij")
+    local = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], axis=-1)
+    points = centre + radius * local.reshape(-1, 3) @ frame
+    px = project_orthographic(pose, points).reshape(th_, tw, 2)
+    front = ((local.reshape(-1, 3) @ frame) @ pose.rotation.T)[:, 2].reshape(th_, tw) > 0
+    tex = eyeball_texture(image, px, front, T, theta_iris, eye_polygon_px)
     return Eyeball(side, centre, radius, verts, faces, uv, tex)

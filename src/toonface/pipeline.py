@@ -28,7 +28,7 @@ from .texture import build_texture
 from .types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage
 
 ProgressFn = Callable[[str, int, int], None]
-STAGES = ("load", "detect", "template", "coarse", "fine", "texture", "eyes")
+STAGES = ("load", "detect", "stylize", "template", "coarse", "fine", "texture", "rig", "eyes")
 
 
 @dataclass
@@ -36,6 +36,10 @@ class Options:
     """Everything ``make`` can be told.  Mirrors the CLI flags of ``toonface make``."""
 
     face_index: int = 0
+    style: str = "toon"
+    exaggerate: float = 0.5
+    rig: bool = True
+    keep_expression: bool = False
     template: str = "builtin"
     eye_refine: bool = True
     max_side: int = 2048
@@ -115,6 +119,7 @@ class FitResult:
     coarse: CoarseFit
     fine: FineFit
     warnings: tuple[str, ...]
+    pixels: np.ndarray | None = None     # the image fitted: the stylized one when a style is used
 
 
 def landmarks68_px(model: FaceModel, vertices: np.ndarray, pose) -> np.ndarray:
@@ -150,6 +155,18 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
         obs, notes = detect_face(image, face_index=opt.face_index, model_path=opt.landmarker_model,
                                  segmenter_path=opt.segmenter_model, with_mask=opt.person_mask)
         warnings += notes
+    pixels = image.pixels
+    with timer.stage("stylize"):
+        if opt.style != "none":
+            from dataclasses import replace
+
+            from .stylize import stylize
+
+            styled = stylize(image.pixels, obs.landmarks, opt.style, exaggerate=opt.exaggerate)
+            pixels = styled.image
+            warnings += list(styled.notes)
+            if styled.landmarks is not None:
+                obs = replace(obs, landmarks=styled.landmarks)
     with timer.stage("template"):
         model = get_template(opt.template)
     with timer.stage("coarse"):
@@ -163,7 +180,7 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
         targets = obs.landmarks[:, :2]
         snapped = np.zeros(0, np.int64)
         if opt.eye_refine:
-            targets, snapped, notes = refine_eye_landmarks(image.pixels, targets)
+            targets, snapped, notes = refine_eye_landmarks(pixels, targets)
             warnings += notes
         if model.weld is not None or model.identity_basis is not None:  # --- full head (fine_head.py) ---
             from .fine_head import fit_fine_head
@@ -171,7 +188,7 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
             fine = fit_fine_head(model, coarse, targets, snapped)
         else:
             fine = fit_fine(model, coarse, targets, snapped)
-    return FitResult(model, obs, coarse, fine, tuple(warnings))
+    return FitResult(model, obs, coarse, fine, tuple(warnings), pixels)
 
 
 def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer | None = None) -> Avatar:
@@ -181,14 +198,28 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
     fit = fit_face(image, opt, timer)
     model, obs, coarse, fine = fit.model, fit.observation, fit.coarse, fit.fine
     warnings = list(fit.warnings)
+    pixels = fit.pixels if fit.pixels is not None else image.pixels
     with timer.stage("texture"):
-        texture = build_texture(model, coarse.pose, fine.vertices, image.pixels, obs)
+        texture = build_texture(model, coarse.pose, fine.vertices, pixels, obs)
     lm68, lm478 = mesh_landmarks(model, fine, coarse, obs)
+    neutral, expressions, removed = fine.vertices, {}, {}
+    with timer.stage("rig"):
+        if opt.rig and model.identity_basis is None:
+            from .rig import rig_face
+
+            rigged = rig_face(model, fine.vertices, obs.blendshapes, keep_expression=opt.keep_expression)
+            neutral, expressions, removed = rigged.neutral, rigged.expressions, rigged.removed
+        elif opt.rig:
+            warnings.append("the ICT template's own shapes are not transferred yet: avatar has no morph targets")
     with timer.stage("eyes"):
         if model.identity_basis is not None:  # --- ICT: the eyeballs are part of the head mesh ---
             eyeballs = ()
         else:
-            eyeballs = build_eyeballs(model, fine.vertices, coarse, image.pixels, obs, lm478)
+            eyeballs = build_eyeballs(model, neutral, coarse, pixels, obs, lm478)
+            if expressions:
+                from .rig import rig_eyeballs
+
+                eyeballs = rig_eyeballs(eyeballs)
     inv = 1.0 / image.scale
     report = {
         "toonface_version": _version(),
@@ -203,15 +234,18 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
         "fit": {"coarse_residual_px": coarse.residual_px * inv, "fine_residual_px": fine.residual_px * inv,
                 "eye_landmarks_snapped": int(len(fine.eye_snapped))},
         "expression_scores": {k: round(v, 4) for k, v in obs.blendshapes.items()},
+        "style": {"name": opt.style, "exaggerate": opt.exaggerate if opt.style == "toon" else None},
+        "rig": {"morph_targets": len(expressions), "expression_removed": {k: round(v, 4) for k, v in removed.items()},
+                "kept_expression": bool(opt.keep_expression)},
         "models": [load_model(FACE_LANDMARKER, opt.landmarker_model).describe()]
         + ([load_model(SELFIE_SEGMENTER, opt.segmenter_model).describe()] if opt.person_mask else []),
         "timings_s": timer.timings,
         "warnings": warnings,
         "landmark_units": "pixels of the original input image (x right, y down)",
     }
-    return Avatar(name="toonface_head", vertices=fine.vertices, faces=model.faces, texture=texture,
-                  eyeballs=eyeballs, pose=coarse.pose, input_image=image.pixels,
-                  landmarks68=lm68 * inv, landmarks478=lm478 * inv, report=report)
+    return Avatar(name="toonface_head", vertices=neutral, faces=model.faces, texture=texture,
+                  eyeballs=eyeballs, camera=coarse.pose, input_image=pixels,
+                  landmarks68=lm68 * inv, landmarks478=lm478 * inv, expressions=expressions, report=report)
 
 
 def _version() -> str:

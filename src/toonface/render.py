@@ -3,7 +3,7 @@
 Two uses:
 
 * photometric comparison: :func:`image_view` reproduces the input image's scaled
-  orthographic camera, so ``render_avatar(avatar, image_view(avatar.pose, (w, h)), (w, h))``
+  orthographic camera, so ``render_avatar(avatar, image_view(avatar.camera, (w, h)), (w, h))``
   overlays the input image pixel for pixel (``shading="unlit"`` = the plain texture);
 * previews: :func:`orbit_view` frames the head from any yaw / pitch and :func:`make_preview`
   puts the input image beside a front and a three-quarter render (``shading="lambert"``).

@@ -785,3 +785,4 @@ def cmd_stylize(args) -> int:
             print(f"toonface: warning: {wtext}", file=sys.stderr)
         print(f"wrote {out} ({res.style}, {time.perf_counter() - t0:.2f}s)")
     return 0
+

@@ -199,6 +199,7 @@ class Eyeball:
     side : "left" or "right" (the subject's).
     center : (3,) float; radius : float (metres).
     vertices (m, 3), faces (g, 3), uv (m, 2); texture (h, w, 3) uint8.
+    expressions : ARKit name -> (m, 3) displacement (the eyeLook* turns), empty until rigged.
     """
 
     side: str
@@ -208,6 +209,7 @@ class Eyeball:
     faces: np.ndarray
     uv: np.ndarray
     texture: np.ndarray
+    expressions: Mapping[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

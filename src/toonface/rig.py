@@ -1,0 +1,165 @@
+"""The rig stage (paper Sec. 3.3): the template's expression shapes moved onto the user's face by
+deformation transfer, the input's own expression removed, and the eyeballs' gaze shapes.
+
+    template neutral S0 + shapes S_i --deformation transfer--> user's shapes S_i' on S0'
+    detected expression beta0 --neutralise--> rest face S0' - B' beta0
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass, replace
+from typing import Mapping
+
+import numpy as np
+from scipy.optimize import lsq_linear
+from scipy.spatial.transform import Rotation
+
+from . import mediapipe_topology as mpt
+from .deformation_transfer import transfer, transfer_system
+from .types import Eyeball, FaceModel
+
+EXPRESSIONS_VERSION = 3
+NEUTRALISE_PRIOR = 3.0          # weight of MediaPipe's scores against the landmark refit
+NEUTRALISE_MIN_SCORE = 0.1      # shapes scored below this are not removed at all
+# eyeball turns for eyeLook* at weight 1 (degrees), as ARKit's ranges roughly span
+GAZE_DEG = {"Up": 20.0, "Down": 25.0, "In": 25.0, "Out": 25.0}
+# shapes whose rest-pose trace is removed when neutralising: not gaze or tongue (no face trace),
+# and not the eye-aperture shapes (a squint's lids are painted in the texture; opening them at
+# rest reveals bare eyeball where the photo shows lid)
+NEUTRALISED = tuple(n for n in mpt.ARKIT_NAMES if not n.startswith(("eyeLook", "eyeSquint", "eyeWide", "cheekSquint"))
+                    and n != "tongueOut")
+
+
+@dataclass(frozen=True)
+class RigResult:
+    """neutral (n, 3): the rest face; expressions: name -> (n, 3) displacement (52, ARKit order);
+    removed: the expression weights taken out of the input (empty when kept)."""
+
+    neutral: np.ndarray
+    expressions: dict[str, np.ndarray]
+    removed: dict[str, float]
+
+
+def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
+    """The template's own shapes: ICT's sculpted ones, or the built-in's authored ones (cached)."""
+    if model.expressions:
+        return dict(model.expressions)
+    from .expressions_builtin import build_expressions
+    from .template_builtin import cache_dir
+
+    key = hashlib.sha256(f"{model.version}:{len(model.vertices)}:{EXPRESSIONS_VERSION}".encode()).hexdigest()[:16]
+    path = cache_dir() / f"expressions-{key}.npz"
+    if path.is_file():
+        try:
+            with np.load(path) as z:
+                return {n: z[n] for n in mpt.ARKIT_NAMES}
+        except (OSError, KeyError, ValueError):
+            pass
+    shapes = build_expressions(model)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
+        np.savez(tmp, **shapes)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return shapes
+
+
+def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Paper Eq. 14-16 for all shapes at once: one factorisation for the user's face."""
+    names = list(shapes)
+    source = np.stack([model.vertices + shapes[n] for n in names])
+    system = transfer_system(neutral, model.faces, model.vertices)
+    disp = transfer(model.vertices, source, neutral, model.faces, system)
+    out = {}
+    for name, d in zip(names, disp):
+        if not np.any(shapes[name]):
+            d = np.zeros_like(d)        # a shape that does not move the face stays exactly zero
+        out[name] = d
+    return out
+
+
+def estimate_expression(model: FaceModel, neutral: np.ndarray, basis: Mapping[str, np.ndarray],
+                        scores: Mapping[str, float]) -> dict[str, float]:
+    """Expression weights present in the fitted face: MediaPipe's scores refined by a bounded
+    least-squares fit of the landmark vertices' offsets from the template (in the template's
+    frame), with the scores as a prior.  Returns name -> weight in [0, 1]."""
+    from .coarse import estimate_similarity_weighted
+
+    names = [n for n in NEUTRALISED if n in basis and scores.get(n, 0.0) >= NEUTRALISE_MIN_SCORE]
+    if not names:
+        return {}
+    prior = np.array([scores[n] for n in names])
+    ids = np.concatenate([mpt.LEFT_EYE, mpt.RIGHT_EYE, mpt.INNER_LIPS, mpt.OUTER_LIPS, mpt.LEFT_BROW, mpt.RIGHT_BROW])
+    lmv = model.landmark_vertices[ids]
+    lmv = lmv[lmv >= 0]
+    stable = model.landmark_vertices[model.pose_landmarks] if model.pose_landmarks is not None else lmv
+    pose = estimate_similarity_weighted(neutral[stable], model.vertices[stable])
+    offset = (pose.to_camera(neutral[lmv]) - model.vertices[lmv]).ravel()
+    a = np.stack([pose.scale * (basis[n][lmv] @ pose.rotation.T).ravel() for n in names], axis=1)
+    scale = np.linalg.norm(a, axis=0).mean() + 1e-12
+    a_aug = np.vstack([a, NEUTRALISE_PRIOR * scale * np.eye(len(names))])
+    b_aug = np.concatenate([offset, NEUTRALISE_PRIOR * scale * prior])
+    sol = lsq_linear(a_aug, b_aug, bounds=(0.0, 1.0), method="bvls")
+    return {n: float(w) for n, w in zip(names, sol.x) if w > 1e-3}
+
+
+def gaze_shapes(eye: Eyeball) -> dict[str, np.ndarray]:
+    """eyeLook{Up,Down,In,Out}{Left,Right} as displacements of the eyeball's vertices: the
+    sphere turned about its centre (In = towards the nose)."""
+    side = "Left" if eye.side == "left" else "Right"
+    inward = -1.0 if eye.side == "left" else 1.0   # the left eye sits at +x, so "in" is -x
+    turns = {
+        "Up": ("x", -GAZE_DEG["Up"]), "Down": ("x", GAZE_DEG["Down"]),
+        "In": ("y", inward * GAZE_DEG["In"]), "Out": ("y", -inward * GAZE_DEG["Out"]),
+    }
+    out = {}
+    for direction, (axis, deg) in turns.items():
+        rot = Rotation.from_euler(axis, deg, degrees=True).as_matrix()
+        turned = (eye.vertices - eye.center) @ rot.T + eye.center
+        out[f"eyeLook{direction}{side}"] = turned - eye.vertices
+    return out
+
+
+def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
+             keep_expression: bool = False) -> RigResult:
+    """Transfer the template's 52 shapes onto ``neutral`` and remove the detected expression."""
+    shapes = template_expressions(model)
+    basis = transfer_expressions(model, neutral, shapes)
+    removed: dict[str, float] = {}
+    rest = neutral
+    if not keep_expression:
+        removed = estimate_expression(model, neutral, basis, scores)
+        for name, w in removed.items():
+            rest = rest - w * basis[name]
+        rest, closed = close_open_mouth(model, rest)
+        if closed:
+            removed["lips_closed_mm"] = closed
+    full = {n: basis.get(n, np.zeros_like(neutral)) for n in mpt.ARKIT_NAMES}
+    return RigResult(rest, full, removed)
+
+
+LIP_GAP_TO_CLOSE = 0.06   # of the mouth width: a rest mouth open wider than this is closed
+
+
+def close_open_mouth(model: FaceModel, vertices: np.ndarray) -> tuple[np.ndarray, float]:
+    """Close lips that are still apart after the expression is removed (a photo showing teeth):
+    the inner lip contours meet half way, the mouth region follows (biharmonic fill).
+    Returns the vertices and the gap closed in millimetres (0 when nothing was done)."""
+    from .expressions_builtin import Context, close_lips_handles, lip_gap, solve_shape
+
+    if "mouth_opening" not in model.parts:
+        return vertices, 0.0
+    ctx = Context(replace(model, vertices=vertices))
+    gap = lip_gap(ctx)
+    width = float(np.ptp(vertices[mpt.INNER_LIPS, 0]))
+    if gap <= LIP_GAP_TO_CLOSE * width:
+        return vertices, 0.0
+    ids, disp, region = close_lips_handles(ctx)
+    return vertices + solve_shape(ctx, ids, disp, region), round(gap * 1000, 2)
+
+
+def rig_eyeballs(eyeballs: tuple[Eyeball, ...]) -> tuple[Eyeball, ...]:
+    return tuple(replace(e, expressions=gaze_shapes(e)) for e in eyeballs)
