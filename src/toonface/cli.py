@@ -15,9 +15,11 @@ examples:
   toonface make portrait.jpg -o out/            # avatar.glb, avatar.obj, preview.png, report.json
   toonface make --sample -o out/                # the bundled public-domain sample portrait
   toonface make group.jpg --face-index 1 -o b/  # the second-largest face
+  toonface make drawing.png --style none -o c/  # the input is already a cartoon
 
 outputs (in OUTDIR, written atomically: the folder is complete or untouched):
-  avatar.glb        glTF 2.0 binary: textured face mesh + eyeball nodes (three.js, Blender, Unity)
+  avatar.glb        glTF 2.0 binary: textured face mesh with the 52 ARKit morph targets
+                    (eyeBlinkLeft ... tongueOut) + eyeball nodes with eyeLook* targets
   avatar.obj/.mtl   the same geometry as Wavefront OBJ, with avatar_texture.png and eye_*.png
   preview.png       the input beside front and three-quarter renders
   report.json       landmarks68 / landmarks478 (input pixels), timings_s, warnings, model files
@@ -68,7 +70,14 @@ def cmd_make(args: argparse.Namespace) -> int:
     outdir = Path(args.output)
     _check_outdir(outdir, args.force)
     progress = Progress(not args.quiet and (sys.stderr.isatty() or args.progress))
+    from .stylize import parse_style
+
+    parse_style(args.style)  # a bad --style fails before any work
+    if not 0.0 <= args.exaggerate <= 1.0:
+        raise SystemExit("toonface make: error: --exaggerate must be between 0 and 1")
     opts = Options(face_index=args.face_index, eye_refine=not args.no_eye_refine, max_side=args.max_side,
+                   style=args.style, exaggerate=args.exaggerate, rig=not args.no_rig,
+                   keep_expression=args.keep_expression,
                    landmarker_model=args.landmarker_model, segmenter_model=args.segmenter_model,
                    template=args.template)
     source = sample_portrait(args.sample_size) if args.sample else args.image
@@ -109,7 +118,16 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--sample-size", type=int, default=1024, help=argparse.SUPPRESS)
     m.add_argument("--face-index", type=int, default=0, metavar="N",
                    help="which face when there are several, largest first (default 0)")
-    m.add_argument("--template", default="builtin", help="face template (default: builtin)")
+    m.add_argument("--style", default="toon", metavar="STYLE",
+                   help="toon (default: cartoon-stylize a photo), none (the input is already a cartoon), "
+                        "or onnx:MODEL.onnx[,size=512,order=rgb,range=-1..1,layout=nchw]")
+    m.add_argument("--exaggerate", type=float, default=0.5, metavar="X",
+                   help="toon style: how much to enlarge the eyes and shrink nose and chin, 0..1 (default 0.5)")
+    m.add_argument("--keep-expression", action="store_true",
+                   help="keep the portrait's expression in the rest pose (default: neutralise it)")
+    m.add_argument("--no-rig", action="store_true", help="no morph targets (a static head)")
+    m.add_argument("--template", default="builtin", metavar="NAME",
+                   help="builtin (default) or ict:PATH (an ICT-FaceKit checkout)")
     m.add_argument("--no-eye-refine", action="store_true", help="skip eye-contour refinement (paper 3.2.1)")
     m.add_argument("--max-side", type=int, default=2048, metavar="PX",
                    help="downscale larger inputs to this longest side (default 2048)")
@@ -126,11 +144,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_more_commands(sub) -> None:
     """Subcommands that live in their own modules register here."""
-    try:
-        from .evaluate import add_eval_command
-    except ImportError:
-        return
+    from .evaluate import add_eval_command
+    from .stylize import add_stylize_command
+
     add_eval_command(sub)
+    add_stylize_command(sub)
+    try:
+        from .animate import add_animate_command
+    except ImportError:  # the animate module is optional until it lands
+        return
+    add_animate_command(sub)
 
 
 def main(argv: list[str] | None = None) -> int:

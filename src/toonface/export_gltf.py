@@ -8,7 +8,8 @@ Layout of the file::
                           face texture; one morph target per expression (POSITION + NORMAL
                           deltas, sparse where that is smaller), names in extras.targetNames
         node "eye_left"   translation = eyeball centre, mesh vertices relative to it
-        node "eye_right"  (so rotating the node turns the eye about its centre)
+        node "eye_right"  (so rotating the node turns the eye about its centre); its
+                          eyeLook* morph targets turn it too, under the same ARKit names
 
 Everything lives in the single binary chunk (textures as PNG), every bufferView starts on a
 4-byte boundary and the file is written atomically (temporary sibling, then ``os.replace``).
@@ -338,8 +339,13 @@ def _eye_node(b: _Builder, eye: Any) -> int:
     name = f"eye_{eye.side}"
     center = np.asarray(eye.center, dtype=np.float64).reshape(3)
     material = b.material(eye.texture, name, EYE_ROUGHNESS)
-    prim, _ = _add_primitive(b, np.asarray(eye.vertices, dtype=np.float64) - center, eye.faces, eye.uv, material)
-    return _add_node(b, name=name, mesh=_add_mesh(b, name, prim), translation=center.astype(float).tolist())
+    local = np.asarray(eye.vertices, dtype=np.float64) - center
+    prim, normals = _add_primitive(b, local, eye.faces, eye.uv, material)
+    names: list[str] = []
+    shapes = getattr(eye, "expressions", None) or {}
+    if shapes:  # eyeLook* turns: morph targets, played by three.js, Blender and Unity alike
+        names = _add_morph_targets(b, prim, local, eye.faces, normals, shapes)
+    return _add_node(b, name=name, mesh=_add_mesh(b, name, prim, names), translation=center.astype(float).tolist())
 
 
 def build_glb(avatar: Any) -> bytes:

@@ -403,8 +403,8 @@ def _corner_brush(ctx: Context, side: str, disp_mm, radius_mm=20.0):
 
 
 def mouth_smile(ctx: Context, side: str):
-    """AU12: lip corner pulled up 7 mm, out 5 mm and back 2 mm."""
-    ids, disp, c = _corner_brush(ctx, side, (5.0, 7.0, -2.0))
+    """AU12: lip corner pulled up 9 mm, out 6 mm and back 3 mm."""
+    ids, disp, c = _corner_brush(ctx, side, (6.0, 9.0, -3.0), 22)
     return ids, disp, ctx.within(c, 34 * MM)
 
 

@@ -462,12 +462,16 @@ def render_meshes(
     return rgb, mask
 
 
-def _avatar_meshes(avatar, vertices=None, eyes: bool = True) -> list[tuple]:
+def _avatar_meshes(avatar, vertices=None, eyes: bool = True, weights=None) -> list[tuple]:
     verts = avatar.vertices if vertices is None else vertices
+    eye_verts = [e.vertices for e in avatar.eyeballs or ()]
+    if weights is not None and avatar.expressions:
+        verts = avatar.pose(weights) if vertices is None else vertices
+        eye_verts = avatar.pose_eyes(weights)
     meshes = [(verts, avatar.faces, avatar.texture.uv, avatar.texture.image)]
     if eyes:
-        for eye in avatar.eyeballs or ():
-            meshes.append((eye.vertices, eye.faces, eye.uv, eye.texture))
+        for eye, ev in zip(avatar.eyeballs or (), eye_verts):
+            meshes.append((ev, eye.faces, eye.uv, eye.texture))
     return meshes
 
 
@@ -480,14 +484,17 @@ def render_avatar(
     samples: int = 4,
     vertices: np.ndarray | None = None,
     eyes: bool = True,
+    weights=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Render an :class:`~toonface.avatar.Avatar`'s face and eyeballs (see :func:`render_meshes`).
 
-    vertices : optional (n, 3) face vertices replacing ``avatar.vertices`` (e.g.
-        ``avatar.pose_vertices(weights)``); the eyeballs are drawn as stored.
+    vertices : optional (n, 3) face vertices replacing ``avatar.vertices``.
+    weights : optional expression weights (ARKit name -> weight, or an array): the face and the
+        eyeballs are posed with them (``avatar.pose`` / ``avatar.pose_eyes``).
     """
     return render_meshes(
-        _avatar_meshes(avatar, vertices, eyes), view, size, background=background, shading=shading, samples=samples
+        _avatar_meshes(avatar, vertices, eyes, weights), view, size, background=background, shading=shading,
+        samples=samples,
     )
 
 
@@ -521,11 +528,45 @@ def make_preview(avatar, height: int = 512, yaw_deg: float = 35.0) -> np.ndarray
         view = orbit_view(avatar.vertices, yaw, 0.0, size=size, margin=0.06)
         rgb, _ = render_avatar(avatar, view, size, shading="lambert", background=PREVIEW_BACKGROUND)
         panels.append(rgb)
+    top = _hstack(panels, gap)
+    if not getattr(avatar, "expressions", None):
+        return top
+    strip = expression_strip(avatar, top.shape[1], gap)
+    out = np.empty((top.shape[0] + gap + strip.shape[0], top.shape[1], 3), dtype=np.uint8)
+    out[:] = np.asarray(PREVIEW_GAP_COLOUR, dtype=np.uint8)
+    out[: top.shape[0]] = top
+    out[top.shape[0] + gap:, : strip.shape[1]] = strip
+    return out
+
+
+PREVIEW_EXPRESSIONS = (
+    ("neutral", {}),
+    ("eyeBlinkLeft", {"eyeBlinkLeft": 1.0}),
+    ("jawOpen", {"jawOpen": 1.0}),
+    ("smile", {"mouthSmileLeft": 1.0, "mouthSmileRight": 1.0}),
+    ("browInnerUp", {"browInnerUp": 1.0}),
+    ("mouthPucker", {"mouthPucker": 1.0}),
+)
+
+
+def _hstack(panels: list[np.ndarray], gap: int) -> np.ndarray:
+    height = max(p.shape[0] for p in panels)
     width = sum(p.shape[1] for p in panels) + gap * (len(panels) - 1)
     out = np.empty((height, width, 3), dtype=np.uint8)
     out[:] = np.asarray(PREVIEW_GAP_COLOUR, dtype=np.uint8)
     x = 0
     for p in panels:
-        out[:, x : x + p.shape[1]] = p
+        out[: p.shape[0], x : x + p.shape[1]] = p
         x += p.shape[1] + gap
     return out
+
+
+def expression_strip(avatar, width: int, gap: int) -> np.ndarray:
+    """One row of front renders: neutral, eyeBlinkLeft, jawOpen, smile (both sides),
+    browInnerUp, mouthPucker; fitted into ``width`` pixels."""
+    n = len(PREVIEW_EXPRESSIONS)
+    side = max(32, (width - gap * (n - 1)) // n)
+    view = orbit_view(avatar.vertices, 0.0, 0.0, size=(side, side), margin=0.06)
+    tiles = [render_avatar(avatar, view, (side, side), shading="lambert", background=PREVIEW_BACKGROUND,
+                           weights=w)[0] for _, w in PREVIEW_EXPRESSIONS]
+    return _hstack(tiles, gap)
