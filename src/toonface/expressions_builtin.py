@@ -113,9 +113,27 @@ def combine(*parts: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarr
     return ids, np.array([out[i] for i in ids]).reshape(-1, 3)
 
 
+def cavity_follows_lips(ctx: Context, ids: np.ndarray, disp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where a shape moves the mouth opening but says nothing of the cavity behind it, each
+    cavity ring vertex takes the motion of the lip vertex it hangs from (so the thin cavity
+    never folds); the cavity's tip takes their mean."""
+    parts = ctx.model.parts
+    if "mouth_bag" not in parts:
+        return ids, disp
+    loop, bag = parts["mouth_opening"], parts["mouth_bag"]
+    known = dict(zip(ids.tolist(), disp))
+    if not any(int(i) in known for i in loop) or any(int(i) in known for i in bag):
+        return ids, disp
+    loop_disp = np.array([known.get(int(i), np.zeros(3)) for i in loop])
+    rings = (len(bag) - 1) // len(loop)
+    bag_disp = np.vstack([np.tile(loop_disp, (rings, 1)), loop_disp.mean(axis=0)[None]])
+    return combine((ids, disp), (bag, bag_disp))
+
+
 def solve_shape(ctx: Context, ids: np.ndarray, disp: np.ndarray, region: np.ndarray) -> np.ndarray:
     """Biharmonic fill: (n, 3) displacement equal to ``disp`` on the handles, 0 outside
     ``region``, as smooth as possible in between."""
+    ids, disp = cavity_follows_lips(ctx, ids, disp)
     region = region.copy()
     region[ids] = True
     zero = np.flatnonzero(~region)
@@ -160,11 +178,12 @@ def _lid_meeting(ctx: Context, side: str, closure: float, depth_mm: float = 1.5)
     upper, lower = ctx.lids(side)
     v = ctx.v
     order = np.argsort(v[lower, 0])
-    lx, ly = v[lower, 0][order], v[lower, 1][order]
+    lx, ly, lz = v[lower, 0][order], v[lower, 1][order], v[lower, 2][order]
     uorder = np.argsort(v[upper, 0])
-    ux, uy = v[upper, 0][uorder], v[upper, 1][uorder]
+    ux, uy, uz = v[upper, 0][uorder], v[upper, 1][uorder], v[upper, 2][uorder]
     loop = v[ctx.model.parts[f"{side}_eye_opening"]]
-    width = float(np.ptp(loop[:, 0]))
+    contour = mpt.LEFT_EYE if side == "left" else mpt.RIGHT_EYE
+    width = float(np.linalg.norm(v[contour[0]] - v[contour[8]]))   # as pipeline.build_eyeballs
     centre, radius, _ = fit_eyeball_sphere(loop, width)
 
     def targets(ids):
@@ -173,10 +192,19 @@ def _lid_meeting(ctx: Context, side: str, closure: float, depth_mm: float = 1.5)
         y = y_lo + closure * (y_up - y_lo)
         zz = radius ** 2 - (x - centre[0]) ** 2 - (y - centre[1]) ** 2
         z_ball = centre[2] + np.sqrt(np.clip(zz, 0, None)) + depth_mm * MM
-        z = np.maximum(v[ids, 2], z_ball)
+        z_lids = np.maximum(np.interp(x, lx, lz), np.interp(x, ux, uz))  # one curve for both lids
+        z = np.maximum(z_lids, z_ball)
         return np.column_stack([np.zeros(len(ids)), y - v[ids, 1], z - v[ids, 2]])
 
     return upper, targets(upper), lower, targets(lower)
+
+
+CONTACT_SHAPES = ("eyeBlinkLeft", "eyeBlinkRight")
+
+
+def contact_handles(ctx: Context, name: str):
+    """Handles of a shape whose contact must hold exactly on any face (the lids meeting)."""
+    return eye_blink(ctx, "left" if name.endswith("Left") else "right")
 
 
 def eye_blink(ctx: Context, side: str):
@@ -304,19 +332,57 @@ def _lower_face_weights(ctx: Context) -> np.ndarray:
     return np.clip(t, 0.0, 1.0)
 
 
+def _mouth_loop_jaw_weights(ctx: Context) -> tuple[np.ndarray, np.ndarray]:
+    """How much of the jaw's motion each mouth-opening vertex (and the cavity behind it) takes:
+    none on the upper lip, all at the middle of the lower lip, tapering to 20 % at the corners
+    (real lip corners stretch rather than follow the chin)."""
+    loop = ctx.model.parts["mouth_opening"]
+    up, lo = ctx.lips()
+    v = ctx.v[loop]
+    cx, hw = v[:, 0].mean(), 0.5 * np.ptp(v[:, 0])
+    t = np.clip(np.abs(v[:, 0] - cx) / hw, 0, 1)
+    w = np.where(np.isin(loop, lo), 0.2 + 0.8 * (1 - t ** 2), 0.0)
+    w[np.isin(loop, up)] = 0.0
+    ids, weights = [loop], [w]
+    if "mouth_bag" in ctx.model.parts:
+        bag = ctx.model.parts["mouth_bag"]
+        rings = (len(bag) - 1) // len(loop)
+        ids.append(bag)
+        # deeper rings move more and more as one piece (towards the mean weight), so the
+        # cavity's back stays a smooth cup instead of turning inside out
+        mean = w.mean()
+        blend = np.linspace(0.3, 0.85, rings)
+        weights.append(np.concatenate([(1 - b) * w + b * mean for b in blend] + [[mean]]))
+    return np.concatenate(ids), np.concatenate(weights)
+
+
 def _jaw_motion(ctx: Context, rot: np.ndarray, shift_mm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Handles moving the jaw rigidly (rotation about the hinge, then a shift), upper lip and
-    everything above the nose base fixed."""
+    """Handles moving the jaw rigidly (rotation about the hinge, then a shift): the chin fully,
+    the lower lip and the mouth cavity by their jaw weights, the upper lip not at all; everything
+    above the nose base is fixed."""
     v = ctx.v
     hinge = JAW_HINGE_MM * MM
     moved = (v - hinge) @ rot.T + hinge + np.asarray(shift_mm) * MM
-    jaw = _lower_face_weights(ctx)
     up, lo = ctx.lips()
-    corners = np.array([78, 308])
-    lower_lip = np.setdiff1d(lo, corners)
-    jaw_ids = np.flatnonzero((jaw >= 1.0) & (v[:, 1] < v[lo, 1].min() - 4 * MM))
-    jaw_ids = np.union1d(jaw_ids, lower_lip)
-    ids, disp = combine((jaw_ids, (moved - v)[jaw_ids]), (up, np.zeros((len(up), 3))))
+    mouth_ids, mouth_w = _mouth_loop_jaw_weights(ctx)
+    # below the mouth corners the skin takes the lower lip's taper, blending into the whole
+    # motion on the chin, so the lower lip moves as one piece and never folds over itself
+    loop = ctx.v[ctx.model.parts["mouth_opening"]]
+    cx, hw = loop[:, 0].mean(), 0.5 * np.ptp(loop[:, 0])
+    y_corner, y_lip = v[[78, 308], 1].mean(), v[lo, 1].min()
+    t = np.clip(np.abs(v[:, 0] - cx) / hw, 0, 1)
+    chin = np.clip((y_lip - 4 * MM - v[:, 1]) / (10 * MM), 0, 1)
+    w = np.maximum(0.2 + 0.8 * (1 - t ** 2), chin)
+    below = np.flatnonzero((v[:, 1] < y_corner - 1 * MM) & (np.abs(v[:, 0] - cx) < 1.3 * hw))
+    jaw_ids = np.union1d(np.setdiff1d(below, mouth_ids),
+                         np.flatnonzero((chin >= 1.0) & (np.abs(v[:, 0] - cx) >= 1.3 * hw)))
+    jaw_ids = np.setdiff1d(jaw_ids, np.concatenate([mouth_ids, up]))
+    # the upper lip and everything above the mouth-corner line stays (a free upper lip would
+    # bulge the other way in the biharmonic fill)
+    above = np.flatnonzero((v[:, 1] > y_corner + 0.5 * MM) & (np.abs(v[:, 0] - cx) < 1.3 * hw))
+    above = np.setdiff1d(above, mouth_ids)
+    ids, disp = combine((above, np.zeros((len(above), 3))), (jaw_ids, w[jaw_ids, None] * (moved - v)[jaw_ids]),
+                        (mouth_ids, mouth_w[:, None] * (moved - v)[mouth_ids]))
     region = v[:, 1] < v[[98, 327], 1].mean()
     return ids, disp, region
 
@@ -338,16 +404,16 @@ def jaw_forward(ctx: Context):
 
 
 def mouth_close(ctx: Context):
-    """Lips together while the jaw is open: the lower lip does the inverse of jawOpen's lip
-    motion, the chin stays (used together with jawOpen, as in ARKit)."""
+    """Lips together while the jaw is open (used with jawOpen, as in ARKit): the lips and the
+    cavity undo jawOpen's motion, the lower lip's skin less and less towards the chin, which
+    stays open."""
     ids_j, disp_j, region = jaw_open(ctx)
     up, lo = ctx.lips()
-    lower_lip = np.setdiff1d(lo, [78, 308])
-    lookup = dict(zip(ids_j.tolist(), disp_j))
-    lip_disp = -np.array([lookup[i] for i in lower_lip])
-    chin = np.flatnonzero(ctx.v[:, 1] < ctx.v[lo, 1].min() - 10 * MM)
-    ids, disp = combine((lower_lip, lip_disp), (up, np.zeros((len(up), 3))), (chin, np.zeros((len(chin), 3))))
-    return ids, disp, region
+    y_lip = ctx.v[lo, 1].min()
+    chin = np.clip((y_lip - 4 * MM - ctx.v[ids_j, 1]) / (10 * MM), 0, 1)
+    mouth_ids, _ = _mouth_loop_jaw_weights(ctx)
+    chin[np.isin(ids_j, mouth_ids)] = 0.0
+    return ids_j, -disp_j * (1 - chin)[:, None], region
 
 
 def _lip_ids(ctx: Context) -> tuple[np.ndarray, np.ndarray]:
@@ -365,10 +431,18 @@ def _mouth_region(ctx: Context, radius_mm: float = 40) -> np.ndarray:
 def mouth_pucker(ctx: Context):
     """AU18: lips drawn towards the centre (corners in 30 % of the half-width) and forward 8 mm."""
     up, lo = _lip_ids(ctx)
-    ids = np.union1d(up, lo)
-    v, c = ctx.v[ids], ctx.mouth_centre()
-    disp = np.column_stack([-(v[:, 0] - c[0]) * 0.3, -(v[:, 1] - c[1]) * 0.1, np.full(len(ids), 8 * MM)])
-    return ids, disp, _mouth_region(ctx)
+    lips = np.union1d(up, lo)
+    c = ctx.mouth_centre()
+    hw = 0.5 * np.ptp(ctx.v[lips, 0])
+    # the skin around the lips is drawn in with them (weight 1 on the lips, smoothly less
+    # outwards): a free ring there would bulge the other way and fold at the corners
+    d2 = ((ctx.v[:, 0] - c[0]) ** 2 + (2.2 * (ctx.v[:, 1] - c[1])) ** 2) / (2.0 * hw) ** 2
+    w = np.clip((1 - d2) ** 2 / ((1 - 0.25) ** 2), 0, 1) * (d2 < 1)   # flatter vertically: spares the nose
+    w[lips] = 1.0
+    ids = np.flatnonzero((w > 0.02) & (ctx.v[:, 1] < ctx.v[[98, 327], 1].mean()))
+    v = ctx.v[ids]
+    disp = w[ids, None] * np.column_stack([-(v[:, 0] - c[0]) * 0.3, -(v[:, 1] - c[1]) * 0.1, np.full(len(ids), 8 * MM)])
+    return ids, disp, _mouth_region(ctx, 50)
 
 
 def mouth_funnel(ctx: Context):

@@ -19,7 +19,7 @@ from . import mediapipe_topology as mpt
 from .deformation_transfer import transfer, transfer_system
 from .types import Eyeball, FaceModel
 
-EXPRESSIONS_VERSION = 4
+EXPRESSIONS_VERSION = 17
 NEUTRALISE_PRIOR = 3.0          # weight of MediaPipe's scores against the landmark refit
 NEUTRALISE_MIN_SCORE = 0.1      # shapes scored below this are not removed at all
 # eyeball turns for eyeLook* at weight 1 (degrees), as ARKit's ranges roughly span
@@ -78,7 +78,24 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
         if not np.any(shapes[name]):
             d = np.zeros_like(d)        # a shape that does not move the face stays exactly zero
         out[name] = d
+    if model.identity_basis is None and "left_eye_opening" in model.parts:
+        out = enforce_contacts(model, neutral, out)
     return out
+
+
+def enforce_contacts(model: FaceModel, neutral: np.ndarray, shapes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Transferred gradients close a lid only as far as the template's lid did; on a face with
+    taller eyes that leaves a gap.  For the contact shapes (blinks) the transferred result gets
+    a biharmonic correction so its handles land exactly where the lids meet on *this* face."""
+    from .expressions_builtin import CONTACT_SHAPES, Context, contact_handles, solve_shape
+
+    ctx = Context(replace(model, vertices=neutral))
+    for name in CONTACT_SHAPES:
+        if name not in shapes:
+            continue
+        ids, target, region = contact_handles(ctx, name)
+        shapes[name] = shapes[name] + solve_shape(ctx, ids, target - shapes[name][ids], region)
+    return shapes
 
 
 def estimate_expression(model: FaceModel, neutral: np.ndarray, basis: Mapping[str, np.ndarray],
@@ -137,6 +154,10 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
         rest, closed = close_open_mouth(model, rest)
         if closed:
             removed["lips_closed_mm"] = closed
+        if removed:
+            # the shapes were transferred onto the expressive face; transfer them again onto
+            # the rest face they will be added to (its lips and lids have moved)
+            basis = transfer_expressions(model, rest, shapes)
     full = {n: basis.get(n, np.zeros_like(neutral)) for n in mpt.ARKIT_NAMES}
     return RigResult(rest, full, removed)
 

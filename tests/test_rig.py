@@ -1,0 +1,284 @@
+"""The semantic rig: authored ARKit templates, deformation transfer (Eq. 14-16), neutralisation,
+the 52 morph targets in the glb, and Avatar.pose (Eq. 13)."""
+import json
+import os
+import subprocess
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import toonface
+from toonface import mediapipe_topology as mpt
+from toonface.deformation_transfer import transfer
+from toonface.expressions_builtin import (Context, _shape_specs, cavity_follows_lips, mirror_displacement,
+                                          right_name)
+from toonface.rig import template_expressions
+
+from conftest import EVALDATA, require
+
+
+@pytest.fixture(scope="module")
+def shapes(builtin_model):
+    return template_expressions(builtin_model)
+
+
+@pytest.fixture(scope="module")
+def ctx(builtin_model):
+    return Context(builtin_model)
+
+
+def test_all_52_arkit_names_in_order(shapes, sample_avatar):
+    assert list(shapes) == list(mpt.ARKIT_NAMES) and len(shapes) == 52
+    assert sample_avatar.expression_names == list(mpt.ARKIT_NAMES)
+
+
+def test_left_right_shapes_mirror(shapes, ctx):
+    fw = ctx.face_width
+    for name in shapes:
+        other = right_name(name)
+        if other is None:
+            continue
+        err = np.linalg.norm(mirror_displacement(shapes[name], ctx.mirror) - shapes[other], axis=1).max()
+        assert err <= 0.01 * fw, (name, err / fw)
+    # unsided shapes are their own mirror image
+    for name in ("jawOpen", "mouthPucker", "browInnerUp", "cheekPuff"):
+        err = np.linalg.norm(mirror_displacement(shapes[name], ctx.mirror) - shapes[name], axis=1).max()
+        assert err <= 0.01 * fw, name
+
+
+def test_shapes_are_local(shapes, ctx):
+    """Outside each shape's region, vertices move less than 1 % of the face width."""
+    fw = ctx.face_width
+    for spec in _shape_specs():
+        ids, disp, region = spec.build(ctx)
+        ids, _ = cavity_follows_lips(ctx, ids, disp)   # the mouth cavity hangs from the lips
+        region = region.copy()
+        region[ids] = True
+        outside = ~region
+        for name in (spec.name, right_name(spec.name)):
+            if name is None:
+                continue
+            reg = region if name == spec.name else region[ctx.mirror]
+            move = np.linalg.norm(shapes[name][~reg], axis=1)
+            assert move.size == 0 or move.max() < 0.01 * fw, (name, move.max() / fw)
+        assert outside.any() or spec.name.startswith("eyeLook")
+
+
+def _lid_gap(avatar, side, vertices):
+    """Largest distance from an upper-lid vertex to the lower-lid polyline, and the open height."""
+    model = toonface.pipeline.get_template("builtin")
+    c = Context(model)
+    up, lo = c.lids(side)
+    lower = vertices[lo]
+    segs_a, segs_b = lower[:-1], lower[1:]
+
+    def dist_to_polyline(p):
+        ab = segs_b - segs_a
+        t = np.clip(((p - segs_a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-18), 0, 1)
+        return np.linalg.norm(segs_a + t[:, None] * ab - p, axis=1).min()
+
+    gap = max(dist_to_polyline(p) for p in vertices[up])
+    rest = avatar.vertices
+    height = np.ptp(rest[np.concatenate([up, lo]), 1])
+    return gap, height
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_blink_closes_the_lid_in_front_of_the_eyeball(sample_avatar, side):
+    name = "eyeBlinkLeft" if side == "left" else "eyeBlinkRight"
+    posed = sample_avatar.pose({name: 1.0}).astype(float)
+    gap, height = _lid_gap(sample_avatar, side, posed)
+    assert gap <= 0.05 * height, (gap, height)
+    open_gap, _ = _lid_gap(sample_avatar, side, sample_avatar.vertices)
+    assert open_gap > 0.3 * height
+    eye = next(e for e in sample_avatar.eyeballs if e.side == side)
+    model = toonface.pipeline.get_template("builtin")
+    lid = posed[model.parts[f"{side}_eye_opening"]]
+    assert (np.linalg.norm(lid - eye.center, axis=1) > eye.radius).all()
+
+
+def test_jaw_open_shows_the_mouth_interior(sample_avatar):
+    """Every pixel inside the opened lips is covered by the mesh and dark: the cavity, never
+    the background."""
+    import cv2
+
+    from toonface.render import RenderUnavailable, orbit_view, render_avatar
+
+    a = sample_avatar
+    model = toonface.pipeline.get_template("builtin")
+    size = (400, 400)
+    view = orbit_view(a.vertices, 0, 0, size=size)
+    try:
+        rgb, mask = render_avatar(a, view, size, shading="unlit", weights={"jawOpen": 1.0}, samples=1)
+    except RenderUnavailable as exc:
+        if os.environ.get("CI"):
+            raise
+        pytest.skip(str(exc))
+    posed = a.pose({"jawOpen": 1.0}).astype(float)
+    clip = np.c_[posed, np.ones(len(posed))] @ np.asarray(view).T
+    px = np.c_[(clip[:, 0] + 1) * size[0] / 2, (1 - clip[:, 1]) * size[1] / 2]
+    poly = np.zeros(size[::-1], np.uint8)
+    cv2.fillPoly(poly, [np.round(px[model.parts["mouth_opening"]]).astype(np.int32)], 1)
+    inside = cv2.erode(poly, np.ones((5, 5), np.uint8)).astype(bool)
+    assert inside.sum() > 200                                   # the mouth really opened
+    assert mask[inside].all()                                   # never the background
+    assert rgb[inside].mean() < 110                             # a dark cavity
+
+
+def _flipped(rest, posed, faces):
+    """Indices of triangles whose normal turned over (a surface passing through itself folds
+    triangles over).  Slivers (rest area under a tenth of the median: two sit at the canonical
+    mesh's lip corners) are left out, as their normals are numerically meaningless."""
+    n0 = np.cross(rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]])
+    n1 = np.cross(posed[faces[:, 1]] - posed[faces[:, 0]], posed[faces[:, 2]] - posed[faces[:, 0]])
+    area = np.linalg.norm(n0, axis=1)
+    return np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & (area > 0.1 * np.median(area)))
+
+
+COMBOS = [   # the issue's common combinations
+    {"eyeBlinkLeft": 1, "eyeBlinkRight": 1, "jawOpen": 1, "mouthSmileLeft": 1, "mouthSmileRight": 1},
+    {"mouthPucker": 1, "browInnerUp": 1},
+]
+CORNERS = [mpt.RIGHT_EYE_OUTER, mpt.RIGHT_EYE_INNER, mpt.LEFT_EYE_OUTER, mpt.LEFT_EYE_INNER, 78, 308, 61, 291]
+
+
+def _lips_in_order(posed, up, lo):
+    mid_up = posed[up][np.argmin(np.abs(posed[up, 0] - posed[up, 0].mean()))]
+    mid_lo = posed[lo][np.argmin(np.abs(posed[lo, 0] - posed[lo, 0].mean()))]
+    return mid_up[1] >= mid_lo[1] - 1e-4
+
+
+def test_combinations_stay_clean_on_the_sample(sample_avatar):
+    """No triangle folds over in the common combinations, and the upper lip stays above."""
+    c = Context(toonface.pipeline.get_template("builtin"))
+    up, lo = c.lips()
+    a = sample_avatar
+    for combo in COMBOS:
+        posed = a.pose(combo).astype(float)
+        assert len(_flipped(a.vertices, posed, a.faces)) == 0, combo
+        assert _lips_in_order(posed, up, lo), combo
+
+
+def test_combinations_on_caricatures_fold_at_most_a_few_corner_triangles():
+    """On hand-drawn caricatures (extreme eye shapes) a blink can fold a handful of tiny
+    triangles where the lids meet at an eye corner (measured: 3 of 14,192 on caricature 3);
+    none anywhere else."""
+    root = require(EVALDATA / "caricature_wu2018" / "Caricature_w_landmark")
+    c = Context(toonface.pipeline.get_template("builtin"))
+    up, lo = c.lips()
+    for i in (3, 12):
+        a = toonface.make_avatar(root / f"{i}.jpg", style="none")
+        corner_pts = a.vertices[CORNERS]
+        for combo in COMBOS:
+            posed = a.pose(combo).astype(float)
+            bad = _flipped(a.vertices, posed, a.faces)
+            assert len(bad) <= 0.0005 * len(a.faces), (i, combo, len(bad))
+            centres = a.vertices[a.faces[bad]].mean(axis=1)
+            dist = np.linalg.norm(centres[:, None, :] - corner_pts[None], axis=2).min(axis=1)
+            assert (dist < 0.008).all(), (i, combo, dist)
+            assert _lips_in_order(posed, up, lo), (i, combo)
+
+
+# -- deformation transfer --------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def some_shapes(builtin_model, shapes):
+    names = ["jawOpen", "eyeBlinkLeft", "mouthSmileRight", "browInnerUp"]
+    return names, np.stack([builtin_model.vertices + shapes[n] for n in names])
+
+
+def test_transfer_onto_the_source_reproduces_it(builtin_model, shapes, some_shapes):
+    names, src = some_shapes
+    d = transfer(builtin_model.vertices, src, builtin_model.vertices, builtin_model.faces)
+    for k, n in enumerate(names):
+        assert np.abs(d[k] - shapes[n]).max() < 1e-9
+
+
+def test_transfer_follows_rigid_motion_and_scale(builtin_model, some_shapes):
+    names, src = some_shapes
+    v, f = builtin_model.vertices, builtin_model.faces
+    rot = Rotation.from_euler("xyz", [15, -40, 25], degrees=True).as_matrix()
+    base = transfer(v, src, v, f)
+    moved = transfer(v, src, 1.7 * v @ rot.T + [0.3, -0.1, 2.0], f)
+    assert np.abs(moved - 1.7 * base @ rot.T).max() < 1e-9
+
+
+def test_transfer_onto_a_sheared_face_is_bounded_and_smooth(builtin_model, shapes, some_shapes):
+    names, src = some_shapes
+    v, f = builtin_model.vertices, builtin_model.faces
+    shear = np.array([[1.0, 0.3, 0.0], [0.0, 1.0, 0.0], [0.0, 0.2, 1.0]])
+    d = transfer(v, src, v @ shear.T, f)
+    for k, n in enumerate(names):
+        src_d = np.linalg.norm(shapes[n], axis=1)
+        out = np.linalg.norm(d[k], axis=1)
+        assert out.max() < 2.0 * src_d.max()              # bounded
+        # smooth: vertices the source does not move stay (nearly) still
+        still = src_d == 0
+        assert np.percentile(out[still], 99) < 0.1 * src_d.max()
+
+
+# -- neutralisation and pose -----------------------------------------------------------------
+
+def test_smiling_portrait_gets_a_neutral_rest_pose(sample_avatar):
+    kept = toonface.make_avatar(toonface.sample_portrait(512), keep_expression=True)
+    removed = sample_avatar.report["rig"]["expression_removed"]
+    assert removed.get("mouthSmileLeft", 0) > 0.3 and removed.get("mouthSmileRight", 0) > 0.3
+
+    def corner_lift(v):
+        return 0.5 * (v[61, 1] + v[291, 1]) - v[[13, 14], 1].mean()
+
+    assert corner_lift(sample_avatar.vertices) < corner_lift(kept.vertices) - 0.001
+    assert kept.report["rig"]["expression_removed"] == {}
+
+
+def test_pose_is_eq13_with_clamping(sample_avatar):
+    a = sample_avatar
+    w = {"jawOpen": 0.5, "eyeBlinkLeft": 2.0}
+    expect = a.vertices + 0.5 * a.expressions["jawOpen"] + 1.0 * a.expressions["eyeBlinkLeft"]
+    assert np.abs(a.pose(w) - expect).max() < 1e-6
+    arr = np.zeros(52)
+    arr[mpt.ARKIT_NAMES.index("jawOpen")] = 0.5
+    arr[mpt.ARKIT_NAMES.index("eyeBlinkLeft")] = 1.0
+    assert np.abs(a.pose(arr) - a.pose(w)).max() < 1e-7
+    assert np.abs(a.pose_batch(np.stack([arr, np.zeros(52)]))[0] - a.pose(w)).max() < 1e-6
+    assert np.abs(a.pose() - a.vertices).max() < 1e-6
+    with pytest.raises(KeyError, match="smirk"):
+        a.pose({"smirk": 1.0})
+    with pytest.raises(ValueError, match="52"):
+        a.pose(np.zeros(3))
+
+
+def test_gaze_turns_the_eyeballs(sample_avatar):
+    a = sample_avatar
+    left = next(i for i, e in enumerate(a.eyeballs) if e.side == "left")
+    eye = a.eyeballs[left]
+    front = np.argmax((eye.vertices - eye.center) @ np.array([0, 0, 1.0]))
+    up = a.pose_eyes({"eyeLookUpLeft": 1.0})[left][front]
+    inward = a.pose_eyes({"eyeLookInLeft": 1.0})[left][front]
+    assert up[1] > eye.vertices[front, 1] + 0.2 * eye.radius
+    assert inward[0] < eye.vertices[front, 0] - 0.2 * eye.radius   # the left eye looks in towards -x
+    # the other eye does not move
+    right = 1 - left
+    assert np.allclose(a.pose_eyes({"eyeLookUpLeft": 1.0})[right], a.eyeballs[right].vertices)
+
+
+def test_rigged_glb_is_valid_and_small(sample_avatar, tmp_path):
+    from test_export import _validator_or_skip
+    from toonface.export_gltf import read_glb_summary
+
+    out = sample_avatar.save(tmp_path / "rigged", preview=False)
+    glb = out / "avatar.glb"
+    assert glb.stat().st_size <= 10 * 1024 * 1024
+    summary = read_glb_summary(glb)
+    assert summary["target_names"] == list(mpt.ARKIT_NAMES)
+    import pygltflib
+
+    g = pygltflib.GLTF2().load_binary(str(glb))
+    eye_mesh = next(m for m in g.meshes if m.name == "eye_left")
+    assert set(eye_mesh.extras["targetNames"]) == {"eyeLookUpLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft"}
+    cmd = _validator_or_skip()
+    proc = subprocess.run(cmd + [str(glb)], capture_output=True, text=True, timeout=120)
+    report = json.loads(proc.stdout)
+    assert report["issues"]["numErrors"] == 0, report["issues"]["messages"][:5]
+    assert report["info"]["hasMorphTargets"]
