@@ -48,6 +48,18 @@ class TemplateError(ToonfaceError):
     exit_code = 8
 
 
+class InvalidAvatarError(ToonfaceError):
+    """An avatar file (.glb) is not one toonface wrote: not glTF, no 'face' node, no morph targets..."""
+
+    exit_code = 9
+
+
+class InvalidWeightsError(ToonfaceError):
+    """A recorded expression-weights file (CSV / JSON) is malformed: the message names file, row, column."""
+
+    exit_code = 10
+
+
 EXIT_CODES = {
     0: "success",
     1: "unexpected internal error",
@@ -58,4 +70,6 @@ EXIT_CODES = {
     ModelFileError.exit_code: "model file missing or corrupt",
     OutputError.exit_code: "output cannot be written",
     TemplateError.exit_code: "template not usable",
+    InvalidAvatarError.exit_code: "avatar file (.glb) not usable",
+    InvalidWeightsError.exit_code: "weights file (CSV / JSON) not usable",
 }
