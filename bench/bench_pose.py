@@ -1,4 +1,4 @@
-"""``Avatar.pose_vertices`` throughput (paper Table 4: one deformation 3.56 ms, 280 FPS).
+"""``Avatar.pose`` throughput (paper Table 4: one deformation 3.56 ms, 280 FPS).
 
     PYTHONPATH=src python bench/bench_pose.py [--size 512] [--seconds 2] [--repeats 5]
 
@@ -39,25 +39,44 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(0)
     weights = rng.random((256, k))
     named = [dict(zip(avatar.expression_names, w)) for w in weights[:16]]
-    avatar.pose_vertices(weights[0])
+    avatar.pose(weights[0])
     rates = []
     for _ in range(args.repeats):
         calls, t0 = 0, time.perf_counter()
         while time.perf_counter() - t0 < args.seconds:
-            avatar.pose_vertices(weights[calls % 256])
+            avatar.pose(weights[calls % 256])
             calls += 1
         rates.append(calls / (time.perf_counter() - t0))
     t0 = time.perf_counter()
     for i in range(200):
-        avatar.pose_vertices(named[i % 16])
+        avatar.pose(named[i % 16])
     named_rate = 200 / (time.perf_counter() - t0)
     med = statistics.median(rates)
+    # a typical tracked frame: about 12 of the 52 weights are non-zero
+    sparse = weights.copy()
+    sparse[rng.random(sparse.shape) > 12 / k] = 0.0
+    sparse_rates = []
+    for _ in range(args.repeats):
+        calls, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < args.seconds:
+            avatar.pose(sparse[calls % 256])
+            calls += 1
+        sparse_rates.append(calls / (time.perf_counter() - t0))
+    batch_rates = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        avatar.pose_batch(weights)
+        batch_rates.append(len(weights) / (time.perf_counter() - t0))
     print(f"toonface {toonface.__version__} pose_vertices: {n} vertices, {k} shapes from {basis}")
     from toonface.evaluate import _machine
     print(f"machine: {_machine()}, numpy {np.__version__}")
     print(f"array weights: median {med:.0f} poses/s ({1000 / med:.2f} ms/pose) over {args.repeats} x {args.seconds:.1f} s "
           f"windows (min {min(rates):.0f}, max {max(rates):.0f})")
     print(f"dict weights:  {named_rate:.0f} poses/s ({1000 / named_rate:.2f} ms/pose)")
+    sm = statistics.median(sparse_rates)
+    print(f"sparse array weights (~12 of {k} non-zero, a tracked frame): median {sm:.0f} poses/s ({1000 / sm:.3f} ms/pose)")
+    bm = statistics.median(batch_rates)
+    print(f"pose_batch (256 rows, all weights non-zero): median {bm:.0f} poses/s")
     return 0
 
 

@@ -111,16 +111,23 @@ class Avatar:
         return list(self.expressions)
 
     def _basis(self) -> np.ndarray:
-        """(k, n*3) float32 expression basis, built once per expressions dict."""
-        key = id(self.expressions), len(self.expressions)
-        cached = self.__dict__.get("_basis_cache")
-        if cached is None or cached[0] != key:
+        """(k, n*3) float32 dense expression basis (for batches), built once per expressions dict."""
+        return self._rig_cache()["dense"]
+
+    def _rig_cache(self) -> dict:
+        """Per expressions dict: the rest shape and the dense basis, row-major for batches and
+        transposed (vertex-major) for single poses, where a matrix-vector product over it is the
+        fastest form on this CPU (measured against per-shape sparse updates)."""
+        key = id(self.expressions), len(self.expressions), id(self.vertices)
+        cached = self.__dict__.get("_rig")
+        if cached is None or cached["key"] != key:
             names = self.expression_names
-            basis = np.stack([np.asarray(self.expressions[n], np.float32).reshape(-1) for n in names]) \
+            dense = np.stack([np.asarray(self.expressions[n], np.float32).reshape(-1) for n in names]) \
                 if names else np.zeros((0, self.vertices.size), np.float32)
-            cached = (key, basis, self.vertices.astype(np.float32).reshape(-1))
-            self.__dict__["_basis_cache"] = cached
-        return cached[1]
+            cached = {"key": key, "dense": dense, "dense_t": np.ascontiguousarray(dense.T),
+                      "rest": self.vertices.astype(np.float32).reshape(-1)}
+            self.__dict__["_rig"] = cached
+        return cached
 
     def weights_array(self, weights: Mapping[str, float] | np.ndarray | None) -> np.ndarray:
         """Weights by ARKit name (unknown names are an error) or as an array in
@@ -146,22 +153,18 @@ class Avatar:
         ``S = S0 + B beta`` with ``beta`` clamped to [0, 1].
 
         weights : ARKit name -> weight, or an array in ``expression_names`` order.
-        Only the non-zero weights are multiplied, so sparse expressions are cheap.
         """
-        basis = self._basis()
-        rest = self.__dict__["_basis_cache"][2]
+        rig = self._rig_cache()
         beta = self.weights_array(weights)
-        active = np.flatnonzero(beta)
-        if active.size == 0:
-            return rest.reshape(-1, 3).copy()
-        return (rest + beta[active] @ basis[active]).reshape(-1, 3)
+        if not rig["dense"].shape[0]:
+            return rig["rest"].reshape(-1, 3).copy()
+        return (rig["rest"] + rig["dense_t"] @ beta).reshape(-1, 3)
 
     def pose_batch(self, weights: np.ndarray) -> np.ndarray:
         """(m, k) weight rows -> (m, n, 3) float32 vertices (one matrix product for all rows)."""
-        basis = self._basis()
-        rest = self.__dict__["_basis_cache"][2]
+        rig = self._rig_cache()
         beta = np.clip(np.asarray(weights, np.float32), 0.0, 1.0)
-        return (rest + beta @ basis).reshape(len(beta), -1, 3)
+        return (rig["rest"] + beta @ rig["dense"]).reshape(len(beta), -1, 3)
 
     def pose_eyes(self, weights: Mapping[str, float] | np.ndarray | None = None) -> list[np.ndarray]:
         """Each eyeball's (m, 3) vertices for the same weights (its eyeLook* morph targets)."""

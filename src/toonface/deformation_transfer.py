@@ -108,10 +108,14 @@ def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutr
     solved = system.solve(q)                                            # aligned frame
     rot, scale, trans = system.align
     back = ((solved - trans) @ rot) / scale                             # to the target's frame
-    # the solve fixes shape up to translation; anchor each shape by its mean displacement being
-    # the source's, mapped into the target frame
+    # the solve fixes each shape up to a translation: anchor it where the source does not move
+    # (zero displacement there on average), or by the source's mean motion for a global shape
     disp = back - target_neutral[None]
-    src_mean = (source_shapes - source_neutral[None]).mean(axis=1)      # (k, 3) source frame
-    want = (src_mean @ rot) / scale
-    disp += (want - disp.mean(axis=1))[:, None, :]
+    src_disp = source_shapes - source_neutral[None]
+    for k in range(len(disp)):
+        still = ~np.any(src_disp[k] != 0, axis=1)
+        if still.sum() >= 3:
+            disp[k] -= disp[k][still].mean(axis=0)
+        else:
+            disp[k] += (src_disp[k].mean(axis=0) @ rot) / scale - disp[k].mean(axis=0)
     return disp

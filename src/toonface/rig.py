@@ -75,12 +75,49 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
     disp = transfer(model.vertices, source, neutral, model.faces, system)
     out = {}
     for name, d in zip(names, disp):
-        if not np.any(shapes[name]):
-            d = np.zeros_like(d)        # a shape that does not move the face stays exactly zero
-        out[name] = d
+        out[name] = d * locality_mask(model, shapes[name])[:, None]
     if model.identity_basis is None and "left_eye_opening" in model.parts:
         out = enforce_contacts(model, neutral, out)
     return out
+
+
+LOCAL_RINGS = (3, 6)   # full weight within 3 rings of what the template moves, none past 9
+
+
+def locality_mask(model: FaceModel, template_shape: np.ndarray) -> np.ndarray:
+    """(n,) weights keeping a transferred shape where its template moves: 1 on the template's
+    support grown by ``LOCAL_RINGS[0]`` vertex rings, fading to 0 over ``LOCAL_RINGS[1]`` more.
+    The least-squares transfer spreads sub-millimetre drift over the whole face otherwise."""
+    from .laplacian import adjacency
+
+    support = np.any(template_shape != 0, axis=1)
+    if not support.any():
+        return np.zeros(len(support))
+    if support.all():
+        return np.ones(len(support))
+    adj = _adjacency_cached(model)
+    reached = support.copy()
+    weight = support.astype(float)
+    full, fade = LOCAL_RINGS
+    for ring in range(1, full + fade + 1):
+        grown = reached | (adj @ reached.astype(float) > 0)
+        new = grown & ~reached
+        weight[new] = 1.0 if ring <= full else 1.0 - (ring - full) / (fade + 1)
+        reached = grown
+    return weight
+
+
+_ADJ: dict = {}
+
+
+def _adjacency_cached(model: FaceModel):
+    from .laplacian import adjacency
+
+    key = (id(model.faces), len(model.vertices))
+    if key not in _ADJ:
+        _ADJ.clear()
+        _ADJ[key] = adjacency(len(model.vertices), model.faces)
+    return _ADJ[key]
 
 
 def enforce_contacts(model: FaceModel, neutral: np.ndarray, shapes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
