@@ -108,10 +108,10 @@ def test_fine_mesh_landmarks_not_worse_than_detector_on_caricatures():
     for img_path, txt in _caricatures(10):
         gt = read_xy_txt(txt)
         try:
-            fit = fit_face(load_image(img_path), Options(style="none"))
+            fit = fit_face(load_image(img_path), Options(style="none", eye_refine=True))
         except NoFaceError:
             continue
-        det.append(nme(detector_landmarks68(fit.model, fit.observation), gt))
+        det.append(nme(detector_landmarks68(fit.observation.landmarks), gt))
         fin.append(nme(landmarks68_px(fit.model, fit.fine.vertices, fit.coarse.pose), gt))
     assert len(fin) >= 7
     assert np.mean(fin) <= np.mean(det) + 1e-3, (np.mean(fin), np.mean(det))

@@ -186,7 +186,8 @@ def _fps_from_times(path: Path, times: Sequence[float]) -> float | None:
         row = int(np.flatnonzero(d <= 0)[0]) + 1
         raise InvalidWeightsError(f"{path}: the 'time' column must increase (frame {row}: {t[row]} after "
                                   f"{t[row - 1]})")
-    return float(1.0 / np.median(d))
+    # the mean step (time stamps are rounded to microseconds, so the mean is the precise one)
+    return round(float((len(t) - 1) / (t[-1] - t[0])), 3)
 
 
 def _finish(path: Path, names: list[str], rows: np.ndarray, row_label: Callable[[int], str]) -> np.ndarray:
@@ -209,7 +210,7 @@ def read_weights(path: str | os.PathLike) -> tuple[list[str], np.ndarray, float 
     CSV (``.csv``, or any file not starting with ``[`` / ``{``): a header row of column
     names, then one row per frame.  Columns: any of the 52 ARKit names (missing names are 0),
     optionally ``headYaw`` / ``headPitch`` / ``headRoll`` in degrees, and optionally ``time``
-    (seconds; fps = 1 / median step) or ``frame`` (an index, only checked to increase).
+    (seconds; fps = 1 / mean step, to 3 decimals) or ``frame`` (an index, only checked to increase).
     Lines starting with ``#`` and blank lines are skipped.
 
     JSON: a list of ``{name: weight}`` objects (one per frame), or
@@ -406,7 +407,10 @@ class VideoDriver:
         self.head_pose = head_pose
         self.max_frames = max_frames
         self.model_path = model_path
-        cap = cv2.VideoCapture(str(self.path))
+        from .detect import _native_stderr_silenced
+
+        with _native_stderr_silenced():  # ffmpeg logs its complaints about a bad file on fd 2
+            cap = cv2.VideoCapture(str(self.path))
         try:
             if not cap.isOpened():
                 raise InvalidImageError(f"{self.path}: not a video OpenCV can decode")
@@ -850,6 +854,9 @@ def cmd_animate(args) -> int:
     if not args.quiet:
         for w in caught:
             print(f"toonface: warning: {w.message}", file=sys.stderr)
+        if args.video and summary["frames_without_face"] == summary["frames"]:
+            print(f"toonface: warning: {args.video}: no face found in any frame; the avatar stayed neutral",
+                  file=sys.stderr)
         extra = f", {summary['frames_without_face']} without a face (held)" if args.video else ""
         print(f"wrote {summary['output']} ({summary['frames']} frames, {summary['size'][0]}x{summary['size'][1]} "
               f"at {summary['fps_out']:g} fps{extra}) in {summary['seconds']:.1f}s = {summary['fps']:.1f} frames/s")

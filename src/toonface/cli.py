@@ -75,7 +75,7 @@ def cmd_make(args: argparse.Namespace) -> int:
     parse_style(args.style)  # a bad --style fails before any work
     if not 0.0 <= args.exaggerate <= 1.0:
         raise SystemExit("toonface make: error: --exaggerate must be between 0 and 1")
-    opts = Options(face_index=args.face_index, eye_refine=not args.no_eye_refine, max_side=args.max_side,
+    opts = Options(face_index=args.face_index, eye_refine=args.eye_refine, max_side=args.max_side,
                    style=args.style, exaggerate=args.exaggerate, rig=not args.no_rig,
                    keep_expression=args.keep_expression,
                    landmarker_model=args.landmarker_model, segmenter_model=args.segmenter_model,
@@ -128,7 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--no-rig", action="store_true", help="no morph targets (a static head)")
     m.add_argument("--template", default="builtin", metavar="NAME",
                    help="builtin (default) or ict:PATH (an ICT-FaceKit checkout)")
-    m.add_argument("--no-eye-refine", action="store_true", help="skip eye-contour refinement (paper 3.2.1)")
+    m.add_argument("--eye-refine", action="store_true",
+                   help="snap the eye-contour landmarks to the segmented eye boundary (paper 3.2.1); "
+                        "off by default: on our evaluation it helps some drawn eyes and hurts photos")
     m.add_argument("--max-side", type=int, default=2048, metavar="PX",
                    help="downscale larger inputs to this longest side (default 2048)")
     m.add_argument("--landmarker-model", metavar="PATH", help="another face_landmarker.task")

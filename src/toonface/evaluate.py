@@ -19,7 +19,7 @@ Variants (the paper's Tables 1-2):
                   evaluated on the detected 2D points, not on the mesh;
 ``coarse``        the coarse fit's mesh (paper 3.1);
 ``fine``          the final mesh, eye refinement on (paper 3.2, what ``make`` produces);
-``fine-noeye``    the final mesh with eye refinement off;
+``fine-eyes``     the final mesh with eye refinement on (off by default);
 ``adjust-exp``    template-only alignment: pose + expression coefficients of the template's
                   expression basis (n/a when the template has none, as the builtin);
 ``adjust-id-exp`` the same with the identity basis too (n/a without one).
@@ -46,6 +46,8 @@ from typing import Sequence
 
 import numpy as np
 
+from .pipeline import detector_landmarks68  # the detector baseline lives with the pipeline
+
 __all__ = [
     "REGIONS", "VARIANTS", "FAILURE_NME", "Sample",
     "read_pts", "read_txt", "read_npy", "read_ljson", "read_annotation", "scan_dataset",
@@ -64,12 +66,12 @@ REGIONS: dict[str, np.ndarray] = {
     "contour": np.arange(0, 17),
     "total": np.arange(0, 68),
 }
-VARIANTS = ("detector", "coarse", "fine", "fine-noeye", "adjust-exp", "adjust-id-exp")
+VARIANTS = ("detector", "coarse", "fine", "fine-eyes", "adjust-exp", "adjust-id-exp")
 VARIANT_TITLES = {
     "detector": "raw detector (MediaPipe -> 68)",
     "coarse": "coarse (3.1)",
-    "fine": "fine, eye refinement on",
-    "fine-noeye": "fine, eye refinement off",
+    "fine": "fine (the default pipeline: eye refinement off)",
+    "fine-eyes": "fine with eye refinement on (paper 3.2.1)",
     "adjust-exp": "Adjust Exp (template only)",
     "adjust-id-exp": "Adjust Id+Exp (template only)",
 }
@@ -312,29 +314,6 @@ def photometric_error(rendered: np.ndarray, image: np.ndarray, mask: np.ndarray)
     return float(diff.mean()), n
 
 
-_MIX_CACHE = None
-
-
-def _ibug_mixes() -> list:
-    global _MIX_CACHE
-    if _MIX_CACHE is None:
-        table = json.loads(resources.files("toonface").joinpath("data/ibug68_mediapipe.json").read_text())
-        _MIX_CACHE = table["points"]
-    return _MIX_CACHE
-
-
-def detector_landmarks68(landmarks2d: np.ndarray, mixes: list | None = None) -> np.ndarray:
-    """(68, 2) iBUG points as the weighted mixes of detected MediaPipe points (weights normalised)."""
-    mixes = mixes if mixes is not None else _ibug_mixes()
-    pts = np.asarray(landmarks2d, float)[:, :2]
-    out = np.zeros((len(mixes), 2))
-    for i, mix in enumerate(mixes):
-        ids = np.array([int(m[0]) for m in mix])
-        w = np.array([float(m[1]) for m in mix])
-        out[i] = (w[:, None] * pts[ids]).sum(0) / w.sum()
-    return out
-
-
 # ----------------------------------------------------------------------------- template-only variants
 def fit_template_only(model, obs, use_identity: bool, iterations: int = 4, identity_ridge: float = 1e-3) -> np.ndarray:
     """Paper Table 1 "Adjust Exp" / "Adjust Id+Exp": only the template's own bases move.
@@ -435,9 +414,9 @@ def evaluate_image(sample: Sample, variants: Sequence[str] = VARIANTS, template:
                    max_side: int = 2048, photometric: bool = True, export: bool = True) -> dict:
     """Run the pipeline on one annotated image and measure every requested variant.
 
-    One ``fit_face`` with eye refinement off (gives detector, coarse, fine-noeye and the
-    template-only variants) and one full ``reconstruct`` with it on (gives fine, the photometric
-    error and the stage timings).  Landmark errors are in original-image pixels."""
+    One ``fit_face`` with eye refinement off (gives detector, coarse and the template-only
+    variants), one with it on (fine-eyes), and one full ``reconstruct`` with the default options
+    (gives fine, the photometric error and the stage timings).  Landmark errors are in original-image pixels."""
     from .errors import ToonfaceError
     from .io_image import load_image
     from .pipeline import Options, Timer, fit_face, landmarks68_px, reconstruct
@@ -473,7 +452,7 @@ def evaluate_image(sample: Sample, variants: Sequence[str] = VARIANTS, template:
         except (ToonfaceError, ValueError, np.linalg.LinAlgError) as exc:
             rec["errors"][name] = f"{type(exc).__name__}: {exc}"
 
-    needs_noeye = want & {"detector", "coarse", "fine-noeye", "adjust-exp", "adjust-id-exp"}
+    needs_noeye = want & {"detector", "coarse", "adjust-exp", "adjust-id-exp"}
     if needs_noeye:
         try:
             fit = fit_face(image, Options(face_index=face_index, template=template, style="none", eye_refine=False, max_side=max_side))
@@ -487,8 +466,6 @@ def evaluate_image(sample: Sample, variants: Sequence[str] = VARIANTS, template:
                 record("detector", lambda: detector_landmarks68(obs.landmarks) * inv)
             if "coarse" in want:
                 record("coarse", lambda: landmarks68_px(model, fit.coarse.vertices, fit.coarse.pose) * inv)
-            if "fine-noeye" in want:
-                record("fine-noeye", lambda: landmarks68_px(model, fit.fine.vertices, fit.coarse.pose) * inv)
             for v, use_id in (("adjust-exp", False), ("adjust-id-exp", True)):
                 if v not in want:
                     continue
@@ -503,10 +480,17 @@ def evaluate_image(sample: Sample, variants: Sequence[str] = VARIANTS, template:
                     return landmarks68_px(model, verts, fit_pose(model, obs, verts)) * inv
 
                 record(v, _tpl)
+    if "fine-eyes" in want:
+        try:
+            fit_e = fit_face(image, Options(face_index=face_index, template=template, style="none", eye_refine=True,
+                                            max_side=max_side))
+            record("fine-eyes", lambda: landmarks68_px(fit_e.model, fit_e.fine.vertices, fit_e.coarse.pose) * inv)
+        except ToonfaceError as exc:
+            rec["errors"]["fine-eyes"] = f"{type(exc).__name__}: {exc}"
     if "fine" in want or photometric:
         timer = Timer()
         try:
-            avatar = reconstruct(image, Options(face_index=face_index, template=template, style="none", eye_refine=True,
+            avatar = reconstruct(image, Options(face_index=face_index, template=template, style="none", eye_refine=False,
                                                 max_side=max_side), timer)
         except ToonfaceError as exc:
             rec["errors"]["fine"] = f"{type(exc).__name__}: {exc}"
@@ -663,11 +647,11 @@ def _markdown(report: dict) -> str:
             lines += [f"![NME per region]({report['plots'].get(label + ':bars', '')})",
                       f"![CED]({report['plots'].get(label + ':ced', '')})", ""]
     lines += _timings_section(report)
-    lines += ["## Per image (total NME %, fine)", "", "| image | detector | coarse | fine | fine-noeye | photometric | note |",
+    lines += ["## Per image (total NME %, fine)", "", "| image | detector | coarse | fine | fine-eyes | photometric | note |",
               "|---|---:|---:|---:|---:|---:|---|"]
     for r in report["per_image"]:
         cells = []
-        for v in ("detector", "coarse", "fine", "fine-noeye"):
+        for v in ("detector", "coarse", "fine", "fine-eyes"):
             d = r["variants"].get(v)
             cells.append(_pct(d["nme"]["total"]) if d else "n/a")
         ph = r.get("photometric", {}).get("mae_0_255")

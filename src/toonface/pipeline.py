@@ -12,6 +12,7 @@ import os
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable, Iterator
 
 import numpy as np
@@ -41,7 +42,7 @@ class Options:
     rig: bool = True
     keep_expression: bool = False
     template: str = "builtin"
-    eye_refine: bool = True
+    eye_refine: bool = False   # measured: helps only some cartoon eyes (docs/EVALUATION.md)
     max_side: int = 2048
     landmarker_model: str | None = None
     segmenter_model: str | None = None
@@ -127,22 +128,29 @@ def landmarks68_px(model: FaceModel, vertices: np.ndarray, pose) -> np.ndarray:
     return project_orthographic(pose, model.landmarks68.evaluate(vertices, model.faces))
 
 
-def detector_landmarks68(model: FaceModel, obs: FaceObservation) -> np.ndarray:
-    """The raw-detector baseline: the same iBUG-68 definitions (data/ibug68_mediapipe.json mixes)
-    evaluated directly on the detected MediaPipe points, (68, 2) working-image pixels."""
-    return ibug68_mixing_matrix() @ obs.landmarks[:, :2]
+def detector_landmarks68(landmarks2d: np.ndarray, mixes: list | None = None) -> np.ndarray:
+    """The raw-detector baseline: the iBUG-68 definitions (data/ibug68_mediapipe.json mixes, or
+    ``mixes``) evaluated directly on detected MediaPipe points.  (478, >=2) -> (68, 2)."""
+    pts = np.asarray(landmarks2d, float)[:, :2]
+    return ibug68_mixing_matrix(mixes, len(pts)) @ pts
 
 
-def ibug68_mixing_matrix() -> np.ndarray:
-    """(68, 478) weights: each iBUG-68 point as a normalised mix of MediaPipe landmarks."""
+@lru_cache(maxsize=1)
+def _packaged_mixes() -> tuple:
     import json
     from importlib import resources
 
     table = json.loads(resources.files("toonface").joinpath("data/ibug68_mediapipe.json").read_text())
-    mix = np.zeros((68, 478))
-    for k, entries in enumerate(table["points"]):
-        for idx, w in entries:
-            mix[k, idx] += w
+    return tuple(tuple((int(i), float(w)) for i, w in mix) for mix in table["points"])
+
+
+def ibug68_mixing_matrix(mixes: list | None = None, n_points: int = 478) -> np.ndarray:
+    """(68, n_points) weights: each iBUG-68 point as a normalised mix of MediaPipe landmarks."""
+    entries = _packaged_mixes() if mixes is None else mixes
+    mix = np.zeros((len(entries), n_points))
+    for k, row in enumerate(entries):
+        for idx, w in row:
+            mix[k, int(idx)] += float(w)
     return mix / mix.sum(axis=1, keepdims=True)
 
 

@@ -29,7 +29,7 @@ from .errors import TemplateError
 from .protobuf_lite import parse_message, repeated_float32, repeated_varint
 from .types import FaceModel, SurfacePoints
 
-BUILDER_VERSION = 7
+BUILDER_VERSION = 8
 CENTIMETRES_TO_METRES = 0.01
 GEOMETRY_ENTRY = "geometry_pipeline_metadata_landmarks.binarypb"
 
