@@ -3,7 +3,6 @@ video / weights driven MP4s, the ``animate`` command)."""
 from __future__ import annotations
 
 import json
-import warnings
 from dataclasses import replace
 from pathlib import Path
 
