@@ -282,3 +282,27 @@ def test_rigged_glb_is_valid_and_small(sample_avatar, tmp_path):
     report = json.loads(proc.stdout)
     assert report["issues"]["numErrors"] == 0, report["issues"]["messages"][:5]
     assert report["info"]["hasMorphTargets"]
+
+
+def test_mediapipe_reads_our_shapes_on_the_same_side():
+    """Render the avatar with one sided shape, run MediaPipe on the render: it scores that
+    shape above its mirror twin, so our Left/Right agree with MediaPipe's (and ARKit's: the
+    subject's side), which is what video driving relies on."""
+    from toonface.detect import detect_faces
+    from toonface.render import RenderUnavailable, orbit_view, render_avatar
+    from toonface.types import LoadedImage
+
+    a = toonface.make_avatar(toonface.sample_portrait(512), style="none")   # photo texture: easiest to read
+    view = orbit_view(a.vertices, 0, 0, size=(512, 512))
+    for name, twin in (("eyeBlinkLeft", "eyeBlinkRight"), ("eyeBlinkRight", "eyeBlinkLeft"),
+                       ("mouthSmileLeft", "mouthSmileRight"), ("mouthLeft", "mouthRight")):
+        try:
+            rgb, _ = render_avatar(a, view, (512, 512), shading="unlit", weights={name: 1.0}, background=(200, 200, 200))
+        except RenderUnavailable as exc:
+            if os.environ.get("CI"):
+                raise
+            pytest.skip(str(exc))
+        faces = detect_faces(LoadedImage(rgb, name, (512, 512)))
+        assert faces, name
+        s = faces[0].blendshapes
+        assert s[name] > s[twin] + 0.05, (name, s[name], s[twin])
