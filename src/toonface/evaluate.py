@@ -490,7 +490,10 @@ def evaluate_image(sample: Sample, variants: Sequence[str] = VARIANTS, template:
     if "fine" in want or photometric:
         timer = Timer()
         try:
+            # keep_expression: the photometric error compares the fitted (expressive) geometry
+            # with the photo; the neutralised rest pose would not line up with it
             avatar = reconstruct(image, Options(face_index=face_index, template=template, style="none", eye_refine=False,
+                                                keep_expression=True,
                                                 max_side=max_side), timer)
         except ToonfaceError as exc:
             rec["errors"]["fine"] = f"{type(exc).__name__}: {exc}"
