@@ -40,13 +40,19 @@ def main(argv=None) -> int:
     weights = rng.random((256, k))
     named = [dict(zip(avatar.expression_names, w)) for w in weights[:16]]
     avatar.pose(weights[0])
-    rates = []
-    for _ in range(args.repeats):
-        calls, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < args.seconds:
-            avatar.pose(weights[calls % 256])
-            calls += 1
-        rates.append(calls / (time.perf_counter() - t0))
+
+    def windows(rows: np.ndarray) -> list[float]:
+        """Poses per second in each of REPEATS windows of SECONDS, cycling through ``rows``."""
+        out = []
+        for _ in range(args.repeats):
+            calls, t0 = 0, time.perf_counter()
+            while time.perf_counter() - t0 < args.seconds:
+                avatar.pose(rows[calls % len(rows)])
+                calls += 1
+            out.append(calls / (time.perf_counter() - t0))
+        return out
+
+    rates = windows(weights)
     t0 = time.perf_counter()
     for i in range(200):
         avatar.pose(named[i % 16])
@@ -55,13 +61,7 @@ def main(argv=None) -> int:
     # a typical tracked frame: about 12 of the 52 weights are non-zero
     sparse = weights.copy()
     sparse[rng.random(sparse.shape) > 12 / k] = 0.0
-    sparse_rates = []
-    for _ in range(args.repeats):
-        calls, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < args.seconds:
-            avatar.pose(sparse[calls % 256])
-            calls += 1
-        sparse_rates.append(calls / (time.perf_counter() - t0))
+    sparse_rates = windows(sparse)
     batch_rates = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()

@@ -3,25 +3,14 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-from .errors import OutputError
+from .fsutil import atomic_output_dir
 from .types import Eyeball, Pose, Texture
-
-
-def _apply_umask(folder: Path) -> None:
-    """mkdtemp makes 0700 folders and 0600 files; give them the user's usual permissions."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(folder, 0o777 & ~umask)
-    for p in folder.iterdir():
-        os.chmod(p, 0o666 & ~umask)
 
 
 @dataclass
@@ -62,13 +51,7 @@ class Avatar:
         from .export_obj import write_obj
 
         outdir = Path(outdir)
-        parent = outdir.parent if str(outdir.parent) else Path(".")
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=parent))
-        except OSError as exc:
-            raise OutputError(f"{outdir}: cannot create the output directory ({exc.strerror or exc})") from exc
-        try:
+        with atomic_output_dir(outdir, overwrite) as tmp:
             write_glb(self, tmp / "avatar.glb")
             write_obj(self, tmp / "avatar.obj")
             report = dict(self.report)
@@ -87,22 +70,6 @@ class Avatar:
             report["files"] = sorted(p.name for p in tmp.iterdir()) + ["report.json"]
             (tmp / "report.json").write_text(json.dumps(report, indent=1))
             self.report = report
-            _apply_umask(tmp)
-            if outdir.exists():
-                if not overwrite:
-                    raise OutputError(f"{outdir}: already exists (pass overwrite=True / --force)")
-                old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old-", dir=parent))
-                os.replace(outdir, old / "x")
-                os.replace(tmp, outdir)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(tmp, outdir)
-        except OSError as exc:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise OutputError(f"{outdir}: cannot write ({exc.strerror or exc})") from exc
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
         return outdir
 
     # -- animation (paper Eq. 13) ----------------------------------------------------------

@@ -38,7 +38,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from . import mediapipe_topology as mpt
 from .coarse import estimate_similarity_weighted, image_to_camera, project_orthographic
 from .types import CoarseFit, FaceModel, FaceObservation, Pose
 

@@ -34,13 +34,11 @@ import json
 import math
 import os
 import re
-import shutil
 import statistics
 import sys
 import tempfile
 import time
 from dataclasses import dataclass, replace
-from importlib import resources
 from pathlib import Path
 from typing import Sequence
 
@@ -805,37 +803,17 @@ def run_eval(data_dir, variants: Sequence[str] = VARIANTS, template: str = "buil
 def write_report(report: dict, outdir, force: bool = False) -> Path:
     """Write report.json, report.md and the PNG plots into ``outdir`` atomically (temp + rename)."""
     from .errors import OutputError
+    from .fsutil import atomic_output_dir
 
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise OutputError(f"{outdir}: exists and is not a directory")
     if outdir.is_dir() and any(outdir.iterdir()) and not (outdir / "report.json").exists() and not force:
         raise OutputError(f"{outdir}: exists, is not empty and holds no earlier report (use --force to replace it)")
-    parent = outdir.parent if str(outdir.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=parent))
-    except OSError as exc:
-        raise OutputError(f"{outdir}: cannot create ({exc.strerror or exc})") from exc
-    try:
+    with atomic_output_dir(outdir) as tmp:
         report["plots"] = _plots(report, tmp)
         (tmp / "report.md").write_text(_markdown(report))
         (tmp / "report.json").write_text(json.dumps(report, indent=1, default=_json_default))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)
-        for p in tmp.iterdir():
-            os.chmod(p, 0o666 & ~umask)
-        if outdir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old-", dir=parent))
-            os.replace(outdir, old / "x")
-            os.replace(tmp, outdir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, outdir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return outdir
 
 

@@ -8,7 +8,6 @@ and collects warnings.
 """
 from __future__ import annotations
 
-import os
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -208,7 +207,14 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
     warnings = list(fit.warnings)
     pixels = fit.pixels if fit.pixels is not None else image.pixels
     with timer.stage("texture"):
-        texture = build_texture(model, coarse.pose, fine.vertices, pixels, obs)
+        if model.identity_basis is not None:  # --- ICT: texture in ICT's UV atlas (texture_ict.py) ---
+            from .texture_ict import build_texture_ict, drawn_faces
+
+            texture = build_texture_ict(model, coarse.pose, fine.vertices, pixels, obs)
+            avatar_faces = drawn_faces(model)
+        else:
+            texture = build_texture(model, coarse.pose, fine.vertices, pixels, obs)
+            avatar_faces = model.faces
     lm68, lm478 = mesh_landmarks(model, fine, coarse, obs)
     neutral, expressions, removed = fine.vertices, {}, {}
     with timer.stage("rig"):
@@ -217,8 +223,12 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
 
             rigged = rig_face(model, fine.vertices, obs.blendshapes, keep_expression=opt.keep_expression)
             neutral, expressions, removed = rigged.neutral, rigged.expressions, rigged.removed
-        elif opt.rig:
-            warnings.append("the ICT template's own shapes are not transferred yet: avatar has no morph targets")
+        elif opt.rig:  # --- ICT: its own shapes by deformation transfer (rig_ict.py) ---
+            from .rig_ict import rig_ict
+
+            rigged = rig_ict(model, fine.vertices, obs.blendshapes, keep_expression=opt.keep_expression,
+                             expression_coefficients=coarse.expression_coefficients)
+            neutral, expressions, removed = rigged.neutral, rigged.expressions, rigged.removed
     with timer.stage("eyes"):
         if model.identity_basis is not None:  # --- ICT: the eyeballs are part of the head mesh ---
             eyeballs = ()
@@ -251,7 +261,7 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
         "warnings": warnings,
         "landmark_units": "pixels of the original input image (x right, y down)",
     }
-    return Avatar(name="toonface_head", vertices=neutral, faces=model.faces, texture=texture,
+    return Avatar(name="toonface_head", vertices=neutral, faces=avatar_faces, texture=texture,
                   eyeballs=eyeballs, camera=coarse.pose, input_image=pixels,
                   landmarks68=lm68 * inv, landmarks478=lm478 * inv, expressions=expressions, report=report)
 

@@ -7,7 +7,6 @@ deformation transfer, the input's own expression removed, and the eyeballs' gaze
 from __future__ import annotations
 
 import hashlib
-import os
 from dataclasses import dataclass, replace
 from typing import Mapping
 
@@ -17,6 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from . import mediapipe_topology as mpt
 from .deformation_transfer import transfer, transfer_system
+from .fsutil import load_npz_cache, save_npz_cache
 from .types import Eyeball, FaceModel
 
 EXPRESSIONS_VERSION = 17
@@ -50,20 +50,11 @@ def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
 
     key = hashlib.sha256(f"{model.version}:{len(model.vertices)}:{EXPRESSIONS_VERSION}".encode()).hexdigest()[:16]
     path = cache_dir() / f"expressions-{key}.npz"
-    if path.is_file():
-        try:
-            with np.load(path) as z:
-                return {n: z[n] for n in mpt.ARKIT_NAMES}
-        except (OSError, KeyError, ValueError):
-            pass
+    cached = load_npz_cache(path)
+    if cached is not None and set(mpt.ARKIT_NAMES) <= set(cached):
+        return {n: cached[n] for n in mpt.ARKIT_NAMES}
     shapes = build_expressions(model)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-        np.savez(tmp, **shapes)
-        os.replace(tmp, path)
-    except OSError:
-        pass
+    save_npz_cache(path, shapes)
     return shapes
 
 
@@ -88,8 +79,6 @@ def locality_mask(model: FaceModel, template_shape: np.ndarray) -> np.ndarray:
     """(n,) weights keeping a transferred shape where its template moves: 1 on the template's
     support grown by ``LOCAL_RINGS[0]`` vertex rings, fading to 0 over ``LOCAL_RINGS[1]`` more.
     The least-squares transfer spreads sub-millimetre drift over the whole face otherwise."""
-    from .laplacian import adjacency
-
     support = np.any(template_shape != 0, axis=1)
     if not support.any():
         return np.zeros(len(support))

@@ -26,6 +26,7 @@ import trimesh
 from . import mediapipe_topology as mpt
 from .assets import FACE_LANDMARKER, load_model
 from .errors import TemplateError
+from .fsutil import load_npz_cache, save_npz_cache
 from .protobuf_lite import parse_message, repeated_float32, repeated_varint
 from .types import FaceModel, SurfacePoints
 
@@ -249,23 +250,11 @@ def builtin_template(levels: int = 2, *, use_cache: bool = True) -> FaceModel:
     model = load_model(FACE_LANDMARKER)
     key = hashlib.sha256(f"{model.sha256}:{levels}:{BUILDER_VERSION}".encode()).hexdigest()[:16]
     path = cache_dir() / f"builtin-{key}.npz"
-    arrays = None
-    if use_cache and path.is_file():
-        try:
-            with np.load(path) as z:
-                arrays = {k: z[k] for k in z.files}
-        except (OSError, ValueError):
-            arrays = None
+    arrays = load_npz_cache(path) if use_cache else None
     if arrays is None:
         arrays = _build(model.data, levels)
         if use_cache:
-            try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-                np.savez(tmp, **arrays)
-                os.replace(tmp, path)
-            except OSError:
-                pass  # a read-only cache only costs a rebuild next time
+            save_npz_cache(path, arrays)
     lmv = np.full(478, -1, dtype=np.int64)
     lmv[:468] = np.arange(468)
     parts = {k[5:]: arrays[k] for k in arrays if k.startswith("part_")}

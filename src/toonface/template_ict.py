@@ -43,6 +43,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .errors import TemplateError
+from .fsutil import save_npz_cache
 from .types import FaceModel, SurfacePoints
 
 BUILDER_VERSION = 2
@@ -445,13 +446,7 @@ def load_ict_template(path: str | os.PathLike, *, use_cache: bool = True) -> Fac
     if arrays is None:
         arrays = _build(neutral, identities, expr)
         if use_cache:
-            try:
-                cache.parent.mkdir(parents=True, exist_ok=True)
-                tmp = cache.with_suffix(f".tmp{os.getpid()}.npz")
-                np.savez(tmp, **arrays)
-                os.replace(tmp, cache)
-            except OSError:
-                pass  # a read-only cache only costs a rebuild next time
+            save_npz_cache(cache, arrays)
     model = _model_from_arrays(arrays, Path(path), key)
     if use_cache:
         _LOADED.clear()  # one ICT model in memory at a time (about 100 MB of shapes)
