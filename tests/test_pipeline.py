@@ -133,3 +133,42 @@ def test_real_portraits_are_accurate():
 def _scale(path):
     """Working-image scale of a file (landmarks come in working pixels)."""
     return load_image(path).scale
+
+
+def test_without_a_gl_context_the_other_outputs_are_still_written(sample_avatar, tmp_path, monkeypatch):
+    from toonface import render
+
+    def no_gl():
+        raise render.RenderUnavailable("cannot create an OpenGL 3.3 context (test)")
+
+    monkeypatch.setattr(render, "get_context", no_gl)
+    out = sample_avatar.save(tmp_path / "nogl")
+    names = {p.name for p in out.iterdir()}
+    assert {"avatar.glb", "avatar.obj", "report.json"} <= names and "preview.png" not in names
+    report = json.loads((out / "report.json").read_text())
+    assert any("preview.png not written" in w and "OpenGL" in w for w in report["warnings"])
+
+
+def test_grayscale_and_palette_portraits_work(tmp_path):
+    from PIL import Image
+
+    rgb = toonface.sample_portrait(512).pixels
+    for mode in ("L", "P"):
+        path = tmp_path / f"portrait_{mode}.png"
+        Image.fromarray(rgb).convert(mode).save(path)
+        a = toonface.make_avatar(path, style="none", rig=False)
+        assert a.texture.image.shape[2] == 3
+        assert np.ptp(a.landmarks68[:, 0]) > 100
+
+
+def test_tiny_face_is_refused_with_a_clear_message(tmp_path):
+    import cv2
+    from PIL import Image
+
+    small = cv2.resize(toonface.sample_portrait(512).pixels, (48, 48), interpolation=cv2.INTER_AREA)
+    canvas = np.full((640, 640, 3), 180, np.uint8)
+    canvas[300:348, 300:348] = small
+    path = tmp_path / "tiny.png"
+    Image.fromarray(canvas).save(path)
+    with pytest.raises(NoFaceError, match=r"tiny\.png: (no face found|the face is only \d+ px wide)"):
+        toonface.make_avatar(path)
