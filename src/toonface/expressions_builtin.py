@@ -162,12 +162,14 @@ def close_lips_handles(ctx: Context):
     return ids, disp, _mouth_region(ctx, 45)
 
 
-def lip_gap(ctx: Context) -> float:
-    """Largest vertical distance between the inner lip contours (metres)."""
+def lip_gap(ctx: Context) -> tuple[float, float]:
+    """(largest, smallest) vertical distance from the upper to the lower inner lip contour
+    (metres); a negative smallest gap means the lips cross."""
     up, lo = ctx.lips()
     v = ctx.v
     order_l = np.argsort(v[lo, 0])
-    return float(np.max(v[up, 1] - np.interp(v[up, 0], v[lo, 0][order_l], v[lo, 1][order_l])))
+    gap = v[up, 1] - np.interp(v[up, 0], v[lo, 0][order_l], v[lo, 1][order_l])
+    return float(gap.max()), float(gap.min())
 
 
 def _lid_meeting(ctx: Context, side: str, closure: float, depth_mm: float = 1.5):

@@ -124,14 +124,15 @@ def enforce_contacts(model: FaceModel, neutral: np.ndarray, shapes: dict[str, np
     return shapes
 
 
-def estimate_expression(model: FaceModel, neutral: np.ndarray, basis: Mapping[str, np.ndarray],
+def estimate_expression(model: FaceModel, neutral: np.ndarray, template_shapes: Mapping[str, np.ndarray],
                         scores: Mapping[str, float]) -> dict[str, float]:
     """Expression weights present in the fitted face: MediaPipe's scores refined by a bounded
-    least-squares fit of the landmark vertices' offsets from the template (in the template's
-    frame), with the scores as a prior.  Returns name -> weight in [0, 1]."""
+    least-squares fit of the landmark vertices' offsets from the template (the fitted face
+    aligned to the template by a similarity on the expression-stable landmarks) to the
+    template's shapes, with the scores as a prior.  Returns name -> weight in [0, 1]."""
     from .coarse import estimate_similarity_weighted
 
-    names = [n for n in NEUTRALISED if n in basis and scores.get(n, 0.0) >= NEUTRALISE_MIN_SCORE]
+    names = [n for n in NEUTRALISED if n in template_shapes and scores.get(n, 0.0) >= NEUTRALISE_MIN_SCORE]
     if not names:
         return {}
     prior = np.array([scores[n] for n in names])
@@ -141,7 +142,7 @@ def estimate_expression(model: FaceModel, neutral: np.ndarray, basis: Mapping[st
     stable = model.landmark_vertices[model.pose_landmarks] if model.pose_landmarks is not None else lmv
     pose = estimate_similarity_weighted(neutral[stable], model.vertices[stable])
     offset = (pose.to_camera(neutral[lmv]) - model.vertices[lmv]).ravel()
-    a = np.stack([pose.scale * (basis[n][lmv] @ pose.rotation.T).ravel() for n in names], axis=1)
+    a = np.stack([template_shapes[n][lmv].ravel() for n in names], axis=1)
     scale = np.linalg.norm(a, axis=0).mean() + 1e-12
     a_aug = np.vstack([a, NEUTRALISE_PRIOR * scale * np.eye(len(names))])
     b_aug = np.concatenate([offset, NEUTRALISE_PRIOR * scale * prior])
@@ -168,22 +169,21 @@ def gaze_shapes(eye: Eyeball) -> dict[str, np.ndarray]:
 
 def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
              keep_expression: bool = False) -> RigResult:
-    """Transfer the template's 52 shapes onto ``neutral`` and remove the detected expression."""
+    """Transfer the template's 52 shapes onto the rest face, after removing the detected
+    expression from ``neutral`` (the fitted face) unless ``keep_expression``."""
     shapes = template_expressions(model)
-    basis = transfer_expressions(model, neutral, shapes)
     removed: dict[str, float] = {}
     rest = neutral
     if not keep_expression:
-        removed = estimate_expression(model, neutral, basis, scores)
-        for name, w in removed.items():
-            rest = rest - w * basis[name]
+        removed = estimate_expression(model, neutral, shapes, scores)
+        if removed:
+            # the detected expression as one template shape, moved onto this face and taken off
+            combined = sum(w * shapes[name] for name, w in removed.items())
+            rest = neutral - transfer_expressions(model, neutral, {"_detected": combined})["_detected"]
         rest, closed = close_open_mouth(model, rest)
         if closed:
-            removed["lips_closed_mm"] = closed
-        if removed:
-            # the shapes were transferred onto the expressive face; transfer them again onto
-            # the rest face they will be added to (its lips and lids have moved)
-            basis = transfer_expressions(model, rest, shapes)
+            removed["lips_met_mm"] = closed   # > 0: gap closed, < 0: crossing undone
+    basis = transfer_expressions(model, rest, shapes)
     full = {n: basis.get(n, np.zeros_like(neutral)) for n in mpt.ARKIT_NAMES}
     return RigResult(rest, full, removed)
 
@@ -191,21 +191,26 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
 LIP_GAP_TO_CLOSE = 0.06   # of the mouth width: a rest mouth open wider than this is closed
 
 
+LIP_CROSSING_TO_FIX = 0.0005  # metres: lips crossed by more than this are brought together
+
+
 def close_open_mouth(model: FaceModel, vertices: np.ndarray) -> tuple[np.ndarray, float]:
-    """Close lips that are still apart after the expression is removed (a photo showing teeth):
-    the inner lip contours meet half way, the mouth region follows (biharmonic fill).
-    Returns the vertices and the gap closed in millimetres (0 when nothing was done)."""
+    """Close lips that are still apart after the expression is removed (a photo showing teeth),
+    or that crossed (an over-removed open mouth): the inner lip contours meet half way, the
+    mouth region follows (biharmonic fill).  Returns the vertices and the largest lip gap or
+    crossing fixed, in millimetres (0 when nothing was done)."""
     from .expressions_builtin import Context, close_lips_handles, lip_gap, solve_shape
 
     if "mouth_opening" not in model.parts:
         return vertices, 0.0
     ctx = Context(replace(model, vertices=vertices))
-    gap = lip_gap(ctx)
+    widest, narrowest = lip_gap(ctx)
     width = float(np.ptp(vertices[mpt.INNER_LIPS, 0]))
-    if gap <= LIP_GAP_TO_CLOSE * width:
+    if widest <= LIP_GAP_TO_CLOSE * width and narrowest >= -LIP_CROSSING_TO_FIX:
         return vertices, 0.0
     ids, disp, region = close_lips_handles(ctx)
-    return vertices + solve_shape(ctx, ids, disp, region), round(gap * 1000, 2)
+    fixed = widest if widest > LIP_GAP_TO_CLOSE * width else narrowest
+    return vertices + solve_shape(ctx, ids, disp, region), round(fixed * 1000, 2)
 
 
 def rig_eyeballs(eyeballs: tuple[Eyeball, ...]) -> tuple[Eyeball, ...]:
