@@ -47,6 +47,43 @@ def main() -> None:
     t0 = time.perf_counter()
     avatar = make_avatar(image, options=opt)
     print(f"make_avatar {time.perf_counter() - t0:.3f} s", {k: round(v, 3) for k, v in avatar.report["timings_s"].items()})
+    make_median(opt)
+
+
+def make_median(opt, repeats: int = 5) -> None:
+    """End-to-end ``make`` with the ICT template on the 1024 x 1024 sample portrait (PNG bytes,
+    so loading is a real decode): median / min / max of ``repeats`` runs after one warm-up, per
+    stage, plus ``Avatar.save`` (glb + obj + preview) and the glb's size."""
+    import io
+    import statistics
+
+    import numpy as np
+    from PIL import Image
+
+    import toonface
+    from toonface.pipeline import make_avatar
+
+    buf = io.BytesIO()
+    Image.fromarray(toonface.sample_portrait(1024).pixels).save(buf, "PNG")
+    data = buf.getvalue()
+    make_avatar(data, options=opt)
+    totals, saves, stages = [], [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):
+            t0 = time.perf_counter()
+            avatar = make_avatar(data, options=opt)
+            totals.append(time.perf_counter() - t0)
+            for k, v in avatar.report["timings_s"].items():
+                stages.setdefault(k, []).append(v)
+            t0 = time.perf_counter()
+            out = avatar.save(Path(tmp) / f"a{i}")
+            saves.append(time.perf_counter() - t0)
+        glb = (out / "avatar.glb").stat().st_size
+    for k, v in stages.items():
+        print(f"  {k:9s} median {statistics.median(v):.3f} s  (min {min(v):.3f}, max {max(v):.3f})")
+    print(f"make (ICT, 1024 sample) median {statistics.median(totals):.3f} s (min {min(totals):.3f}, max {max(totals):.3f}); "
+          f"save median {statistics.median(saves):.3f} s; make + save median {statistics.median(np.add(totals, saves)):.3f} s; "
+          f"glb {glb / 2 ** 20:.1f} MiB, {len(avatar.expressions)} morph targets")
 
 
 if __name__ == "__main__":

@@ -124,7 +124,9 @@ def test_identity_only_fit_recovers_identity(ict):
     truth = ict.vertices + np.tensordot(alpha, ict.identity_basis, axes=1)
     pose = Pose(Rotation.from_euler("xyz", [5, 15, 2], degrees=True).as_matrix(), 3000.0, np.array([500.0, -500.0, 0.0]))
     obs = _synthetic_observation(ict, truth, pose)
-    fit = fit_coarse_morphable(ict, obs, adjust="id")
+    # the landmarks are the model's own surface points, so its own jaw points are the exact
+    # correspondence; the silhouette matching (contour=True) is for real photos
+    fit = fit_coarse_morphable(ict, obs, adjust="id", contour=False)
     face = ict.parts["face"]
     err = np.linalg.norm(fit.vertices[face] - truth[face], axis=1).mean()
     base = np.linalg.norm(ict.vertices[face] - truth[face], axis=1).mean()

@@ -169,7 +169,8 @@ def fit_coarse_morphable(model: FaceModel, obs: FaceObservation, adjust: str = "
     iterations : rounds of pose then coefficients.
     lambda_id, lambda_exp : Eq. 6 weights in m^2 (see the module docstring).
     expression_prior : "zero" (Eq. 6) or "detected" (pull ``beta`` to MediaPipe's ARKit scores).
-    contour : use the pose-dependent jaw contour (else the fixed Multi-PIE jaw vertices).
+    contour : match the jaw points to the silhouette among ICT's jawline vertices, which follows
+        the pose (else the model's own iBUG jaw surface points, fixed).
     Returns a CoarseFit whose vertices are the fitted shape (identity and expression) in the
     model frame, with the coefficients.
     """
@@ -219,8 +220,13 @@ def fit_coarse_morphable(model: FaceModel, obs: FaceObservation, adjust: str = "
             cur = np.zeros((len(model.vertices), 3))
             cur[cand] = positions(np.stack([cand] * 3, 1), np.tile([1.0, 0, 0], (len(cand), 1)))
             jaw = contour_correspondences(model, pose, cur, contour2d)
-        jaw_corners = np.stack([jaw] * 3, axis=1)
-        jaw_bary = np.tile([1.0, 0.0, 0.0], (17, 1))
+        if contour:
+            jaw_corners = np.stack([jaw] * 3, axis=1)
+            jaw_bary = np.tile([1.0, 0.0, 0.0], (17, 1))
+        else:
+            # the model's own iBUG jaw surface points: the same MediaPipe mixes as contour2d
+            jaw_corners = model.faces[model.landmarks68.faces[:17]]
+            jaw_bary = model.landmarks68.bary[:17]
         mean, b = shape_at(np.vstack([corners, jaw_corners]), np.vstack([bary, jaw_bary]))
         fixed = b[:, :, ~use] @ c[~use]
         c_use = fit_coefficients_linear(pose, mean + fixed, b[:, :, use], targets, weights, reg[use],
@@ -229,8 +235,7 @@ def fit_coarse_morphable(model: FaceModel, obs: FaceObservation, adjust: str = "
         pose = estimate_similarity_weighted(positions(pose_corners, pose_bary), pose_cam, model.pose_weights)
 
     vertices = model.vertices + np.tensordot(c, basis, axes=1)
-    mean, b = shape_at(np.vstack([corners, np.stack([jaw] * 3, 1)]),
-                       np.vstack([bary, np.tile([1.0, 0.0, 0.0], (17, 1))]))
+    mean, b = shape_at(np.vstack([corners, jaw_corners]), np.vstack([bary, jaw_bary]))
     proj = project_orthographic(pose, mean + b @ c)
     residual = float(np.sqrt(np.mean(np.sum((proj - targets) ** 2, axis=1))))
     return CoarseFit(pose, vertices, dict(obs.blendshapes), residual,

@@ -124,26 +124,87 @@ def person_mask(pixels: np.ndarray, model_path: str | None = None) -> np.ndarray
     return mask.reshape(pixels.shape[:2])
 
 
-def detect_faces(image: LoadedImage, model_path: str | None = None) -> list[FaceObservation]:
-    """All faces MediaPipe finds, largest (by landmark bounding-box area) first."""
-    model = load_model(FACE_LANDMARKER, model_path)
-    w, h = image.size
+def _raw_detect(model: ModelFile, pixels: np.ndarray) -> list[tuple[np.ndarray, dict, np.ndarray]]:
+    """MediaPipe's faces on ``pixels``: [(landmarks (478, 3) px, scores, 4x4 matrix)]."""
+    h, w = pixels.shape[:2]
     with _lock:
-        result = _landmarker(model).detect(_mp_image(image.pixels))
+        result = _landmarker(model).detect(_mp_image(pixels))
     faces = []
     for k, lms in enumerate(result.face_landmarks):
         pts = np.array([[p.x * w, p.y * h, p.z * w] for p in lms], dtype=np.float64)
         scores = {c.category_name: float(c.score) for c in result.face_blendshapes[k]} if result.face_blendshapes else {}
         mat = np.asarray(result.facial_transformation_matrixes[k], dtype=np.float64) if result.facial_transformation_matrixes else np.eye(4)
         faces.append((pts, scores, mat))
+    return faces
+
+
+@lru_cache(maxsize=1)
+def mirror_landmark_index() -> np.ndarray:
+    """(478,) the landmark that each MediaPipe landmark becomes in a mirrored image (from the
+    symmetry of the canonical mesh; the two irises swap)."""
+    from scipy.spatial import cKDTree
+
+    from .template_builtin import read_canonical_mesh
+
+    v, _, _ = read_canonical_mesh(load_model(FACE_LANDMARKER).data)
+    _, mesh = cKDTree(v).query(v * np.array([-1.0, 1.0, 1.0]))
+    # right iris 468 (centre), 469-472 (ring: right, top, left, bottom) <-> left iris 473, 474-477
+    iris = {468: 473, 469: 476, 470: 475, 471: 474, 472: 477}
+    iris.update({b: a for a, b in list(iris.items())})
+    return np.concatenate([mesh, [iris[i] for i in range(468, 478)]]).astype(np.int64)
+
+
+def _mirror_name(name: str) -> str:
+    if name.endswith("Left"):
+        return name[:-4] + "Right"
+    if name.endswith("Right"):
+        return name[:-5] + "Left"
+    return {"mouthLeft": "mouthRight", "mouthRight": "mouthLeft", "jawLeft": "jawRight", "jawRight": "jawLeft"}.get(name, name)
+
+
+def _average_with_mirror(faces, mirrored, width: int):
+    """Average each face with its counterpart found in the mirrored image (landmarks mapped
+    back and re-indexed, scores with Left/Right swapped); faces without one are kept as they are."""
+    if not mirrored:
+        return faces
+    index = mirror_landmark_index()
+    back = []
+    for pts, scores, _ in mirrored:
+        p = pts[index].copy()
+        p[:, 0] = width - p[:, 0]
+        back.append((p, {_mirror_name(k): v for k, v in scores.items()}))
+    out = []
+    for pts, scores, mat in faces:
+        centre = pts[:, :2].mean(axis=0)
+        size = float(np.ptp(pts[:, 0]))
+        p2, s2 = min(back, key=lambda b: np.linalg.norm(b[0][:, :2].mean(axis=0) - centre))
+        if np.linalg.norm(p2[:, :2].mean(axis=0) - centre) > 0.2 * size:
+            out.append((pts, scores, mat))
+            continue
+        out.append(((pts + p2) / 2, {k: (v + s2.get(k, v)) / 2 for k, v in scores.items()}, mat))
+    return out
+
+
+def detect_faces(image: LoadedImage, model_path: str | None = None, mirror_average: bool = True) -> list[FaceObservation]:
+    """All faces MediaPipe finds, largest (by landmark bounding-box area) first.
+
+    mirror_average : also run on the mirrored image and average each face with its mirrored
+        counterpart (test-time augmentation; measured on ../shared/evaldata: caricatures
+        10.52 -> 10.17 % NME, HELEN 4.32 -> 4.28 %, for one more 20-30 ms inference)."""
+    model = load_model(FACE_LANDMARKER, model_path)
+    w, h = image.size
+    faces = _raw_detect(model, image.pixels)
+    if mirror_average and faces:
+        faces = _average_with_mirror(faces, _raw_detect(model, np.ascontiguousarray(image.pixels[:, ::-1])), w)
     faces.sort(key=lambda f: -np.prod(np.ptp(f[0][:, :2], axis=0)))
     return [FaceObservation(p, s, m, (w, h), face_index=i, num_faces=len(faces)) for i, (p, s, m) in enumerate(faces)]
 
 
 def detect_face(image: LoadedImage, *, face_index: int = 0, model_path: str | None = None,
-                segmenter_path: str | None = None, with_mask: bool = True) -> tuple[FaceObservation, list[str]]:
+                segmenter_path: str | None = None, with_mask: bool = True,
+                mirror_average: bool = True) -> tuple[FaceObservation, list[str]]:
     """The chosen face (0 = largest) plus warnings; raises NoFaceError naming the image."""
-    faces = detect_faces(image, model_path)
+    faces = detect_faces(image, model_path, mirror_average)
     if not faces:
         raise NoFaceError(f"{image.source}: no face found (MediaPipe found none; a frontal or three-quarter "
                           "face at least ~100 px wide works best)")

@@ -162,14 +162,17 @@ def close_lips_handles(ctx: Context):
     return ids, disp, _mouth_region(ctx, 45)
 
 
-def lip_gap(ctx: Context) -> tuple[float, float]:
+def lip_gap(ctx: Context, vertices: np.ndarray | None = None) -> tuple[float, float]:
     """(largest, smallest) vertical distance from the upper to the lower inner lip contour
-    (metres); a negative smallest gap means the lips cross."""
+    (metres) of ``vertices`` (default: the context's); a negative smallest gap means the lips
+    cross."""
     up, lo = ctx.lips()
-    v = ctx.v
+    v = ctx.v if vertices is None else vertices
     order_l = np.argsort(v[lo, 0])
     gap = v[up, 1] - np.interp(v[up, 0], v[lo, 0][order_l], v[lo, 1][order_l])
-    return float(gap.max()), float(gap.min())
+    x = v[up, 0]
+    middle = np.abs(x - 0.5 * (x.min() + x.max())) < 0.35 * np.ptp(x)   # the corners always meet
+    return float(gap.max()), float(gap[middle].min())
 
 
 def _lid_meeting(ctx: Context, side: str, closure: float, depth_mm: float = 1.5):

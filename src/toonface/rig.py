@@ -69,7 +69,40 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
         out[name] = d * locality_mask(model, shapes[name])[:, None]
     if model.identity_basis is None and "left_eye_opening" in model.parts:
         out = enforce_contacts(model, neutral, out)
-    return out
+    return {name: unfold(model, neutral, d) for name, d in out.items()}
+
+
+UNFOLD_ROUNDS = 30
+
+
+def flipped_triangles(rest: np.ndarray, posed: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Triangles whose normal turned over from ``rest`` to ``posed`` (slivers under a tenth of
+    the median area are ignored: their normals mean nothing)."""
+    e1, e2 = rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]]
+    n0 = np.cross(e1, e2)
+    n1 = np.cross(posed[faces[:, 1]] - posed[faces[:, 0]], posed[faces[:, 2]] - posed[faces[:, 0]])
+    area = np.linalg.norm(n0, axis=1)
+    return np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & (area > 0.1 * np.median(area)))
+
+
+def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray) -> np.ndarray:
+    """Smooth a shape's displacement where it folds triangles over (eye corners of extreme
+    drawn eyes, mostly): the folded triangles' vertices and their neighbours take the mean
+    displacement of their neighbours, round after round, until nothing is folded."""
+    bad = flipped_triangles(rest, rest + disp, model.faces)
+    if len(bad) == 0:
+        return disp
+    adj = _adjacency_cached(model)
+    deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+    disp = disp.copy()
+    for _ in range(UNFOLD_ROUNDS):
+        verts = np.unique(model.faces[bad])
+        ring = np.unique(np.concatenate([verts, adj[verts].indices]))
+        disp[ring] = (adj[ring] @ disp) / deg[ring, None]
+        bad = flipped_triangles(rest, rest + disp, model.faces)
+        if len(bad) == 0:
+            break
+    return disp
 
 
 LOCAL_RINGS = (3, 6)   # full weight within 3 rings of what the template moves, none past 9
@@ -179,13 +212,38 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
         if removed:
             # the detected expression as one template shape, moved onto this face and taken off
             combined = sum(w * shapes[name] for name, w in removed.items())
-            rest = neutral - transfer_expressions(model, neutral, {"_detected": combined})["_detected"]
+            taken = transfer_expressions(model, neutral, {"_detected": combined})["_detected"]
+            scale = removal_that_keeps_lips_apart(model, neutral, taken)
+            if scale < 1.0:
+                removed = {k: round(w * scale, 4) for k, w in removed.items()}
+            rest = neutral - scale * taken
         rest, closed = close_open_mouth(model, rest)
         if closed:
             removed["lips_met_mm"] = closed   # > 0: gap closed, < 0: crossing undone
     basis = transfer_expressions(model, rest, shapes)
     full = {n: basis.get(n, np.zeros_like(neutral)) for n in mpt.ARKIT_NAMES}
     return RigResult(rest, full, removed)
+
+
+def removal_that_keeps_lips_apart(model: FaceModel, neutral: np.ndarray, taken: np.ndarray) -> float:
+    """The largest fraction (0..1) of the removal ``taken`` that leaves the lips uncrossed.
+    An exaggerated drawn mouth can look to the fit like far more jawOpen than the template's
+    shape means; taking all of it off would push the lower lip through the upper one."""
+    from .expressions_builtin import Context, lip_gap
+
+    if "mouth_opening" not in model.parts:
+        return 1.0
+    ctx = Context(replace(model, vertices=neutral))
+    if lip_gap(ctx, neutral - taken)[1] >= -LIP_CROSSING_TO_FIX:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        if lip_gap(ctx, neutral - mid * taken)[1] >= -LIP_CROSSING_TO_FIX:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 LIP_GAP_TO_CLOSE = 0.06   # of the mouth width: a rest mouth open wider than this is closed

@@ -54,6 +54,7 @@ from .types import FaceModel
 
 NOISE_M = 1e-6           # ICT displacements below a micrometre are treated as none
 SUPPORT_M = 1e-4          # a vertex an ICT shape moves by more than 0.1 mm is in its support
+DROP_M = 5e-5            # transferred displacements under 0.05 mm are set to zero
 MARGIN_RINGS = 4          # rings of skin around the union of the supports that are transferred too
 NEUTRALISE_MIN = 0.02     # coarse expression weights below this are left in the face
 TONGUE_OUT_M = 0.025      # how far the procedural tongueOut pushes the tongue tip forward
@@ -335,5 +336,8 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
             tongue[ids] += (scale * TONGUE_OUT_M) * w[:, None] * forward
         out["tongueOut"] = tongue
 
+    for nm in mpt.ARKIT_NAMES:   # sub-DROP_M residue is invisible; dropping it keeps the glb's sparse targets small
+        d = out[nm]
+        d[np.einsum("ij,ij->i", d, d) < DROP_M ** 2] = 0.0
     expressions = {nm: out[nm][weld] for nm in mpt.ARKIT_NAMES}
     return RigResult(rest[weld], expressions, removed)

@@ -46,7 +46,7 @@ from .errors import TemplateError
 from .fsutil import save_npz_cache
 from .types import FaceModel, SurfacePoints
 
-BUILDER_VERSION = 2
+BUILDER_VERSION = 3
 CENTIMETRES_TO_METRES = 0.01
 ICT_VERTEX_COUNT = 26719
 NEUTRAL_FILE = "generic_neutral_mesh.obj"
@@ -283,12 +283,18 @@ def register_mediapipe(ict_vertices: np.ndarray, ict_faces: np.ndarray, face_ver
     cols = bt.faces[bt.landmarks68.faces].ravel()
     b68 = sp.csr_matrix((bt.landmarks68.bary.ravel(), (rows, cols)), shape=(68, len(src)))
     base_delta = lap @ src
+    # the built-in's mouth cavity lies behind the lips, where ICT's face has no surface: it takes
+    # no closest-point pull (it only follows the lips through the Laplacian)
+    data_w = np.ones(len(src))
+    if "mouth_bag" in bt.parts:
+        data_w[bt.parts["mouth_bag"]] = 0.0
+    w_data = sp.diags(data_w)
     for it in range(iterations):
         stiff = 10.0 * (0.5 ** it) + 0.5
         _, nn = tree.query(src)
         target = ict_vertices[face_ids[nn]]
-        normal = stiff ** 2 * (lap.T @ lap) + sp.identity(len(src)) + 4.0 * (b68[inner].T @ b68[inner])
-        rhs = stiff ** 2 * (lap.T @ base_delta) + target + 4.0 * (b68[inner].T @ dst68[inner])
+        normal = stiff ** 2 * (lap.T @ lap) + w_data + 4.0 * (b68[inner].T @ b68[inner])
+        rhs = stiff ** 2 * (lap.T @ base_delta) + w_data @ target + 4.0 * (b68[inner].T @ dst68[inner])
         solve = spla.factorized(sp.csc_matrix(normal))
         src = np.column_stack([solve(rhs[:, c]) for c in range(3)])
     mp = src[:468]
