@@ -220,14 +220,14 @@ def eye_blink(ctx: Context, side: str):
 
 
 def eye_squint(ctx: Context, side: str):
-    """AU7 (+AU6): lower lid up 35 % of the eye height, upper lid down 10 %, cheek below up."""
+    """AU7 (+AU6): lower lid up 45 % of the eye height, upper lid down 12 %, cheek below up."""
     up, lo = ctx.lids(side)
     h = float(np.ptp(ctx.v[np.concatenate([up, lo]), 1]))
     w_up = np.sin(np.linspace(0, np.pi, len(up)))
     w_lo = np.sin(np.linspace(0, np.pi, len(lo)))
     cheek = ctx.eye_centre(side) + np.array([0, -14, 2]) * MM
     ids, disp = combine(brush(ctx, cheek, 16 * MM, (0, 2.0, 0.5)),
-                        (up, np.outer(w_up, [0, -0.10 * h, 0])), (lo, np.outer(w_lo, [0, 0.35 * h, 0])))
+                        (up, np.outer(w_up, [0, -0.12 * h, 0])), (lo, np.outer(w_lo, [0, 0.45 * h, 0])))
     return ids, disp, ctx.within(ctx.eye_centre(side), 28 * MM)
 
 
@@ -278,10 +278,10 @@ def brow_inner_up():
 
 
 def brow_outer_up(ctx: Context, side: str):
-    """AU2: outer brow raised 6 mm."""
+    """AU2: outer brow raised 9 mm."""
     _, _, outer = _brow(ctx, side)
-    ids, disp = brush(ctx, outer, 26 * MM, (0, 6.0, 0))
-    return ids, disp, ctx.within(outer, 34 * MM) & (ctx.v[:, 1] > ctx.eye_centre(side)[1] + 2 * MM)
+    ids, disp = brush(ctx, outer, 32 * MM, (0, 9.0, 0))
+    return ids, disp, ctx.within(outer, 40 * MM) & (ctx.v[:, 1] > ctx.eye_centre(side)[1] + 2 * MM)
 
 
 # -- cheeks and nose ------------------------------------------------------------------------
@@ -292,32 +292,35 @@ def _cheek_centre(ctx: Context, side: str) -> np.ndarray:
 
 def cheek_puff():
     def build(ctx: Context):
-        """AU34: both cheeks puffed out 7 mm (sideways and forward)."""
+        """AU34: the mouth blown out: lips and the skin around them pushed forward 12 mm (as
+        ICT-FaceKit's sculpted cheekPuff does), cheeks out 8 mm sideways and 6 mm forward."""
         parts, region = [], np.zeros(ctx.n, bool)
+        c = ctx.mouth_centre()
+        parts.append(brush(ctx, c, 60 * MM, (0, 0, 12.0)))
+        region |= ctx.within(c, 70 * MM) & (ctx.v[:, 1] < ctx.v[[98, 327], 1].mean())
         for side in ("left", "right"):
-            c = _cheek_centre(ctx, side) + np.array([0, -14, 0]) * MM
-            parts.append(brush(ctx, c, 30 * MM, (np.sign(c[0]) * 6.0, 0, 3.5)))
-            region |= ctx.within(c, 38 * MM)
-        ids, disp = combine(*parts)
-        lips = np.concatenate(ctx.lips())
-        ids, disp = combine((ids, disp), (lips, np.zeros((len(lips), 3))))
+            cheek = _cheek_centre(ctx, side) + np.array([np.sign(_cheek_centre(ctx, side)[0]) * 4, -18, 0]) * MM
+            parts.append(brush(ctx, cheek, 40 * MM, (np.sign(cheek[0]) * 8.0, 0, 6.0)))
+            region |= ctx.within(cheek, 50 * MM)
+        lips = np.union1d(*_lip_ids(ctx))
+        ids, disp = combine(*parts, (lips, np.tile([0, 0, 12.0 * MM], (len(lips), 1))))
         return ids, disp, region
     return build
 
 
 def cheek_squint(ctx: Context, side: str):
-    """AU6: cheek raised 4 mm towards the eye."""
+    """AU6: cheek raised 7 mm towards the eye."""
     c = _cheek_centre(ctx, side)
     up, lo = ctx.lids(side)
-    ids, disp = combine(brush(ctx, c, 28 * MM, (0, 4.0, 1.0)), (up, np.zeros((len(up), 3))))
-    return ids, disp, ctx.within(c, 34 * MM)
+    ids, disp = combine(brush(ctx, c, 36 * MM, (0, 7.0, 1.5)), (up, np.zeros((len(up), 3))))
+    return ids, disp, ctx.within(c, 44 * MM)
 
 
 def nose_sneer(ctx: Context, side: str):
-    """AU9: the nose wing and the skin beside it pulled up 4 mm."""
+    """AU9: the nose wing and the skin beside it pulled up 7 mm."""
     wing = ctx.v[327 if side == "left" else 98] + np.array([np.sign(ctx.v[327 if side == "left" else 98][0]) * 4, 4, -2]) * MM
-    ids, disp = brush(ctx, wing, 20 * MM, (0, 4.0, 0.5))
-    return ids, disp, ctx.within(wing, 28 * MM)
+    ids, disp = brush(ctx, wing, 28 * MM, (0, 7.0, 1.0))
+    return ids, disp, ctx.within(wing, 36 * MM)
 
 
 # -- jaw and mouth --------------------------------------------------------------------------
@@ -404,8 +407,8 @@ def jaw_shift(ctx: Context, side: str):
 
 
 def jaw_forward(ctx: Context):
-    """AU29: jaw thrust 6 mm forward."""
-    return _jaw_motion(ctx, np.eye(3), (0, 0, 6.0))
+    """AU29: jaw thrust 9 mm forward."""
+    return _jaw_motion(ctx, np.eye(3), (0, 0, 9.0))
 
 
 def mouth_close(ctx: Context):
@@ -451,22 +454,22 @@ def mouth_pucker(ctx: Context):
 
 
 def mouth_funnel(ctx: Context):
-    """AU22: lips pushed forward 6 mm and flared into an O (inner contour opens 2.5 mm)."""
+    """AU22: lips pushed forward 9 mm and flared into an O (inner contour opens 3 mm)."""
     up, lo = ctx.lips()
     inner = np.union1d(up, lo)
     v, c = ctx.v[inner], ctx.mouth_centre()
     radial = (v - c) * np.array([0.15, 1.0, 0])
     radial = radial / np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
-    disp = radial * 2.5 * MM + np.array([0, 0, 6.0]) * MM
+    disp = radial * 3.0 * MM + np.array([0, 0, 9.0]) * MM
     disp[:, 0] -= (v[:, 0] - c[0]) * 0.15
     return inner, disp, _mouth_region(ctx)
 
 
 def mouth_shift(ctx: Context, side: str):
-    """AU14 + AU20 combination: the whole mouth moved 6 mm to the subject's side."""
+    """AU14 + AU20 combination: the whole mouth moved 10 mm to the subject's side."""
     up, lo = _lip_ids(ctx)
     ids = np.union1d(up, lo)
-    return ids, np.tile([(6.0 if side == "left" else -6.0) * MM, 0, 0], (len(ids), 1)), _mouth_region(ctx, 45)
+    return ids, np.tile([(10.0 if side == "left" else -10.0) * MM, 0, 0], (len(ids), 1)), _mouth_region(ctx, 55)
 
 
 def _corner(ctx: Context, side: str) -> np.ndarray:
@@ -482,9 +485,9 @@ def _corner_brush(ctx: Context, side: str, disp_mm, radius_mm=20.0):
 
 
 def mouth_smile(ctx: Context, side: str):
-    """AU12: lip corner pulled up 9 mm, out 6 mm and back 3 mm."""
-    ids, disp, c = _corner_brush(ctx, side, (6.0, 9.0, -3.0), 22)
-    return ids, disp, ctx.within(c, 34 * MM)
+    """AU12: lip corner pulled up 10 mm, out 7 mm and back 3 mm."""
+    ids, disp, c = _corner_brush(ctx, side, (7.0, 10.0, -3.0), 30)
+    return ids, disp, ctx.within(c, 42 * MM)
 
 
 def mouth_frown(ctx: Context, side: str):
@@ -494,15 +497,15 @@ def mouth_frown(ctx: Context, side: str):
 
 
 def mouth_dimple(ctx: Context, side: str):
-    """AU14: lip corner drawn back 3 mm and out 2.5 mm."""
-    ids, disp, c = _corner_brush(ctx, side, (2.5, 0.5, -3.0), 16)
-    return ids, disp, ctx.within(c, 26 * MM)
+    """AU14: lip corner drawn back 5 mm and out 4 mm."""
+    ids, disp, c = _corner_brush(ctx, side, (4.0, 0.5, -5.0), 22)
+    return ids, disp, ctx.within(c, 32 * MM)
 
 
 def mouth_stretch(ctx: Context, side: str):
-    """AU20: lip corner stretched out 6 mm and down 2 mm."""
-    ids, disp, c = _corner_brush(ctx, side, (6.0, -2.0, -1.0))
-    return ids, disp, ctx.within(c, 32 * MM)
+    """AU20: lip corner stretched out 8 mm and down 3 mm."""
+    ids, disp, c = _corner_brush(ctx, side, (8.0, -3.0, -1.5), 26)
+    return ids, disp, ctx.within(c, 38 * MM)
 
 
 def _half(ctx: Context, ids: np.ndarray, side: str) -> np.ndarray:
@@ -513,11 +516,21 @@ def _half(ctx: Context, ids: np.ndarray, side: str) -> np.ndarray:
 
 
 def mouth_press(ctx: Context, side: str):
-    """AU24: lips pressed together on one side (upper lip down, lower up 1.5 mm, thinner)."""
-    up, lo = _lip_ids(ctx)
-    wu, wl = _half(ctx, up, side), _half(ctx, lo, side)
-    ids, disp = combine((up, np.outer(wu, [0, -1.5 * MM, -0.5 * MM])), (lo, np.outer(wl, [0, 1.5 * MM, -0.5 * MM])))
-    return ids, disp, _mouth_region(ctx, 35)
+    """AU24: lips pressed together on one side: the inner contour stays, the lips' outer edges
+    close in on it (upper 2.5 mm down, lower 2.5 mm up) and go back 1 mm, so the lips thin;
+    the chin on that side rises 3.5 mm."""
+    inner = np.union1d(*ctx.lips())
+    outer_up = np.array([185, 40, 39, 37, 0, 267, 269, 270, 409])
+    outer_lo = np.array([146, 91, 181, 84, 17, 314, 405, 321, 375])
+    wu, wl = _half(ctx, outer_up, side), _half(ctx, outer_lo, side)
+    # the chin below that side comes up with the pressed lower lip (as in ICT-FaceKit's shape)
+    corner = _corner(ctx, side)
+    chin = np.array([corner[0] * 0.6, ctx.v[mpt.CHIN, 1] + 25 * MM, ctx.v[mpt.CHIN, 2]])
+    chin_ids, chin_disp = brush(ctx, chin, 30 * MM, (0, 3.5, 2.0))
+    ids, disp = combine((chin_ids, chin_disp), (inner, np.zeros((len(inner), 3))),
+                        (outer_up, np.outer(wu, [0, -2.5 * MM, -1.0 * MM])),
+                        (outer_lo, np.outer(wl, [0, 2.5 * MM, -1.0 * MM])))
+    return ids, disp, _mouth_region(ctx, 35) | ctx.within(chin, 38 * MM)
 
 
 def mouth_lower_down(ctx: Context, side: str):
@@ -529,31 +542,31 @@ def mouth_lower_down(ctx: Context, side: str):
 
 
 def mouth_upper_up(ctx: Context, side: str):
-    """AU10: upper lip raised 4 mm on one side."""
+    """AU10: upper lip raised 6 mm on one side."""
     up, lo = _lip_ids(ctx)
     w = _half(ctx, up, side)
-    ids, disp = combine((up, np.outer(w, [0, 4.0 * MM, 0.5 * MM])), (ctx.lips()[1], np.zeros((len(ctx.lips()[1]), 3))))
+    ids, disp = combine((up, np.outer(w, [0, 6.0 * MM, 1.0 * MM])), (ctx.lips()[1], np.zeros((len(ctx.lips()[1]), 3))))
     return ids, disp, _mouth_region(ctx, 35)
 
 
 def mouth_roll(ctx: Context, which: str):
-    """AU28: one lip rolled in over the teeth: back 4 mm and towards the other lip 1.5 mm."""
+    """AU28: one lip rolled in over the teeth: back 7 mm and towards the other lip 2.5 mm."""
     up, lo = _lip_ids(ctx)
     ids = up if which == "upper" else lo
-    dy = -1.5 if which == "upper" else 1.5
+    dy = -2.5 if which == "upper" else 2.5
     w = np.clip(1 - np.abs(ctx.v[ids, 0] - ctx.mouth_centre()[0]) / (0.5 * np.ptp(ctx.v[mpt.OUTER_LIPS, 0])), 0.2, 1)
     other = lo if which == "upper" else up
-    combined = combine((other, np.zeros((len(other), 3))), (ids, np.outer(w, [0, dy * MM, -4 * MM])))
+    combined = combine((other, np.zeros((len(other), 3))), (ids, np.outer(w, [0, dy * MM, -7 * MM])))
     return combined[0], combined[1], _mouth_region(ctx, 32)
 
 
 def mouth_shrug(ctx: Context, which: str):
-    """AU17 (lower: lower lip and chin up 3.5 mm) / upper lip raised 2.5 mm."""
+    """AU17 (lower: lower lip and chin up 6 mm and forward 2 mm) / upper lip raised 2.5 mm."""
     up, lo = _lip_ids(ctx)
     if which == "lower":
         chin = ctx.v[mpt.CHIN] + np.array([0, 22, 4]) * MM
-        ids, disp = combine(brush(ctx, chin, 26 * MM, (0, 3.5, 1.0)), (lo, np.tile([0, 3.5 * MM, 1 * MM], (len(lo), 1))))
-        return ids, disp, ctx.within(chin, 36 * MM)
+        ids, disp = combine(brush(ctx, chin, 32 * MM, (0, 6.0, 2.0)), (lo, np.tile([0, 6.0 * MM, 2 * MM], (len(lo), 1))))
+        return ids, disp, ctx.within(chin, 42 * MM)
     ids, disp = combine((up, np.tile([0, 2.5 * MM, 0.8 * MM], (len(up), 1))), (lo, np.zeros((len(lo), 3))))
     return ids, disp, _mouth_region(ctx, 32)
 
