@@ -686,7 +686,8 @@ def _targets_section(summ: dict) -> list[str]:
 
 def _timings_section(report: dict) -> list[str]:
     allrec = report["summary"].get("all") or next(iter(report["summary"].values()))
-    lines = ["## Stage timings (seconds per image, full `reconstruct` with eye refinement)", "",
+    lines = ["## Stage timings (seconds per image, full `reconstruct` with the default options, style none, "
+             "expression kept)", "",
              "Median and mean over images; the first image also pays the one-off model/template loading.", "",
              "| stage | median | mean | n |", "|---|---:|---:|---:|"]
     for st in TIMING_STAGES:
@@ -695,7 +696,8 @@ def _timings_section(report: dict) -> list[str]:
     p = allrec["pose_per_s"]
     bases = sorted({r.get("pose_basis") for r in report["per_image"] if r.get("pose_basis")})
     lines += ["", f"pose() throughput: median {_num(p['median'], '{:.0f}')} poses/s ({'; '.join(bases) or 'n/a'}). "
-              "`stylize` has no stage in the pipeline yet; `rig` = eyeballs (+ rig when present); "
+              "`stylize` is 0: the evaluation images are fitted as given (style none), so the hand labels "
+              "stay valid; `rig` = deformation transfer of the 52 shapes + eyeballs; "
               "`export` = avatar.save without preview (glb + obj).", ""]
     return lines
 
