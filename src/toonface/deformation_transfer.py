@@ -104,7 +104,13 @@ def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutr
     ``target_neutral``; returns (k, n, 3) target displacements from ``target_neutral``."""
     system = system or transfer_system(target_neutral, faces, source_neutral)
     inv = np.linalg.inv(frames(source_neutral, faces))
-    q = np.stack([deformation_gradients(source_neutral, s, faces, inv) for s in source_shapes])
+    q = np.broadcast_to(np.eye(3), (len(source_shapes), len(faces), 3, 3)).copy()
+    for k, shape in enumerate(source_shapes):
+        # triangles the shape does not move keep the identity gradient
+        moved = np.any(shape != source_neutral, axis=1)
+        tri = np.flatnonzero(moved[faces].any(axis=1))
+        if len(tri):
+            q[k, tri] = frames(shape, faces[tri]) @ inv[tri]
     solved = system.solve(q)                                            # aligned frame
     rot, scale, trans = system.align
     back = ((solved - trans) @ rot) / scale                             # to the target's frame

@@ -296,7 +296,9 @@ def cheek_puff():
         ICT-FaceKit's sculpted cheekPuff does), cheeks out 8 mm sideways and 6 mm forward."""
         parts, region = [], np.zeros(ctx.n, bool)
         c = ctx.mouth_centre()
-        parts.append(brush(ctx, c, 60 * MM, (0, 0, 12.0)))
+        w = _mouth_falloff(ctx, 2.4)
+        blown = np.flatnonzero(w > 0.02)
+        parts.append((blown, w[blown, None] * np.array([0, 0, 12.0 * MM])))
         region |= ctx.within(c, 70 * MM) & (ctx.v[:, 1] < ctx.v[[98, 327], 1].mean())
         for side in ("left", "right"):
             cheek = _cheek_centre(ctx, side) + np.array([np.sign(_cheek_centre(ctx, side)[0]) * 4, -18, 0]) * MM
@@ -436,17 +438,26 @@ def _mouth_region(ctx: Context, radius_mm: float = 40) -> np.ndarray:
     return ctx.within(ctx.mouth_centre(), radius_mm * MM) & (ctx.v[:, 1] < ctx.v[[98, 327], 1].mean())
 
 
-def mouth_pucker(ctx: Context):
-    """AU18: lips drawn towards the centre (corners in 30 % of the half-width) and forward 8 mm."""
+def _mouth_falloff(ctx: Context, radius_in_half_widths: float) -> np.ndarray:
+    """(n,) weights 1 on the lips, falling smoothly to 0 at ``radius`` half mouth-widths
+    sideways and 2.2 times less vertically (so a mouth motion spares the nose)."""
     up, lo = _lip_ids(ctx)
     lips = np.union1d(up, lo)
     c = ctx.mouth_centre()
     hw = 0.5 * np.ptp(ctx.v[lips, 0])
+    r = radius_in_half_widths * hw
+    d2 = ((ctx.v[:, 0] - c[0]) ** 2 + (2.2 * (ctx.v[:, 1] - c[1])) ** 2) / r ** 2
+    w = np.clip((1 - d2) ** 2 / ((1 - (1 / radius_in_half_widths) ** 2) ** 2), 0, 1) * (d2 < 1)
+    w[lips] = 1.0
+    return w
+
+
+def mouth_pucker(ctx: Context):
+    """AU18: lips drawn towards the centre (corners in 30 % of the half-width) and forward 8 mm."""
+    c = ctx.mouth_centre()
     # the skin around the lips is drawn in with them (weight 1 on the lips, smoothly less
     # outwards): a free ring there would bulge the other way and fold at the corners
-    d2 = ((ctx.v[:, 0] - c[0]) ** 2 + (2.2 * (ctx.v[:, 1] - c[1])) ** 2) / (2.0 * hw) ** 2
-    w = np.clip((1 - d2) ** 2 / ((1 - 0.25) ** 2), 0, 1) * (d2 < 1)   # flatter vertically: spares the nose
-    w[lips] = 1.0
+    w = _mouth_falloff(ctx, 2.0)
     ids = np.flatnonzero((w > 0.02) & (ctx.v[:, 1] < ctx.v[[98, 327], 1].mean()))
     v = ctx.v[ids]
     disp = w[ids, None] * np.column_stack([-(v[:, 0] - c[0]) * 0.3, -(v[:, 1] - c[1]) * 0.1, np.full(len(ids), 8 * MM)])
@@ -561,11 +572,17 @@ def mouth_roll(ctx: Context, which: str):
 
 
 def mouth_shrug(ctx: Context, which: str):
-    """AU17 (lower: lower lip and chin up 6 mm and forward 2 mm) / upper lip raised 2.5 mm."""
+    """AU17 (lower: chin up 6 mm and forward 2 mm, lower lip up 2-4 mm) / upper lip raised 2.5 mm."""
     up, lo = _lip_ids(ctx)
     if which == "lower":
         chin = ctx.v[mpt.CHIN] + np.array([0, 22, 4]) * MM
-        ids, disp = combine(brush(ctx, chin, 32 * MM, (0, 6.0, 2.0)), (lo, np.tile([0, 6.0 * MM, 2 * MM], (len(lo), 1))))
+        inner_lo = ctx.lips()[1]
+        outer_lo = np.setdiff1d(lo, inner_lo)
+        # the chin rises most; the lower lip less (its inner edge 2 mm: more would push it
+        # through the upper lip)
+        ids, disp = combine(brush(ctx, chin, 32 * MM, (0, 6.0, 2.0)),
+                            (outer_lo, np.tile([0, 4.0 * MM, 2 * MM], (len(outer_lo), 1))),
+                            (inner_lo, np.tile([0, 2.0 * MM, 1.5 * MM], (len(inner_lo), 1))))
         return ids, disp, ctx.within(chin, 42 * MM)
     ids, disp = combine((up, np.tile([0, 2.5 * MM, 0.8 * MM], (len(up), 1))), (lo, np.zeros((len(lo), 3))))
     return ids, disp, _mouth_region(ctx, 32)

@@ -19,7 +19,7 @@ from .deformation_transfer import transfer, transfer_system
 from .fsutil import load_npz_cache, save_npz_cache
 from .types import Eyeball, FaceModel
 
-EXPRESSIONS_VERSION = 19
+EXPRESSIONS_VERSION = 22
 NEUTRALISE_PRIOR = 3.0          # weight of MediaPipe's scores against the landmark refit
 NEUTRALISE_MIN_SCORE = 0.1      # shapes scored below this are not removed at all
 # eyeball turns for eyeLook* at weight 1 (degrees), as ARKit's ranges roughly span
@@ -54,6 +54,9 @@ def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
     if cached is not None and set(mpt.ARKIT_NAMES) <= set(cached):
         return {n: cached[n] for n in mpt.ARKIT_NAMES}
     shapes = build_expressions(model)
+    normals = np.cross(model.vertices[model.faces[:, 1]] - model.vertices[model.faces[:, 0]],
+                       model.vertices[model.faces[:, 2]] - model.vertices[model.faces[:, 0]])
+    shapes = {n: d if n in UNFOLD_EXEMPT else unfold(model, model.vertices, d, normals) for n, d in shapes.items()}
     save_npz_cache(path, shapes)
     return shapes
 
@@ -69,7 +72,14 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
         out[name] = d * locality_mask(model, shapes[name])[:, None]
     if model.identity_basis is None and "left_eye_opening" in model.parts:
         out = enforce_contacts(model, neutral, out)
-    return {name: unfold(model, neutral, d) for name, d in out.items()}
+    normals = np.cross(neutral[model.faces[:, 1]] - neutral[model.faces[:, 0]],
+                       neutral[model.faces[:, 2]] - neutral[model.faces[:, 0]])
+    return {name: d if name in UNFOLD_EXEMPT else unfold(model, neutral, d, normals) for name, d in out.items()}
+
+
+# shapes that fold the surface by design: mouthClose alone pushes the lips through each other
+# (ARKit plays it only on top of jawOpen) and the rolls turn a lip over the teeth
+UNFOLD_EXEMPT = ("mouthClose", "mouthRollLower", "mouthRollUpper")
 
 
 UNFOLD_ROUNDS = 30
@@ -85,13 +95,43 @@ def flipped_triangles(rest: np.ndarray, posed: np.ndarray, faces: np.ndarray) ->
     return np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & (area > 0.1 * np.median(area)))
 
 
-def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray) -> np.ndarray:
+def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: np.ndarray | None = None) -> np.ndarray:
     """Smooth a shape's displacement where it folds triangles over (eye corners of extreme
-    drawn eyes, mostly): the folded triangles' vertices and their neighbours take the mean
-    displacement of their neighbours, round after round, until nothing is folded."""
-    bad = flipped_triangles(rest, rest + disp, model.faces)
+    drawn eyes, mostly): the folded triangles' vertices and their neighbours that the shape
+    moves take the mean displacement of their neighbours, round after round, until nothing is
+    folded (or ``UNFOLD_ROUNDS`` pass).  Only the triangles the shape moves are checked."""
+    moved = np.any(disp != 0, axis=1)
+    tri = np.flatnonzero(moved[model.faces].any(axis=1))
+    if len(tri) == 0:
+        return disp
+    faces = model.faces[tri]
+    if rest_normals is None:
+        rest_normals = np.cross(rest[model.faces[:, 1]] - rest[model.faces[:, 0]],
+                                rest[model.faces[:, 2]] - rest[model.faces[:, 0]])
+    area = np.linalg.norm(rest_normals, axis=1)
+    n0 = rest_normals[tri]
+    valid = area[tri] > 0.1 * np.median(area)
+
+    def folded(d):
+        p = rest + d
+        n1 = np.cross(p[faces[:, 1]] - p[faces[:, 0]], p[faces[:, 2]] - p[faces[:, 0]])
+        return np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & valid)
+
+    bad = folded(disp)
     if len(bad) == 0:
         return disp
+    adj = _adjacency_cached(model)
+    deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+    disp = disp.copy()
+    for _ in range(UNFOLD_ROUNDS):
+        verts = np.unique(faces[bad])
+        ring = np.unique(np.concatenate([verts, adj[verts].indices]))
+        ring = ring[moved[ring]]          # never moves what the shape leaves still (locality)
+        disp[ring] = (adj[ring] @ disp) / deg[ring, None]
+        bad = folded(disp)
+        if len(bad) == 0:
+            break
+    return disp
     adj = _adjacency_cached(model)
     deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
     disp = disp.copy()
