@@ -382,3 +382,30 @@ def test_vtoonify_photos_keep_identity_and_look_cartoon():
         n_toon = _colours_covering(res.image, _face_mask(res.landmarks, img.shape[:2]))
         assert n_toon * 5 <= n_photo, (path.name, n_toon, n_photo)
     assert max(errors.values()) < 0.05, errors
+
+
+def test_stylized_photo_is_at_least_as_well_aligned_in_3d():
+    """The issue's check: the 3D result of a stylized photo lines up with the cartoon at least
+    as well as the photo's result lines up with the photo.  Hand labels of HELEN portraits are
+    moved by the same exaggeration warp the stylizer applied (built from the same detections),
+    then compared with the final mesh's 68 points of each avatar."""
+    root = Path(__file__).resolve().parents[1].parent / "shared" / "evaldata" / "real_300w_helen_test"
+    if not root.exists():
+        pytest.skip(f"{root} is absent (the ../shared evaluation data is not on this machine)")
+    import toonface
+    from toonface.detect import detect_faces
+    from toonface.io_image import load_image
+
+    photo_err, toon_err = [], []
+    for pts in sorted(root.glob("*.pts"))[:4]:
+        gt = np.loadtxt(pts).reshape(-1, 2) - 1.0
+        image = load_image(pts.with_suffix(".jpg"))
+        scale = image.scale
+        iod = np.linalg.norm(gt[36] - gt[45])
+        photo = toonface.make_avatar(image, style="none", rig=False)
+        toon = toonface.make_avatar(image, style="toon", exaggerate=0.5, rig=False)
+        obs = detect_faces(image)[0]          # what the pipeline stylized with (largest face)
+        warped = exaggeration_warp(obs.landmarks, 0.5).forward(gt * scale)[:, :2] / scale
+        photo_err.append(np.linalg.norm(photo.landmarks68 - gt, axis=1).mean() / iod)
+        toon_err.append(np.linalg.norm(toon.landmarks68 - warped, axis=1).mean() / iod)
+    assert np.mean(toon_err) <= np.mean(photo_err) + 0.005, (toon_err, photo_err)
