@@ -310,3 +310,36 @@ def test_mediapipe_reads_our_shapes_on_the_same_side():
         assert faces, name
         s = faces[0].blendshapes
         assert s[name] > s[twin] + 0.05, (name, s[name], s[twin])
+
+
+def test_tongue_rests_hidden_and_comes_out_for_tongueOut(sample_avatar):
+    a = sample_avatar
+    n_face = len(toonface.pipeline.get_template("builtin").vertices)
+    tongue = np.arange(n_face, len(a.vertices))
+    assert len(tongue) > 50
+    lips = a.vertices[mpt.INNER_LIPS]
+    width = np.ptp(lips[:, 0])
+    assert a.vertices[tongue, 2].max() < a.vertices[[13, 14], 2].min()   # behind the lips' middle
+    out = a.pose({"tongueOut": 1.0}).astype(float)
+    assert out[tongue, 2].max() > out[mpt.INNER_LIPS, 2].max() + 0.1 * width   # past the lips
+    jaw = a.pose({"jawOpen": 1.0}).astype(float)
+    assert jaw[tongue, 1].mean() < a.vertices[tongue, 1].mean() - 0.1 * width  # the jaw carries it
+    # its texture is the tongue colour, not skin or the dark cavity
+    from toonface.tongue import TONGUE_RGB
+
+    h, w = a.texture.image.shape[:2]
+    u, v = a.texture.uv[tongue[0]]
+    assert tuple(a.texture.image[int(v * h), int(u * w)]) == TONGUE_RGB
+    # seen from the front: hidden at rest, shown by tongueOut
+    from toonface.render import RenderUnavailable, orbit_view, render_avatar
+
+    view = orbit_view(a.vertices, 0, 0, size=(400, 400))
+    try:
+        shown = [render_avatar(a, view, (400, 400), shading="unlit", samples=1, weights=wts)[0]
+                 for wts in ({}, {"tongueOut": 1.0})]
+    except RenderUnavailable as exc:
+        if os.environ.get("CI"):
+            raise
+        pytest.skip(str(exc))
+    pink = [int((np.abs(img.astype(int) - TONGUE_RGB).max(axis=2) < 12).sum()) for img in shown]
+    assert pink[0] == 0 and pink[1] > 100, pink

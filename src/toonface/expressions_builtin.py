@@ -52,13 +52,7 @@ class Context:
     # -- groups -----------------------------------------------------------------------------
     def arc(self, loop_name: str, a: int, b: int, through: int) -> np.ndarray:
         """Vertex ids of the part of an ordered loop from ``a`` to ``b`` that passes ``through``."""
-        loop = list(self.model.parts[loop_name])
-        ia, ib = loop.index(a), loop.index(b)
-        fwd = [loop[(ia + k) % len(loop)] for k in range(((ib - ia) % len(loop)) + 1)]
-        if through in fwd:
-            return np.array(fwd)
-        back = [loop[(ia - k) % len(loop)] for k in range(((ia - ib) % len(loop)) + 1)]
-        return np.array(back)
+        return loop_arc(self.model.parts[loop_name], a, b, through)
 
     def lids(self, side: str) -> tuple[np.ndarray, np.ndarray]:
         """(upper, lower) lid arcs of the subject's ``side`` eye opening, corner to corner."""
@@ -87,6 +81,16 @@ class Context:
 
     def mouth_centre(self) -> np.ndarray:
         return self.v[mpt.INNER_LIPS].mean(axis=0)
+
+
+def loop_arc(loop, a: int, b: int, through: int) -> np.ndarray:
+    """Vertex ids of the part of an ordered loop from ``a`` to ``b`` that passes ``through``."""
+    loop = list(loop)
+    ia, ib = loop.index(a), loop.index(b)
+    fwd = [loop[(ia + k) % len(loop)] for k in range(((ib - ia) % len(loop)) + 1)]
+    if through in fwd:
+        return np.array(fwd)
+    return np.array([loop[(ia - k) % len(loop)] for k in range(((ia - ib) % len(loop)) + 1)])
 
 
 def mirror_map(vertices: np.ndarray) -> np.ndarray:
@@ -589,8 +593,8 @@ def mouth_shrug(ctx: Context, which: str):
 
 
 def tongue_out(ctx: Context):
-    """tongueOut (AU19): the tongue is a separate part of the mouth interior (rig.py); the face
-    itself opens the jaw a little (a quarter of jawOpen) so the tongue can pass."""
+    """tongueOut (AU19): the face opens the jaw a little (a quarter of jawOpen) so the tongue
+    (tongue.py, appended to the mesh after rigging) can slide out past the lips."""
     rot = Rotation.from_euler("x", JAW_OPEN_DEG * 0.25, degrees=True).as_matrix()
     return _jaw_motion(ctx, rot, (0, 0, 0))
 

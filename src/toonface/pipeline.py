@@ -25,7 +25,7 @@ from .eyes import build_eyeball, refine_eye_landmarks
 from .fine import fit_fine
 from .io_image import load_image
 from .texture import build_texture
-from .types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage
+from .types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage, Texture
 
 ProgressFn = Callable[[str, int, int], None]
 STAGES = ("load", "detect", "stylize", "template", "coarse", "fine", "texture", "rig", "eyes")
@@ -236,8 +236,14 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
             eyeballs = build_eyeballs(model, neutral, coarse, pixels, obs, lm478)
             if expressions:
                 from .rig import rig_eyeballs
+                from .tongue import append_tongue, build_tongue, paint_tongue
 
                 eyeballs = rig_eyeballs(eyeballs)
+                tex_image = texture.image.copy()
+                tongue_uv = paint_tongue(tex_image)
+                neutral, avatar_faces, uv, expressions = append_tongue(
+                    neutral, avatar_faces, texture.uv, expressions, build_tongue(model, neutral, expressions), tongue_uv)
+                texture = Texture(uv=uv, image=tex_image)
     inv = 1.0 / image.scale
     report = {
         "toonface_version": _version(),
