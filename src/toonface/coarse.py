@@ -18,6 +18,7 @@ from .laplacian import LaplacianSystem, laplacian_system, uniform_laplacian
 from .types import CoarseFit, FaceModel, FaceObservation, Pose
 
 COARSE_LANDMARK_WEIGHT = 1.0
+COARSE_DEPTH_WEIGHT = 0.3      # MediaPipe's relative depth is noisier than its image positions
 
 
 def image_to_camera(points: np.ndarray) -> np.ndarray:
@@ -81,12 +82,19 @@ def shape_system(model: FaceModel, weight: float) -> LaplacianSystem:
 def fit_shape_regularised(model: FaceModel, pose: Pose, obs: FaceObservation,
                           weight: float = COARSE_LANDMARK_WEIGHT) -> np.ndarray:
     """Paper Eq. 5-6 for a template without a basis: minimise
-    ``||L (V - V0)||^2 + w^2 sum_i ||v_i - pose^-1(q_i)||^2`` over the landmark vertices ``i``,
-    where ``q_i`` are the detected 3D landmarks in the camera frame.  (n, 3) model-frame result."""
+    ``||L (V - V0)||^2 + sum_i w_c^2 (v_ic - q_ic)^2`` over the landmark vertices ``i`` and the
+    camera axes ``c``, in the camera frame (the posed template), where ``q_i`` are the detected
+    3D landmarks; depth gets the smaller weight ``COARSE_DEPTH_WEIGHT * w`` (MediaPipe's depth
+    is relative and noisy, and trusting it folds thin parts such as the nostrils).
+    (n, 3) model-frame result."""
     ids = np.flatnonzero(model.landmark_vertices >= 0)
-    targets = pose.to_model(image_to_camera(obs.landmarks[ids]))
-    system = shape_system(model, weight)
-    return system.solve(system.laplacian @ model.vertices, targets)
+    targets = image_to_camera(obs.landmarks[ids])
+    rest = pose.to_camera(model.vertices)
+    flat = shape_system(model, weight)
+    deep = shape_system(model, weight * COARSE_DEPTH_WEIGHT)
+    xy = flat.solve(flat.laplacian @ rest[:, :2], targets[:, :2])
+    z = deep.solve(deep.laplacian @ rest[:, 2:], targets[:, 2:])
+    return pose.to_model(np.column_stack([xy, z]))
 
 
 def fit_coarse(model: FaceModel, obs: FaceObservation, iterations: int = 2) -> CoarseFit:

@@ -30,7 +30,7 @@ from .fsutil import load_npz_cache, save_npz_cache
 from .protobuf_lite import parse_message, repeated_float32, repeated_varint
 from .types import FaceModel, SurfacePoints
 
-BUILDER_VERSION = 8
+BUILDER_VERSION = 9
 CENTIMETRES_TO_METRES = 0.01
 GEOMETRY_ENTRY = "geometry_pipeline_metadata_landmarks.binarypb"
 
@@ -182,9 +182,34 @@ def open_eyes_and_mouth(faces: np.ndarray) -> np.ndarray:
     return faces[~fill]
 
 
-# (depth behind the lips in mouth widths, shrink towards the centre) of each cavity ring
-MOUTH_BAG_RINGS = ((0.15, 0.92), (0.3, 0.8), (0.45, 0.62))
-MOUTH_BAG_DEPTH = 0.5
+# (depth behind the lips, shrink towards the centre, half-height of the pocket) of each cavity
+# ring, in mouth widths: the rings open from the lip slit into an oval pocket that holds the
+# tongue however closed the lips are
+MOUTH_BAG_RINGS = ((0.2, 0.9, 0.08), (0.45, 0.8, 0.17), (0.7, 0.62, 0.2))
+MOUTH_BAG_DEPTH = 0.8
+
+
+def mouth_bag_rings(rim: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Positions of the cavity behind a mouth-opening loop ``rim`` (k, 3): the rings in order,
+    then the tip, (len(MOUTH_BAG_RINGS) * k + 1, 3).  ``upper`` (k,) bool marks the rim's upper
+    lip.  Each ring is an ellipse around the lips' centre, ``shrink`` of their half-width wide
+    and ``half-height`` high; the model frame's -z is "behind"."""
+    centre = rim.mean(axis=0)
+    width = float(np.ptp(rim[:, 0]))
+    cos = np.clip((rim[:, 0] - centre[0]) / (0.5 * width), -1, 1)
+    sin = np.sqrt(1 - cos ** 2) * np.where(upper, 1.0, -1.0)
+    rings = []
+    for depth, shrink, half_height in MOUTH_BAG_RINGS:
+        pts = np.empty_like(rim)
+        pts[:, 0] = centre[0] + shrink * 0.5 * width * cos
+        # blend from the lip slit (near the lips) to the oval pocket (deeper)
+        slit = centre[1] + (rim[:, 1] - centre[1]) * shrink
+        pts[:, 1] = np.where(np.abs(half_height * width * sin) > np.abs(slit - centre[1]),
+                             centre[1] + half_height * width * sin, slit)
+        pts[:, 2] = rim[:, 2] - depth * width
+        rings.append(pts)
+    rings.append((centre - np.array([0, 0.1 * width, MOUTH_BAG_DEPTH * width]))[None])
+    return np.vstack(rings)
 
 
 def add_mouth_bag(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, loop: np.ndarray):
@@ -194,21 +219,16 @@ def add_mouth_bag(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, loop:
     new triangles continue the face's winding, so their front side faces into the mouth.
     Returns the new vertices, faces, uv and the (m,) ids of the cavity vertices.
     """
-    ring0 = vertices[loop]
-    centre = ring0.mean(axis=0)
-    width = float(np.ptp(ring0[:, 0]))
+    upper = vertices[loop, 1] > vertices[loop, 1].mean()
+    positions = mouth_bag_rings(vertices[loop], upper)
     rings, ids, next_id = [loop], [], len(vertices)
-    new_v = []
-    for depth, shrink in MOUTH_BAG_RINGS:
-        pts = centre + (ring0 - centre) * np.array([shrink, shrink * 0.9 + 0.1, 1.0])
-        pts[:, 2] = ring0[:, 2] - depth * width
+    for _ in MOUTH_BAG_RINGS:  # noqa: B007 (one id range per ring)
         r = np.arange(next_id, next_id + len(loop))
-        new_v.append(pts)
         rings.append(r)
         ids.append(r)
         next_id += len(loop)
     tip = next_id
-    new_v.append((centre - np.array([0, 0, MOUTH_BAG_DEPTH * width]))[None])
+    new_v = [positions]
     ids.append(np.array([tip]))
     k = len(loop)
     new_f = []

@@ -16,8 +16,8 @@ from .eyes import uv_sphere
 from .types import FaceModel
 
 TONGUE_RGB = (196, 92, 100)
-RADII = (0.27, 0.10, 0.32)          # half width, half thickness, half length (x mouth width)
-REST_OFFSET = (0.0, -0.12, -0.42)   # centre below and behind the inner-lip centre
+RADII = (0.27, 0.08, 0.26)          # half width, half thickness, half length (x mouth width)
+REST_OFFSET = (0.0, -0.10, -0.42)   # centre below and behind the inner-lip centre
 OUT_LENGTH = 0.60                   # tongueOut: how far the tip moves forward
 FOLLOW_LOWER_LIP = 0.8              # share of the lower lip's motion the tongue takes
 

@@ -1,0 +1,31 @@
+"""The self-intersection finder used to check expression combinations."""
+import numpy as np
+
+from toonface.intersections import self_intersections
+
+
+def test_two_crossing_triangles_are_found_and_apart_ones_are_not():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0],            # flat triangle in z = 0
+                  [0.2, 0.2, -0.5], [0.3, 0.2, 0.5], [0.2, 0.3, 0.5]], float)  # pierces it
+    f = np.array([[0, 1, 2], [3, 4, 5]])
+    hits = self_intersections(v, f)
+    assert len(hits) >= 1 and set(hits[:, 1]) <= {0, 1}
+    apart = v.copy()
+    apart[3:, 0] += 3.0
+    assert len(self_intersections(apart, f)) == 0
+
+
+def test_a_closed_sphere_does_not_intersect_itself_and_a_dented_one_does():
+    from toonface.eyes import uv_sphere
+
+    pos, faces, _, _ = uv_sphere(12, 16)
+    # weld the seam duplicates so neighbouring triangles share vertices
+    _, idx, inv = np.unique(np.round(pos, 9), axis=0, return_index=True, return_inverse=True)
+    v = pos[idx]
+    f = inv.ravel()[faces]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    assert len(self_intersections(v, f)) == 0
+    pushed = v.copy()
+    front = v[:, 2] > 0.8
+    pushed[front, 2] -= 1.9          # push the front cap through the back of the sphere
+    assert len(self_intersections(pushed, f)) > 0
