@@ -260,8 +260,6 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
         rest, closed = close_open_mouth(model, rest)
         if closed:
             removed["lips_met_mm"] = closed   # > 0: gap closed, < 0: crossing undone
-        # taking a strong smile off can fold the lip corners: smooth the change where it does
-        rest = neutral + unfold(model, neutral, rest - neutral)
     basis = transfer_expressions(model, rest, shapes)
     full = {n: basis.get(n, np.zeros_like(neutral)) for n in mpt.ARKIT_NAMES}
     return RigResult(rest, full, removed)
