@@ -119,12 +119,17 @@ def raster_uv(uv: np.ndarray, faces: np.ndarray, attr: np.ndarray, size: tuple[i
                 vao.render(ctx.TRIANGLES)
                 raw = fbo.read(components=4, dtype=dtype)
             finally:
-                for r in res:
-                    try:
-                        r.release()
-                    except Exception:
-                        pass
+                _release(res)
     return np.frombuffer(raw, np.float32 if dtype == "f4" else np.uint8).reshape(h, w, 4).copy()
+
+
+def _release(resources: list) -> None:
+    """Free moderngl objects, ignoring those already gone."""
+    for r in resources:
+        try:
+            r.release()
+        except Exception:
+            pass
 
 
 def visible_triangles(vertices: np.ndarray, faces: np.ndarray, pose: Pose, image_size: tuple[int, int]) -> np.ndarray:
@@ -158,11 +163,7 @@ def visible_triangles(vertices: np.ndarray, faces: np.ndarray, pose: Pose, image
                 vao.render(ctx.TRIANGLES)
                 raw = fbo.read(components=1, dtype="f4")
             finally:
-                for r in res:
-                    try:
-                        r.release()
-                    except Exception:
-                        pass
+                _release(res)
     seen = np.frombuffer(raw, np.float32).astype(np.int64)
     vis = np.zeros(len(faces) + 1, bool)
     vis[np.unique(seen)] = True
