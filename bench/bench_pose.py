@@ -67,7 +67,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         avatar.pose_batch(weights)
         batch_rates.append(len(weights) / (time.perf_counter() - t0))
-    print(f"toonface {toonface.__version__} pose_vertices: {n} vertices, {k} shapes from {basis}")
+    print(f"toonface {toonface.__version__} pose: {n} vertices, {k} shapes from {basis}")
     from toonface.evaluate import _machine
     print(f"machine: {_machine()}, numpy {np.__version__}")
     print(f"array weights: median {med:.0f} poses/s ({1000 / med:.2f} ms/pose) over {args.repeats} x {args.seconds:.1f} s "

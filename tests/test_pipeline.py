@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 import toonface
-from toonface.coarse import project_orthographic
 from toonface.errors import NoFaceError
 from toonface.pipeline import Options, fit_face, landmarks68_px
 from toonface.io_image import load_image

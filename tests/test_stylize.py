@@ -11,7 +11,7 @@ import pytest
 
 from toonface import mediapipe_topology as mpt
 from toonface.errors import ModelFileError, ToonfaceError
-from toonface.stylize import (FaceWarp, StyleResult, StyleSpec, add_stylize_command, exaggeration_warp,
+from toonface.stylize import (StyleResult, StyleSpec, add_stylize_command, exaggeration_warp,
                               parse_style, stylize)
 
 EVALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "evaldata"
@@ -285,7 +285,7 @@ def test_onnx_negation_in_minus_one_to_one_inverts_colours(tmp_path, ort):
 
 
 def test_onnx_channel_swap_conv_with_bgr_order_and_static_size(tmp_path, ort):
-    from onnx import TensorProto, helper, numpy_helper
+    from onnx import helper, numpy_helper
 
     # 1x1 conv swapping channels 0 and 2, times 0.5 (so the value range is checked too)
     wts = np.zeros((3, 3, 1, 1), np.float32)

@@ -145,6 +145,3 @@ class Avatar:
                     v += w * disp
             out.append(v)
         return out
-
-    # kept for callers of the first API
-    pose_vertices = pose

@@ -366,16 +366,16 @@ def synthetic_expressions(n_vertices: int, k: int = 52, seed: int = 0, scale: fl
 
 
 def pose_throughput(avatar, seconds: float = 0.3, max_calls: int = 2000) -> tuple[float, bool]:
-    """(poses per second of ``avatar.pose_vertices`` with random weights, rig_is_synthetic)."""
+    """(poses per second of ``avatar.pose`` with random weights, rig_is_synthetic)."""
     synthetic = not avatar.expressions
     av = replace(avatar, expressions=synthetic_expressions(len(avatar.vertices))) if synthetic else avatar
     k = len(av.expressions)
     rng = np.random.default_rng(1)
     ws = rng.random((64, k))
-    av.pose_vertices(ws[0])
+    av.pose(ws[0])
     n, t0 = 0, time.perf_counter()
     while n < max_calls and (time.perf_counter() - t0) < seconds:
-        av.pose_vertices(ws[n % 64])
+        av.pose(ws[n % 64])
         n += 1
     return n / (time.perf_counter() - t0), synthetic
 

@@ -335,17 +335,6 @@ JAW_HINGE_MM = np.array([0.0, 0.0, -35.0])
 JAW_OPEN_DEG = 18.0
 
 
-def _lower_face_weights(ctx: Context) -> np.ndarray:
-    """(n,) how much a vertex belongs to the jaw: 1 below the lower lip, 0 above the upper lip,
-    blended across the mouth-corner band."""
-    up, lo = ctx.lips()
-    v = ctx.v
-    y_corner = v[[78, 308], 1].mean()
-    y_lo = v[lo, 1].min()
-    t = (y_corner - v[:, 1]) / max(y_corner - y_lo, 1e-6)
-    return np.clip(t, 0.0, 1.0)
-
-
 def _mouth_loop_jaw_weights(ctx: Context) -> tuple[np.ndarray, np.ndarray]:
     """How much of the jaw's motion each mouth-opening vertex (and the cavity behind it) takes:
     none on the upper lip, all at the middle of the lower lip, tapering to 20 % at the corners

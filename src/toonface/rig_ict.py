@@ -44,7 +44,6 @@ from types import SimpleNamespace
 from typing import Mapping
 
 import numpy as np
-import scipy.sparse as sp
 
 from . import mediapipe_topology as mpt
 from .coarse import estimate_similarity_weighted

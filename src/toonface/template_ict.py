@@ -34,7 +34,6 @@ Conventions of the resulting :class:`~toonface.types.FaceModel`
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from pathlib import Path
 
@@ -494,7 +493,6 @@ def _model_from_arrays(a: dict[str, np.ndarray], path: Path, key: str) -> FaceMo
     pose_ids, pose_w = read_procrustes_landmarks(load_model(FACE_LANDMARKER).data)
     lm_vertex = a["lm478_vertex"].astype(np.int64)
     keep = lm_vertex[pose_ids] >= 0
-    welded_faces = weld[faces]
     return FaceModel(
         name="ict",
         vertices=vertices,
