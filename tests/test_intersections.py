@@ -29,3 +29,30 @@ def test_a_closed_sphere_does_not_intersect_itself_and_a_dented_one_does():
     front = v[:, 2] > 0.8
     pushed[front, 2] -= 1.9          # push the front cap through the back of the sphere
     assert len(self_intersections(pushed, f)) > 0
+
+
+def _sheet(n, z, offset):
+    ys, xs = np.mgrid[0:n, 0:n].astype(float) / (n - 1)
+    v = np.column_stack([xs.ravel(), ys.ravel(), np.full(n * n, z)])
+    idx = np.arange(n * n).reshape(n, n) + offset
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    return v, np.concatenate([np.stack([a, b, c], 1), np.stack([b, d, c], 1)])
+
+
+def test_untangle_pulls_a_dent_back_through_the_other_sheet_and_keeps_the_rest():
+    from toonface.intersections import untangle
+
+    top, f_top = _sheet(11, 0.1, 0)
+    top[:, :2] += (0.033, 0.027)          # off the bottom grid, so crossings are not on its edges
+    bottom, f_bottom = _sheet(11, 0.0, len(top))
+    v = np.vstack([top, bottom])
+    f = np.vstack([f_top, f_bottom])
+    assert len(self_intersections(v, f)) == 0
+    dented = v.copy()
+    dented[60, 2] = -0.08                 # one top vertex pushed through the bottom sheet
+    assert len(self_intersections(dented, f)) > 0
+    movable = np.zeros(len(v), bool)
+    movable[:len(top)] = True             # only the top sheet may move
+    out, left = untangle(dented, f, movable, rounds=30)
+    assert left == 0 and len(self_intersections(out, f)) == 0
+    assert np.array_equal(out[~movable], dented[~movable])

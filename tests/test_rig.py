@@ -343,3 +343,17 @@ def test_tongue_rests_hidden_and_comes_out_for_tongueOut(sample_avatar):
         pytest.skip(str(exc))
     pink = [int((np.abs(img.astype(int) - TONGUE_RGB).max(axis=2) < 12).sum()) for img in shown]
     assert pink[0] == 0 and pink[1] > 100, pink
+
+
+def test_rest_face_surface_does_not_pass_through_itself(sample_avatar):
+    """After the smile is taken off and the lips closed, the visible surface crosses itself
+    nowhere (the mouth is untangled); crossings inside the hidden cavity are not counted."""
+    from toonface.intersections import self_intersections
+
+    a = sample_avatar
+    model = toonface.pipeline.get_template("builtin")
+    hidden = np.zeros(len(a.vertices), bool)
+    hidden[model.parts["mouth_bag"]] = True
+    hidden[len(model.vertices):] = True            # the tongue
+    surface = a.faces[~hidden[a.faces].any(axis=1)]
+    assert len(self_intersections(a.vertices, surface)) == 0

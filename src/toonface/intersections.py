@@ -65,13 +65,12 @@ def _segment_hits(p0: np.ndarray, p1: np.ndarray, a: np.ndarray, b: np.ndarray, 
     return ok & (u > margin) & (v > margin) & (u + v < 1 - margin) & (t > margin) & (t < 1 - margin)
 
 
-def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(k, 2) array of (edge index, triangle index) where a mesh edge passes through a
-    triangle it does not touch.  Edges are the unique sorted vertex pairs of ``faces``, in the
-    order ``np.unique`` gives them."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    edges = np.unique(np.sort(np.vstack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+def _edges(faces: np.ndarray) -> np.ndarray:
+    return np.unique(np.sort(np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
+
+
+def _crossings(v: np.ndarray, edges: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(k, 2) (edge row, face row) crossings among ``edges`` (m, 2) and triangles ``f``."""
     lengths = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
     # cells about two typical edges wide: few candidates per cell; long edges span more cells
     size = max(2.0 * float(np.median(lengths)), 1e-9)
@@ -90,3 +89,52 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     e, t = e[~touches], t[~touches]
     hit = _segment_hits(v[edges[e, 0]], v[edges[e, 1]], v[f[t, 0]], v[f[t, 1]], v[f[t, 2]])
     return np.unique(np.column_stack([e[hit], t[hit]]), axis=0)
+
+
+def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(k, 2) array of (edge index, triangle index) where a mesh edge passes through a
+    triangle it does not touch.  Edges are the unique sorted vertex pairs of ``faces``, in the
+    order ``np.unique`` gives them."""
+    f = np.asarray(faces, dtype=np.int64)
+    return _crossings(np.asarray(vertices, dtype=np.float64), _edges(f), f)
+
+
+def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, rounds: int = 12,
+             step: float = 0.8) -> tuple[np.ndarray, int]:
+    """Smooth a mesh where it passes through itself: the vertices of every crossing edge and
+    triangle (those ``movable``, (n,) bool) move ``step`` of the way to their neighbours' mean,
+    round after round, until nothing crosses.  The triangles near the movable vertices are
+    searched (movable or not), and after the first round only those near what moved.  Returns
+    the vertices and the number of crossings left in the last region searched."""
+    from .laplacian import adjacency
+
+    v = np.asarray(vertices, dtype=np.float64).copy()
+    f = np.asarray(faces, dtype=np.int64)
+    if not movable.any():
+        return v, 0
+    # every triangle near the movable vertices, movable or not (a movable surface can cross a
+    # fixed one)
+    edge_len = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
+    pad = 4.0 * edge_len
+    lo, hi = v[movable].min(axis=0) - pad, v[movable].max(axis=0) + pad
+    local = f[np.all((v[f].min(axis=1) <= hi) & (v[f].max(axis=1) >= lo), axis=1)]
+    adj = adjacency(len(v), f)
+    deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+    region, edges = local, _edges(local)
+    hits = _crossings(v, edges, region)
+    for _ in range(rounds):
+        if len(hits) == 0:
+            break
+        involved = np.unique(np.concatenate([edges[hits[:, 0]].ravel(), region[hits[:, 1]].ravel()]))
+        involved = involved[movable[involved]]
+        if len(involved) == 0:
+            break
+        mean = (adj[involved] @ v) / deg[involved, None]
+        v[involved] += step * (mean - v[involved])
+        # only what moved can have made or removed a crossing: search the triangles near it
+        lo, hi = v[involved].min(axis=0), v[involved].max(axis=0)
+        near = np.all((v[local].min(axis=1) <= hi + pad) & (v[local].max(axis=1) >= lo - pad), axis=1)
+        region = local[near]
+        edges = _edges(region)
+        hits = _crossings(v, edges, region)
+    return v, len(hits)

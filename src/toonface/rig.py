@@ -260,6 +260,7 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
         rest, closed = close_open_mouth(model, rest)
         if closed:
             removed["lips_met_mm"] = closed   # > 0: gap closed, < 0: crossing undone
+        rest = untangle_mouth(model, rest)
     basis = transfer_expressions(model, rest, shapes)
     full = {n: basis.get(n, np.zeros_like(neutral)) for n in mpt.ARKIT_NAMES}
     return RigResult(rest, full, removed)
@@ -284,6 +285,23 @@ def removal_that_keeps_lips_apart(model: FaceModel, neutral: np.ndarray, taken: 
         else:
             hi = mid
     return lo
+
+
+UNTANGLE_RADIUS = 0.75   # mouth widths around the lips searched for surfaces passing through each other
+
+
+def untangle_mouth(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
+    """Where taking the expression off and closing the lips made the lip corners (or the
+    cavity behind them) pass through each other, smooth them apart (intersections.untangle)."""
+    from .intersections import untangle
+
+    if "mouth_opening" not in model.parts:
+        return vertices
+    lips = vertices[mpt.INNER_LIPS]
+    movable = np.linalg.norm(vertices - lips.mean(axis=0), axis=1) < UNTANGLE_RADIUS * np.ptp(lips[:, 0])
+    if "mouth_bag" in model.parts:
+        movable[model.parts["mouth_bag"]] = True
+    return untangle(vertices, model.faces, movable)[0]
 
 
 LIP_GAP_TO_CLOSE = 0.06   # of the mouth width: a rest mouth open wider than this is closed
