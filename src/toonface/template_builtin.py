@@ -266,7 +266,19 @@ def _build(task_bytes: bytes, levels: int) -> dict[str, np.ndarray]:
 
 
 def builtin_template(levels: int = 2, *, use_cache: bool = True) -> FaceModel:
-    """The default FaceModel (about 7,000 vertices at ``levels=2``), cached after the first build."""
+    """The default FaceModel (about 7,000 vertices at ``levels=2``), cached on disk after the
+    first build and kept in memory (the same object each call, so the factorisations cached
+    per template are reused)."""
+    key = (levels, use_cache, os.environ.get("TOONFACE_CACHE_DIR"), os.environ.get(FACE_LANDMARKER.env_var))
+    if key not in _MEMO:
+        _MEMO[key] = _builtin_template(levels, use_cache)
+    return _MEMO[key]
+
+
+_MEMO: dict = {}
+
+
+def _builtin_template(levels: int, use_cache: bool) -> FaceModel:
     model = load_model(FACE_LANDMARKER)
     key = hashlib.sha256(f"{model.sha256}:{levels}:{BUILDER_VERSION}".encode()).hexdigest()[:16]
     path = cache_dir() / f"builtin-{key}.npz"
