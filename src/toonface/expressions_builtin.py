@@ -205,10 +205,14 @@ def _lid_meeting(ctx: Context, side: str, closure: float, depth_mm: float = 1.5)
         z = np.maximum(z_lids, z_ball)
         return np.column_stack([np.zeros(len(ids)), y - v[ids, 1], z - v[ids, 2]])
 
-    return upper, targets(upper), lower, targets(lower)
+    # the closed upper lid lies a little in front of the lower one, so the two lid skins meet
+    # without passing through each other (meeting exactly, their neighbours crossed: 79 crossings
+    # on the sample portrait)
+    return upper, targets(upper) + np.array([0, 0, UPPER_LID_IN_FRONT_MM * MM]), lower, targets(lower)
 
 
 CONTACT_SHAPES = ("eyeBlinkLeft", "eyeBlinkRight")
+UPPER_LID_IN_FRONT_MM = 0.5
 
 
 def contact_handles(ctx: Context, name: str):
