@@ -177,26 +177,22 @@ def test_read_weights_csv(tmp_path):
     assert names == ["jawOpen"] and fps is None
 
 
-def test_read_weights_csv_errors(tmp_path):
+@pytest.mark.parametrize("text, message", [
+    ("jawOpen,jawOpn\n0.1,0.2\n", r"bad.csv.*column 2.*'jawOpn'.*did you mean 'jawOpen'"),
+    ("jawOpen,eyeBlinkLeft\n0.1,0.2\n0.3,abc\n", r"bad.csv: line 3, column 'eyeBlinkLeft': 'abc' is not a number"),
+    ("jawOpen,eyeBlinkLeft\n0.1\n", "line 2: 1 values for 2 columns"),
+    ("jawOpen,jawOpen\n0.1,0.1\n", "twice"),
+    ("", "empty"),
+    ("time,jawOpen\n0.1,0\n0.1,0\n", "'time' column must increase"),
+])
+def test_read_weights_csv_errors(tmp_path, text, message):
     p = tmp_path / "bad.csv"
-    p.write_text("jawOpen,jawOpn\n0.1,0.2\n")
-    with pytest.raises(InvalidWeightsError, match=r"bad.csv.*column 2.*'jawOpn'.*did you mean 'jawOpen'"):
+    p.write_text(text)
+    with pytest.raises(InvalidWeightsError, match=message):
         read_weights(p)
-    p.write_text("jawOpen,eyeBlinkLeft\n0.1,0.2\n0.3,abc\n")
-    with pytest.raises(InvalidWeightsError, match=r"bad.csv: line 3, column 'eyeBlinkLeft': 'abc' is not a number"):
-        read_weights(p)
-    p.write_text("jawOpen,eyeBlinkLeft\n0.1\n")
-    with pytest.raises(InvalidWeightsError, match="line 2: 1 values for 2 columns"):
-        read_weights(p)
-    p.write_text("jawOpen,jawOpen\n0.1,0.1\n")
-    with pytest.raises(InvalidWeightsError, match="twice"):
-        read_weights(p)
-    p.write_text("")
-    with pytest.raises(InvalidWeightsError, match="empty"):
-        read_weights(p)
-    p.write_text("time,jawOpen\n0.1,0\n0.1,0\n")
-    with pytest.raises(InvalidWeightsError, match="'time' column must increase"):
-        read_weights(p)
+
+
+def test_read_weights_missing_file(tmp_path):
     with pytest.raises(InputNotFoundError):
         read_weights(tmp_path / "missing.csv")
 

@@ -127,13 +127,10 @@ def test_jaw_open_shows_the_mouth_interior(sample_avatar):
 
 
 def _flipped(rest, posed, faces):
-    """Indices of triangles whose normal turned over (a surface passing through itself folds
-    triangles over).  Slivers (rest area under a tenth of the median: two sit at the canonical
-    mesh's lip corners) are left out, as their normals are numerically meaningless."""
-    n0 = np.cross(rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]])
-    n1 = np.cross(posed[faces[:, 1]] - posed[faces[:, 0]], posed[faces[:, 2]] - posed[faces[:, 0]])
-    area = np.linalg.norm(n0, axis=1)
-    return np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & (area > 0.1 * np.median(area)))
+    """Triangles folded over from rest to posed (slivers ignored), as rig.unfold sees them."""
+    from toonface.rig import flipped_triangles
+
+    return flipped_triangles(rest, posed, faces)
 
 
 COMBOS = [   # the issue's common combinations

@@ -142,12 +142,11 @@ def _raw_detect(model: ModelFile, pixels: np.ndarray) -> list[tuple[np.ndarray, 
 def mirror_landmark_index() -> np.ndarray:
     """(478,) the landmark that each MediaPipe landmark becomes in a mirrored image (from the
     symmetry of the canonical mesh; the two irises swap)."""
-    from scipy.spatial import cKDTree
-
+    from .geometry import mirror_map
     from .template_builtin import read_canonical_mesh
 
     v, _, _ = read_canonical_mesh(load_model(FACE_LANDMARKER).data)
-    _, mesh = cKDTree(v).query(v * np.array([-1.0, 1.0, 1.0]))
+    mesh = mirror_map(v)
     # right iris 468 (centre), 469-472 (ring: right, top, left, bottom) <-> left iris 473, 474-477
     iris = {468: 473, 469: 476, 470: 475, 471: 474, 472: 477}
     iris.update({b: a for a, b in list(iris.items())})

@@ -26,6 +26,7 @@ import numpy as np
 import pygltflib as gl
 
 from .errors import OutputError
+from .geometry import vertex_normals  # noqa: F401  (export_obj and tests use it from here)
 
 FACE_ROUGHNESS = 0.8
 EYE_ROUGHNESS = 0.3  # eyes are wet: a little glossier than skin
@@ -33,28 +34,6 @@ _NORMAL_DELTA_EPS = 1e-6  # normal-delta components below this count as zero (fl
 
 
 # -- geometry helpers (also used by export_obj) -----------------------------------------------
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Smooth, area-weighted unit vertex normals.
-
-    vertices : (n, 3) float; faces : (f, 3) int, counter-clockwise seen from outside.
-    Returns (n, 3) float64.  Vertices on no (or only degenerate) triangles get (0, 0, 1).
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    n = v.shape[0]
-    # the cross product's length is twice the triangle area: summing it weights by area
-    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (f, 3)
-    idx = f.reshape(-1)  # (3f,)
-    acc = np.stack(
-        [np.bincount(idx, weights=np.repeat(cross[:, k], 3), minlength=n) for k in range(3)], axis=1
-    )  # (n, 3)
-    length = np.linalg.norm(acc, axis=1)
-    bad = length < 1e-20
-    out = np.where(bad[:, None], 0.0, acc / np.where(bad, 1.0, length)[:, None])
-    out[bad] = (0.0, 0.0, 1.0)
-    return out
-
-
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` via a temporary file in the same directory and ``os.replace``.
 

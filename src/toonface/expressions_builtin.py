@@ -17,10 +17,10 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from . import mediapipe_topology as mpt
+from .geometry import mirror_map
 from .laplacian import solve_with_fixed, uniform_laplacian
 from .types import FaceModel
 
@@ -91,13 +91,6 @@ def loop_arc(loop, a: int, b: int, through: int) -> np.ndarray:
     if through in fwd:
         return np.array(fwd)
     return np.array([loop[(ia - k) % len(loop)] for k in range(((ia - ib) % len(loop)) + 1)])
-
-
-def mirror_map(vertices: np.ndarray) -> np.ndarray:
-    """(n,) index of each vertex's mirror image across x = 0 (nearest vertex)."""
-    mirrored = vertices * np.array([-1.0, 1.0, 1.0])
-    _, idx = cKDTree(vertices).query(mirrored)
-    return idx
 
 
 def brush(ctx: Context, centre: np.ndarray, radius: float, disp_mm) -> tuple[np.ndarray, np.ndarray]:

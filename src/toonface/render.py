@@ -25,6 +25,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from .geometry import vertex_normals
+
 __all__ = [
     "RenderUnavailable",
     "get_context",
@@ -199,21 +201,6 @@ def _texture(ctx, img: np.ndarray):
 
 
 # --------------------------------------------------------------------------- geometry
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(n, 3) float32 unit per-vertex normals (area-weighted face normals, CCW = outside)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    n = np.zeros_like(v)
-    if len(f):
-        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
-        idx = f.T.ravel()  # corner k of every face, k = 0, 1, 2
-        for c in range(3):
-            n[:, c] = np.bincount(idx, weights=np.tile(fn[:, c], 3), minlength=len(v))[: len(v)]
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.divide(n, length, out=np.zeros_like(n), where=length > 1e-30)
-    return n.astype(np.float32)
-
-
 def _as_size(size) -> tuple[int, int]:
     w, h = (int(round(float(s))) for s in size)
     if w <= 0 or h <= 0:
@@ -389,7 +376,7 @@ def render_meshes(
         faces = np.ascontiguousarray(faces, dtype=np.int32)
         cols = [verts, uv]
         if shading == "lambert":
-            cols.append(vertex_normals(verts, faces))
+            cols.append(vertex_normals(verts, faces).astype(np.float32))
         data = np.ascontiguousarray(np.concatenate(cols, axis=1), dtype=np.float32)
         prepared.append((data, faces, _prepare_texture(tex)))
 
