@@ -1,14 +1,17 @@
 """Self-intersections of the avatar surface, at rest and in the common combinations.
 
-    PYTHONPATH=src python bench/bench_intersections.py
+    PYTHONPATH=src python bench/bench_intersections.py          # sample + 3 evaldata faces
+    PYTHONPATH=src python bench/bench_intersections.py --all    # every evaldata portrait
 
 Counts (edge, triangle) crossings found by ``toonface.intersections.self_intersections`` on
-the sample portrait's avatar and on a few ../shared/evaldata faces when present, split into
-the visible surface and the mouth cavity behind the lips.  Not a timed benchmark: a record of
-where the fitted surface still passes through itself.
+the sample portrait's avatar and on ../shared/evaldata faces when present, split into the
+visible surface and the mouth cavity + tongue behind the lips.  With ``--all`` it prints one
+line per portrait and a summary per pose: how many avatars are free of crossings, the median
+and the worst count.  Not a timed benchmark: a record of where the surface passes through itself.
 """
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import numpy as np
@@ -19,31 +22,68 @@ COMBOS = {
     "rest": {},
     "blink+jawOpen+smile": {"eyeBlinkLeft": 1, "eyeBlinkRight": 1, "jawOpen": 1, "mouthSmileLeft": 1, "mouthSmileRight": 1},
     "pucker+browInnerUp": {"mouthPucker": 1, "browInnerUp": 1},
+    "smile": {"mouthSmileLeft": 1, "mouthSmileRight": 1},
+    "jawOpen": {"jawOpen": 1},
 }
+QUICK = ("real_300w_helen_test/296814969_3.jpg", "caricature_wu2018/Caricature_w_landmark/3.jpg",
+         "caricature_wu2018/Caricature_w_landmark/12.jpg")
+
+
+def portraits(all_: bool) -> list[tuple[str, object, str]]:
+    import toonface
+
+    out = [("sample (toon)", toonface.sample_portrait(512), "toon"), ("sample (photo)", toonface.sample_portrait(512), "none")]
+    if all_ and EVAL.is_dir():
+        files = sorted(p for p in EVAL.rglob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png")
+                       and "video" not in p.parts[-3] and "scan3d" not in str(p))
+        out += [(str(p.relative_to(EVAL)), p, "none") for p in files]
+    else:
+        out += [(rel, EVAL / rel, "none") for rel in QUICK if (EVAL / rel).exists()]
+    return out
+
+
+def count(avatar, model, poses) -> dict[str, tuple[int, int]]:
+    """pose name -> (surface crossings, cavity/tongue crossings)."""
+    from toonface.intersections import _edges, self_intersections
+
+    cavity = np.zeros(len(avatar.vertices), bool)
+    cavity[model.parts["mouth_bag"]] = True
+    cavity[len(model.vertices):] = True        # the tongue lives in the cavity too
+    edges = _edges(np.asarray(avatar.faces))
+    out = {}
+    for name, w in poses.items():
+        hits = self_intersections(avatar.pose(w), avatar.faces)
+        inner = cavity[edges[hits[:, 0]]].any(axis=1) | cavity[avatar.faces[hits[:, 1]]].any(axis=1)
+        out[name] = (int((~inner).sum()), int(inner.sum()))
+    return out
 
 
 def main() -> None:
     import toonface
-    from toonface.intersections import self_intersections
+    from toonface.errors import ToonfaceError
 
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--all", action="store_true", help="every evaldata portrait (a few minutes)")
+    args = ap.parse_args()
     model = toonface.pipeline.get_template("builtin")
-    cavity = np.zeros(1, bool)
-    inputs = [("sample (toon)", toonface.sample_portrait(512), "toon"), ("sample (photo)", toonface.sample_portrait(512), "none")]
-    for rel in ("real_300w_helen_test/296814969_3.jpg", "caricature_wu2018/Caricature_w_landmark/3.jpg",
-                "caricature_wu2018/Caricature_w_landmark/12.jpg"):
-        if (EVAL / rel).exists():
-            inputs.append((rel, EVAL / rel, "none"))
-    print(f"{'input':<48} {'pose':<22} {'surface':>8} {'cavity':>7}")
-    for label, src, style in inputs:
-        a = toonface.make_avatar(src, style=style)
-        cavity = np.zeros(len(a.vertices), bool)
-        cavity[model.parts["mouth_bag"]] = True
-        cavity[len(model.vertices):] = True        # the tongue lives in the cavity too
-        edges = np.unique(np.sort(np.vstack([a.faces[:, [0, 1]], a.faces[:, [1, 2]], a.faces[:, [2, 0]]]), axis=1), axis=0)
-        for name, w in COMBOS.items():
-            hits = self_intersections(a.pose(w), a.faces)
-            inner = cavity[edges[hits[:, 0]]].any(axis=1) | cavity[a.faces[hits[:, 1]]].any(axis=1)
-            print(f"{label:<48} {name:<22} {int((~inner).sum()):>8} {int(inner.sum()):>7}")
+    rows = []
+    print(f"{'input':<58} " + " ".join(f"{n:>20}" for n in COMBOS))
+    for label, src, style in portraits(args.all):
+        try:
+            a = toonface.make_avatar(src, style=style)
+        except ToonfaceError as exc:
+            print(f"{label:<58} skipped: {exc.__class__.__name__}")
+            continue
+        c = count(a, model, COMBOS)
+        rows.append(c)
+        print(f"{label:<58} " + " ".join(f"{f'{s} / {k}':>20}" for s, k in c.values()), flush=True)
+    if args.all and rows:
+        print(f"\nsummary over {len(rows)} avatars (surface / cavity+tongue):")
+        for name in COMBOS:
+            s = np.array([r[name][0] for r in rows])
+            k = np.array([r[name][1] for r in rows])
+            print(f"  {name:<22} clean surface {int((s == 0).sum())}/{len(rows)}, median {np.median(s):.0f}, max {s.max()};"
+                  f"  clean cavity {int((k == 0).sum())}/{len(rows)}, median {np.median(k):.0f}, max {k.max()}")
 
 
 if __name__ == "__main__":

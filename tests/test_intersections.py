@@ -56,3 +56,26 @@ def test_untangle_pulls_a_dent_back_through_the_other_sheet_and_keeps_the_rest()
     out, left = untangle(dented, f, movable, rounds=30)
     assert left == 0 and len(self_intersections(out, f)) == 0
     assert np.array_equal(out[~movable], dented[~movable])
+
+
+def test_patch_from_template_puts_the_clean_surface_back_where_it_crosses_only():
+    from toonface.intersections import patch_from_template
+    from toonface.laplacian import uniform_laplacian
+
+    top, f_top = _sheet(11, 0.1, 0)
+    top[:, :2] += (0.033, 0.027)
+    bottom, f_bottom = _sheet(11, 0.0, len(top))
+    template = np.vstack([top, bottom])
+    f = np.vstack([f_top, f_bottom])
+    # the mesh to repair: the template moved up and stretched a little (a smooth change it
+    # must keep), with one top vertex pushed down through the bottom sheet
+    fitted = template * (1.0, 1.0, 1.2) + (0.0, 0.0, 0.05)
+    fitted[60, 2] = -0.08
+    assert len(self_intersections(fitted, f)) > 0
+    lap = uniform_laplacian(len(template), f)
+    out, left = patch_from_template(fitted, f, template, (lap.T @ lap).tocsr())
+    assert left == 0 and len(self_intersections(out, f)) == 0
+    # far from the dent nothing moved; at the dent the top sheet is back above the bottom one
+    far = np.linalg.norm(template[:, :2] - template[60, :2], axis=1) > 0.5
+    assert np.allclose(out[far], fitted[far])
+    assert out[60, 2] > 0.05

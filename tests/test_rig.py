@@ -354,3 +354,74 @@ def test_rest_face_surface_does_not_pass_through_itself(sample_avatar):
     hidden[len(model.vertices):] = True            # the tongue
     surface = a.faces[~hidden[a.faces].any(axis=1)]
     assert len(self_intersections(a.vertices, surface)) == 0
+
+
+def _crossings(avatar, weights):
+    """(surface, cavity) crossing counts of a posed avatar: those touching the mouth cavity or
+    the tongue (hidden behind the lips) apart from the visible surface's."""
+    from toonface.intersections import _edges, self_intersections
+
+    model = toonface.pipeline.get_template("builtin")
+    hidden = np.zeros(len(avatar.vertices), bool)
+    hidden[model.parts["mouth_bag"]] = True
+    hidden[len(model.vertices):] = True
+    edges = _edges(np.asarray(avatar.faces))
+    hits = self_intersections(avatar.pose(weights), avatar.faces)
+    inner = hidden[edges[hits[:, 0]]].any(axis=1) | hidden[avatar.faces[hits[:, 1]]].any(axis=1)
+    return int((~inner).sum()), int(inner.sum())
+
+
+def test_tongue_stays_inside_the_mouth_cavity(sample_avatar):
+    """The tongue is made from the cavity's floor and moves with it: it passes through nothing
+    at rest, with the jaw open, or in the common combinations."""
+    from toonface.intersections import _edges, self_intersections
+
+    a = sample_avatar
+    n_face = len(toonface.pipeline.get_template("builtin").vertices)
+    edges = _edges(np.asarray(a.faces))
+    for w in ({}, {"jawOpen": 1.0}, *COMBOS):
+        hits = self_intersections(a.pose(w), a.faces)
+        tongue = (edges[hits[:, 0]] >= n_face).any(axis=1) | (a.faces[hits[:, 1]] >= n_face).any(axis=1)
+        assert int(tongue.sum()) == 0, w
+
+
+def test_no_shape_brings_the_lips_closer_than_at_rest(sample_avatar):
+    """On closed rest lips any shape that lowers the upper contour below the lower one passes
+    a lip through the other; every shape but the ones built to (mouthClose, the rolls) keeps
+    or opens the gap, so every mix of them does too."""
+    from toonface.rig import LIP_ORDER_EXEMPT, lip_gap_change
+
+    a = sample_avatar
+    c = Context(toonface.pipeline.get_template("builtin"))
+    up, lo = c.lips()
+    up, lo = up[1:-1], lo[1:-1]
+    rest = np.asarray(a.vertices, float)
+    worst = {}
+    for name, d in a.expressions.items():
+        if name in LIP_ORDER_EXEMPT:
+            continue
+        at_up, at_lo = lip_gap_change(up, lo, rest, np.asarray(d, float))
+        worst[name] = min(at_up.min(), at_lo.min())
+    closing = {n: round(w * 1000, 2) for n, w in worst.items() if w < -2e-4}
+    assert not closing, closing                       # millimetres
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "blink+jawOpen+smile still crosses itself at the lip corners on some faces (4-10 crossings on "
+    "the sample and caricature 3) and a smile alone pulls the cavity's first ring through the lips; "
+    "mending every shape and mix against the template (rig.untangle_shapes) clears them but "
+    "weakens the smile as MediaPipe reads it, so it is off (rig.MEND_SHAPES)"))
+@pytest.mark.parametrize("which", ["sample", "helen", "caricature"])
+def test_common_combinations_do_not_pass_through_themselves(sample_avatar, which):
+    """The issue's combinations (and a smile and jawOpen alone) make no self-intersections of
+    the visible surface, nor of the cavity and tongue behind it: on the sample portrait, a
+    HELEN photograph and a drawn caricature (the first ones the intersection benchmark used)."""
+    if which == "sample":
+        a = sample_avatar
+    else:
+        rel = {"helen": "real_300w_helen_test/296814969_3.jpg",
+               "caricature": "caricature_wu2018/Caricature_w_landmark/3.jpg"}[which]
+        a = toonface.make_avatar(require(EVALDATA / rel), style="none")
+    poses = [*COMBOS, {"mouthSmileLeft": 1, "mouthSmileRight": 1}, {"jawOpen": 1}, {}]
+    found = {json.dumps(w): _crossings(a, w) for w in poses}
+    assert all(c == (0, 0) for c in found.values()), found

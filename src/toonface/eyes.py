@@ -22,6 +22,8 @@ MAX_SNAP_FRACTION = 0.12     # of the eye width
 AREA_RATIO_RANGE = (0.6, 1.8)  # segmented area / landmark polygon area accepted
 EYEBALL_DEPTH = 0.6          # centre behind the opening, in eye widths
 EYEBALL_GAP = 0.03           # sphere surface behind the nearest lid vertex, in eye widths
+EYEBALL_MAX_RADIUS = 0.5     # in eye widths (a real eyeball: about 0.4)
+EYEBALL_MAX_TILT_DEG = 15.0  # the eyeball's axis within this of the face's forward direction
 
 
 @dataclass(frozen=True)
@@ -128,11 +130,17 @@ def uv_sphere(rings: int = 24, segments: int = 32) -> tuple[np.ndarray, np.ndarr
 
 
 def _eye_frame(opening: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centroid and outward (+z facing) unit normal of an eye opening loop (k, 3)."""
+    """Centroid and outward (+z facing) unit normal of an eye opening loop (k, 3, in loop
+    order).  The normal is the loop's vector area (half the sum of p_i x p_i+1), not a plane
+    fit: a drawn slit of an eye, far wider than tall and curving back at its corners, has its
+    least-spread direction along y, and a plane fit would put the eyeball above the eye."""
     c = opening.mean(axis=0)
-    _, _, vt = np.linalg.svd(opening - c)
-    n = vt[2] if vt[2][2] >= 0 else -vt[2]
-    return c, n
+    p = opening - c
+    area = 0.5 * np.cross(p, np.roll(p, -1, axis=0)).sum(axis=0)
+    if np.linalg.norm(area) < 1e-12:
+        return c, np.array([0.0, 0.0, 1.0])
+    n = area / np.linalg.norm(area)
+    return c, (n if n[2] >= 0 else -n)
 
 
 def fit_eyeball_sphere(opening: np.ndarray, eye_width: float) -> tuple[np.ndarray, float, np.ndarray]:
@@ -140,8 +148,26 @@ def fit_eyeball_sphere(opening: np.ndarray, eye_width: float) -> tuple[np.ndarra
     centroid, radius so that every lid vertex stays ``EYEBALL_GAP`` eye widths in front of it.
     Returns centre (3,), radius, and the outward axis (3,)."""
     c, n = _eye_frame(opening)
+    tilt = np.degrees(np.arccos(np.clip(n[2], -1, 1)))
+    if tilt > EYEBALL_MAX_TILT_DEG:       # towards +z: an eye faces forward, give or take
+        side = n - np.array([0, 0, n[2]])
+        side /= max(np.linalg.norm(side), 1e-12)
+        a = np.radians(EYEBALL_MAX_TILT_DEG)
+        n = np.cos(a) * np.array([0.0, 0.0, 1.0]) + np.sin(a) * side
     centre = c - n * EYEBALL_DEPTH * eye_width
     radius = float(np.linalg.norm(opening - centre, axis=1).min() - EYEBALL_GAP * eye_width)
+    if radius > EYEBALL_MAX_RADIUS * eye_width:
+        # a slit of an eye leaves room for a ball far larger than a head holds (it would come
+        # through the brow): a smaller one, brought forward until it is as near the lids
+        radius = EYEBALL_MAX_RADIUS * eye_width
+        lo, hi = 0.0, EYEBALL_DEPTH * eye_width
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            if np.linalg.norm(opening - (c - n * mid), axis=1).min() - EYEBALL_GAP * eye_width < radius:
+                lo = mid
+            else:
+                hi = mid
+        centre = c - n * hi
     return centre, radius, n
 
 

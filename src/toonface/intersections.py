@@ -15,18 +15,13 @@ def _cells(lo: np.ndarray, hi: np.ndarray, size: float, origin: np.ndarray) -> t
     """(owner index, cell key) for every grid cell each box [lo, hi] (k, 3) touches."""
     a = np.floor((lo - origin) / size).astype(np.int64)
     b = np.floor((hi - origin) / size).astype(np.int64)
-    span = int((b - a).max()) + 1
-    owners, keys = [], []
-    for dx in range(span):
-        for dy in range(span):
-            for dz in range(span):
-                c = a + np.array([dx, dy, dz])
-                ok = np.all(c <= b, axis=1)
-                idx = np.flatnonzero(ok)
-                cc = c[ok]
-                owners.append(idx)
-                keys.append((cc[:, 0] * 1_000_003 + cc[:, 1]) * 1_000_033 + cc[:, 2])
-    return np.concatenate(owners), np.concatenate(keys)
+    ext = b - a + 1                                    # cells along x, y, z per box
+    count = ext.prod(axis=1)
+    owners = np.repeat(np.arange(len(a)), count)
+    k = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    sy, sz = ext[owners, 1], ext[owners, 2]
+    cell = a[owners] + np.column_stack([k // (sy * sz), (k // sz) % sy, k % sz])
+    return owners, (cell[:, 0] * 1_000_003 + cell[:, 1]) * 1_000_033 + cell[:, 2]
 
 
 def _pairs(edge_cells: tuple[np.ndarray, np.ndarray], tri_cells: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -66,29 +61,42 @@ def _segment_hits(p0: np.ndarray, p1: np.ndarray, a: np.ndarray, b: np.ndarray, 
 
 
 def _edges(faces: np.ndarray) -> np.ndarray:
-    return np.unique(np.sort(np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
+    """(m, 2) unique sorted vertex pairs of the triangles, in lexicographic order."""
+    pairs = np.sort(np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1).astype(np.int64)
+    if len(pairs) == 0:
+        return pairs.reshape(0, 2)
+    n = int(pairs.max()) + 1
+    key = np.unique(pairs[:, 0] * n + pairs[:, 1])
+    return np.column_stack([key // n, key % n])
 
 
 def _crossings(v: np.ndarray, edges: np.ndarray, f: np.ndarray) -> np.ndarray:
     """(k, 2) (edge row, face row) crossings among ``edges`` (m, 2) and triangles ``f``."""
     lengths = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
-    # cells about two typical edges wide: few candidates per cell; long edges span more cells
-    size = max(2.0 * float(np.median(lengths)), 1e-9)
+    # cells one and a half typical edges wide: few candidates per cell; long edges span more
+    size = max(1.5 * float(np.median(lengths)), 1e-9)
     origin = v.min(axis=0)
     ev = v[edges]
     tv = v[f]
-    pairs = _pairs(_cells(ev.min(axis=1), ev.max(axis=1), size, origin),
-                   _cells(tv.min(axis=1), tv.max(axis=1), size, origin))
+    emin, emax, tmin, tmax = ev.min(axis=1), ev.max(axis=1), tv.min(axis=1), tv.max(axis=1)
+    pairs = _pairs(_cells(emin, emax, size, origin), _cells(tmin, tmax, size, origin))
     if len(pairs) == 0:
         return pairs
     e, t = pairs[:, 0], pairs[:, 1]
-    # quick box rejection before the exact test
-    apart = np.any((ev.min(axis=1)[e] > tv.max(axis=1)[t]) | (ev.max(axis=1)[e] < tv.min(axis=1)[t]), axis=1)
-    e, t = e[~apart], t[~apart]
-    touches = np.any(edges[e][:, :, None] == f[t][:, None, :], axis=(1, 2))
-    e, t = e[~touches], t[~touches]
+    # most candidates are an edge and a triangle that share a vertex (neighbours): drop those
+    # first, then the pairs whose boxes do not overlap, one axis at a time, then the exact test
+    a, b = edges[e, 0], edges[e, 1]
+    apart = np.ones(len(e), bool)
+    for k in range(3):
+        c = f[t, k]
+        apart &= (a != c) & (b != c)
+    e, t = e[apart], t[apart]
+    for ax in range(3):
+        keep = (emin[e, ax] <= tmax[t, ax]) & (emax[e, ax] >= tmin[t, ax])
+        e, t = e[keep], t[keep]
     hit = _segment_hits(v[edges[e, 0]], v[edges[e, 1]], v[f[t, 0]], v[f[t, 1]], v[f[t, 2]])
-    return np.unique(np.column_stack([e[hit], t[hit]]), axis=0)
+    key = np.unique(e[hit] * len(f) + t[hit])
+    return np.column_stack([key // len(f), key % len(f)])
 
 
 def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -138,3 +146,67 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
         edges = _edges(region)
         hits = _crossings(v, edges, region)
     return v, len(hits)
+
+
+def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray, bilaplacian,
+                        rounds: int = 4, rings: int = 3, free: np.ndarray | None = None,
+                        edges: np.ndarray | None = None, adj=None) -> tuple[np.ndarray, int]:
+    """Replace the parts of a mesh that pass through themselves by the template's own surface
+    there, bent to fit what surrounds them.
+
+    Where ``vertices`` cross (self_intersections), the crossing vertices and ``rings`` rings
+    around them take the template's positions plus the smoothest displacement field (the
+    bi-Laplacian ``bilaplacian``, (n, n), minimised) that meets the mesh's displacement from the
+    template outside that region.  The template (same topology, same frame) is free of
+    crossings, so its local shape undoes folds that neighbour-averaging cannot (a fitted lip
+    corner folded over the other lip).  The region grows by two rings each round that still
+    finds crossings; the result is the round with the fewest crossings (the input itself when
+    no round had fewer).  ``free`` (n,) bool: vertices always solved for, never held (hidden
+    parts not in ``faces`` that hang off the region).  ``edges`` (``_edges(faces)``) and ``adj``
+    (their vertex adjacency) may be passed in when many calls share ``faces``.  Returns the
+    vertices and the crossings left."""
+    from .laplacian import adjacency, solve_with_fixed
+
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    t = np.asarray(template, dtype=np.float64)
+    edges = _edges(f) if edges is None else edges
+    hits = _crossings(v, edges, f)
+    if len(hits) == 0:
+        return v, 0
+    adj = adjacency(len(v), f) if adj is None else adj
+    region = np.zeros(len(v), bool)
+    if free is not None:
+        region |= free
+    held = ~region.copy()                # what the crossing search is about (not the free parts)
+    pad = 4.0 * float(np.median(np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)))
+    e_cur, f_cur = edges, f
+    best, best_hits = v, len(hits)
+    for r in range(rounds):
+        region[e_cur[hits[:, 0]].ravel()] = True
+        region[f_cur[hits[:, 1]].ravel()] = True
+        for _ in range(rings + 2 * r):
+            region |= (adj @ region.astype(float)) > 0
+        fixed = np.flatnonzero(~region)
+        disp = solve_with_fixed(bilaplacian, fixed, (v - t)[fixed])
+        v = t + disp
+        # only the region moved: search the triangles near it
+        f_cur = f[faces_near(v, f, region & held, pad)]
+        e_cur = _edges(f_cur)
+        hits = _crossings(v, e_cur, f_cur)
+        if len(hits) < best_hits:
+            best, best_hits = v, len(hits)
+        if len(hits) == 0:
+            break
+    return best, best_hits
+
+
+def faces_near(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, pad: float) -> np.ndarray:
+    """Row indices of the triangles that could meet what ``moved`` ((n,) bool) covers: those
+    inside the moved vertices' bounding box grown by ``pad`` (a moving surface can pass
+    through a still one, so still triangles near the motion count too)."""
+    if not moved.any():
+        return np.zeros(0, np.int64)
+    lo, hi = vertices[moved].min(axis=0) - pad, vertices[moved].max(axis=0) + pad
+    tv = vertices[faces]
+    return np.flatnonzero(np.all((tv.min(axis=1) <= hi) & (tv.max(axis=1) >= lo), axis=1))

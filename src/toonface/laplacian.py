@@ -81,25 +81,33 @@ def laplacian_deform(vertices: np.ndarray, faces: np.ndarray, anchors: np.ndarra
     return system.solve(lap @ vertices, targets)
 
 
+class FixedSolver:
+    """Minimiser of ``x^T Q x`` (Q symmetric PSD, (n, n)) with ``x[fixed]`` given, factored
+    once for one fixed set: ``solve(values)`` for any number of value sets (libigl's
+    min_quad_with_fixed without linear constraints: ``Q_ff x_f = -Q_fk x_k``)."""
+
+    def __init__(self, quadratic: sp.spmatrix, fixed: np.ndarray):
+        n = quadratic.shape[0]
+        self.n = n
+        self.fixed = np.asarray(fixed, dtype=np.int64)
+        self.free = np.setdiff1d(np.arange(n), self.fixed)
+        q = sp.csr_matrix(quadratic)[self.free]
+        self.q_fk = q[:, self.fixed]
+        self._solve = _factorize(q[:, self.free])
+
+    def solve(self, fixed_values: np.ndarray, free_rhs: np.ndarray | None = None) -> np.ndarray:
+        values = np.asarray(fixed_values, dtype=np.float64).reshape(len(self.fixed), -1)
+        rhs = -(self.q_fk @ values)
+        if free_rhs is not None:
+            rhs = rhs + free_rhs
+        out = np.zeros((self.n, values.shape[1]))
+        out[self.fixed] = values
+        out[self.free] = np.column_stack([self._solve(rhs[:, c]) for c in range(values.shape[1])])
+        return out
+
+
 def solve_with_fixed(quadratic: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,
                      free_rhs: np.ndarray | None = None) -> np.ndarray:
-    """Minimise ``x^T Q x`` (Q symmetric PSD, (n, n)) with ``x[fixed] = fixed_values``.
-
-    The general form of handle-based editing (libigl's min_quad_with_fixed without linear
-    constraints): solves ``Q_ff x_f = -Q_fk x_k (+ free_rhs)``.  (n, d) result.
-    """
-    n = quadratic.shape[0]
-    fixed = np.asarray(fixed, dtype=np.int64)
-    free = np.setdiff1d(np.arange(n), fixed)
-    q = sp.csr_matrix(quadratic)
-    q_ff = q[free][:, free]
-    q_fk = q[free][:, fixed]
-    values = np.asarray(fixed_values, dtype=np.float64).reshape(len(fixed), -1)
-    rhs = -(q_fk @ values)
-    if free_rhs is not None:
-        rhs = rhs + free_rhs
-    solve = _factorize(q_ff)
-    out = np.zeros((n, values.shape[1]))
-    out[fixed] = values
-    out[free] = np.column_stack([solve(rhs[:, c]) for c in range(values.shape[1])])
-    return out
+    """Minimise ``x^T Q x`` (Q symmetric PSD, (n, n)) with ``x[fixed] = fixed_values``: one
+    ``FixedSolver`` used once.  (n, d) result."""
+    return FixedSolver(quadratic, fixed).solve(fixed_values, free_rhs)

@@ -7,6 +7,7 @@ deformation transfer, the input's own expression removed, and the eyeballs' gaze
 from __future__ import annotations
 
 import hashlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Mapping
 
@@ -19,7 +20,7 @@ from .deformation_transfer import transfer, transfer_system
 from .fsutil import load_npz_cache, save_npz_cache
 from .types import Eyeball, FaceModel
 
-EXPRESSIONS_VERSION = 24
+EXPRESSIONS_VERSION = 25
 NEUTRALISE_PRIOR = 3.0          # weight of MediaPipe's scores against the landmark refit
 NEUTRALISE_MIN_SCORE = 0.1      # shapes scored below this are not removed at all
 # eyeball turns for eyeLook* at weight 1 (degrees), as ARKit's ranges roughly span
@@ -57,6 +58,13 @@ def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
     normals = np.cross(model.vertices[model.faces[:, 1]] - model.vertices[model.faces[:, 0]],
                        model.vertices[model.faces[:, 2]] - model.vertices[model.faces[:, 0]])
     shapes = {n: d if n in UNFOLD_EXEMPT else unfold(model, model.vertices, d, normals) for n, d in shapes.items()}
+    if "mouth_bag" in model.parts:
+        # the authored shapes themselves keep the lips in order and the surface uncrossed
+        # (a pressed or shrugged lip pushed through the other one; measured per shape)
+        shapes = keep_lips_in_order(model, model.vertices, shapes)
+        if MEND_SHAPES:
+            zero = {n: np.zeros_like(d) for n, d in shapes.items()}
+            shapes = untangle_shapes(model, model.vertices, shapes, zero, combos=False)
     save_npz_cache(path, shapes)
     return shapes
 
@@ -72,6 +80,8 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
         out[name] = d * locality_mask(model, shapes[name])[:, None]
     if model.identity_basis is None and "left_eye_opening" in model.parts:
         out = enforce_contacts(model, neutral, out)
+    if model.identity_basis is None and "mouth_opening" in model.parts:
+        out = keep_lips_in_order(model, neutral, out)
     normals = np.cross(neutral[model.faces[:, 1]] - neutral[model.faces[:, 0]],
                        neutral[model.faces[:, 2]] - neutral[model.faces[:, 0]])
     return {name: d if name in UNFOLD_EXEMPT else unfold(model, neutral, d, normals) for name, d in out.items()}
@@ -169,6 +179,119 @@ def locality_mask(model: FaceModel, template_shape: np.ndarray) -> np.ndarray:
     return weight
 
 
+LIP_ORDER_EXEMPT = UNFOLD_EXEMPT + ("_detected",)
+LIP_ORDER_ROUNDS = 3
+LIP_ORDER_REGION_MM = 45.0
+
+
+def lip_gap_change(up: np.ndarray, lo: np.ndarray, rest: np.ndarray, disp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How much a displacement ``disp`` (n, 3) opens the lips (+) or closes them (-): for
+    each upper inner-lip vertex, its vertical motion less the lower contour's at the same rest
+    x; for each lower vertex, the upper contour's less its own.  Linear in ``disp``."""
+    ux, lx = rest[up, 0], rest[lo, 0]
+    ou, ol = np.argsort(ux), np.argsort(lx)
+    du, dl = disp[up, 1], disp[lo, 1]
+    at_up = du - np.interp(ux, lx[ol], dl[ol])
+    at_lo = np.interp(lx, ux[ou], du[ou]) - dl
+    return at_up, at_lo
+
+
+class _LipFill:
+    """Moves the inner lip contours apart where they would pass each other, the mouth region
+    following (biharmonic fill with the contours, the cavity and everything outside the mouth
+    region fixed: one factorisation serves every shape)."""
+
+    def __init__(self, model: FaceModel, rest: np.ndarray):
+        from .expressions_builtin import loop_arc
+
+        self.model = model
+        self.loop = np.asarray(model.parts["mouth_opening"])
+        up, lo = loop_arc(self.loop, 78, 308, 13), loop_arc(self.loop, 78, 308, 14)
+        self.up, self.lo = up[1:-1], lo[1:-1]      # the corners are one vertex, shared by both lips
+        self.bag = np.asarray(model.parts.get("mouth_bag", np.zeros(0, np.int64)))
+        centre = rest[mpt.INNER_LIPS].mean(axis=0)
+        region = np.linalg.norm(rest - centre, axis=1) < LIP_ORDER_REGION_MM * 1e-3
+        self.fixed = np.unique(np.concatenate([self.loop, self.bag, np.flatnonzero(~region)]))
+        pos = {int(v): i for i, v in enumerate(self.fixed)}
+        self.loop_rows = np.array([pos[int(v)] for v in self.loop])
+        self.bag_rows = np.array([pos[int(v)] for v in self.bag], dtype=np.int64)
+        self.n = len(rest)
+        self._solver = None
+
+    def handles(self, deficit_up: np.ndarray, deficit_lo: np.ndarray) -> np.ndarray:
+        """(len(fixed), 3) handle values: each contour moves half the deficit (a little more,
+        so the lips end just apart); the cavity rings hang from the lips as in the template."""
+        corr = np.zeros((self.n, 3))
+        corr[self.up, 1] = 0.5 * deficit_up * 1.05
+        corr[self.lo, 1] = -0.5 * deficit_lo * 1.05
+        block = np.zeros((len(self.fixed), 3))
+        block[self.loop_rows] = corr[self.loop]
+        if len(self.bag_rows):
+            rings = len(self.bag) // len(self.loop)
+            block[self.bag_rows[: rings * len(self.loop)]] = np.tile(corr[self.loop], (rings, 1))
+            block[self.bag_rows[rings * len(self.loop):]] = corr[self.loop].mean(axis=0)
+        return block
+
+    def fill(self, blocks: list[np.ndarray]) -> list[np.ndarray]:
+        from .laplacian import FixedSolver
+
+        if self._solver is None:            # factored once, whatever the rounds and shapes
+            self._solver = FixedSolver(_bilaplacian_cached(self.model), self.fixed)
+        out = self._solver.solve(np.hstack(blocks))
+        return [out[:, 3 * i:3 * i + 3] for i in range(len(blocks))]
+
+
+def keep_lips_in_order(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """No shape brings the inner lip contours closer together than at rest (the rolls and
+    mouthClose excepted: closing onto jawOpen is their job).  On closed rest lips any
+    differential motion of the two contours passes one lip through the other (a smile's
+    corners, mostly); where a shape would, both contours move apart by half the deficit each
+    and the mouth region follows (``_LipFill``).  Because every shape then opens or keeps the
+    gap, so does every mix of them."""
+    names = [n for n in shapes if n not in LIP_ORDER_EXEMPT]
+    if not names:
+        return shapes
+    lf = _LipFill(model, rest)
+    out = dict(shapes)
+    for _ in range(LIP_ORDER_ROUNDS):
+        todo, blocks = [], []
+        for name in names:
+            at_up, at_lo = lip_gap_change(lf.up, lf.lo, rest, out[name])
+            if min(at_up.min(initial=0), at_lo.min(initial=0)) > -1e-6:
+                continue
+            todo.append(name)
+            blocks.append(lf.handles(np.maximum(0.0, -at_up), np.maximum(0.0, -at_lo)))
+        if not todo:
+            break
+        for name, fill in zip(todo, lf.fill(blocks)):
+            out[name] = out[name] + fill
+    return out
+
+
+LIP_CLEARANCE_MM = 0.05
+
+
+def order_rest_lips(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
+    """The rest face's upper inner lip lies above the lower one everywhere, the corners
+    included (``lip_gap`` and the closing step look only at the middle 70 %): where the
+    contours cross, they move apart to ``LIP_CLEARANCE_MM`` (``_LipFill``).  Otherwise the
+    cavity, which opens from the lips, starts out through the other lip."""
+    if "mouth_opening" not in model.parts:
+        return vertices
+    v = vertices
+    for _ in range(LIP_ORDER_ROUNDS):
+        lf = _LipFill(model, v)
+        ux, lx = v[lf.up, 0], v[lf.lo, 0]
+        ou, ol = np.argsort(ux), np.argsort(lx)
+        gap_u = v[lf.up, 1] - np.interp(ux, lx[ol], v[lf.lo, 1][ol])
+        gap_l = np.interp(lx, ux[ou], v[lf.up, 1][ou]) - v[lf.lo, 1]
+        need = LIP_CLEARANCE_MM * 1e-3
+        if min(gap_u.min(), gap_l.min()) >= 0.5 * need:
+            break
+        v = v + lf.fill([lf.handles(np.maximum(0.0, need - gap_u), np.maximum(0.0, need - gap_l))])[0]
+    return v
+
+
 _ADJ: dict = {}
 
 
@@ -257,11 +380,26 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
             if scale < 1.0:
                 removed = {k: round(w * scale, 4) for k, w in removed.items()}
             rest = neutral - scale * taken
-        rest, closed = close_open_mouth(model, rest)
-        if closed:
-            removed["lips_met_mm"] = closed   # > 0: gap closed, < 0: crossing undone
-        rest = untangle_mouth(model, rest)
+        # closing a wide-open mouth can fold the lip corners; putting the template's surface
+        # back there reopens the lips a little: close and untangle again, a few times at most
+        for attempt in range(CLOSE_ATTEMPTS):
+            rest, closed = close_open_mouth(model, rest)
+            if closed and attempt == 0:
+                removed["lips_met_mm"] = closed   # > 0: gap closed, < 0: crossing undone
+            rest = untangle_rest(model, rest)
+            if not closed:
+                break
+        rest = order_rest_lips(model, rest)
+        rest = untangle_rest(model, rebuild_mouth_bag(model, rest), cavity=True)
     basis = transfer_expressions(model, rest, shapes)
+    if model.identity_basis is None and "mouth_bag" in model.parts and MEND_SHAPES:
+        mended = untangle_shapes(model, rest, basis, shapes)
+        # smoothing a crossing apart can fold triangles over: unfold what the mending changed,
+        # then mend the mixes once more (unfolding can undo a mix's mending)
+        normals = np.cross(rest[model.faces[:, 1]] - rest[model.faces[:, 0]], rest[model.faces[:, 2]] - rest[model.faces[:, 0]])
+        mended = {n: unfold(model, rest, d, normals) if n not in UNFOLD_EXEMPT and d is not basis[n] else d
+                  for n, d in mended.items()}
+        basis = untangle_shapes(model, rest, mended, shapes, singles=False)
     full = {n: basis.get(n, np.zeros_like(neutral)) for n in mpt.ARKIT_NAMES}
     return RigResult(rest, full, removed)
 
@@ -287,21 +425,188 @@ def removal_that_keeps_lips_apart(model: FaceModel, neutral: np.ndarray, taken: 
     return lo
 
 
-UNTANGLE_RADIUS = 0.75   # mouth widths around the lips searched for surfaces passing through each other
+CLOSE_ATTEMPTS = 3
+# combinations checked (and corrected) after transfer, besides every shape alone: the ones
+# the rig is asked to keep clean, and the smile and jaw mixes that speech and laughter make
+# (in this order: a larger mix is corrected after the smaller ones it contains)
+CHECKED_COMBOS = (
+    ("mouthSmileLeft", "mouthSmileRight"),
+    ("jawOpen", "mouthSmileLeft", "mouthSmileRight"),
+    ("eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthSmileLeft", "mouthSmileRight"),
+    ("mouthPucker", "browInnerUp"),
+)
+# mouth widths around the mouth searched for crossings: the lips, their corners and the
+# nostrils; for the jaw's shapes and for the mixes the cheeks and jaw line too
+CHECK_RADIUS = {"mouth": 1.0, "wide": 1.9}
+MEND_SHAPES = False      # see untangle_shapes: off, it weakened the smile as MediaPipe reads it
+MOVED_MM = 0.05          # a vertex a pose moves less than this counts as still
+MIX_PASSES = 2           # rounds of (shapes alone in the mixes, then the mixes) after the first
 
 
-def untangle_mouth(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
-    """Where taking the expression off and closing the lips made the lip corners (or the
-    cavity behind them) pass through each other, smooth them apart (intersections.untangle)."""
+def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.ndarray],
+                    template_shapes: Mapping[str, np.ndarray], combos: bool = True,
+                    singles: bool = True) -> dict[str, np.ndarray]:
+    """Each shape that moves the mouth region, at weight 1, and each mix in ``CHECKED_COMBOS``
+    is searched for the surface around the mouth (``CHECK_RADIUS``; the cavity included)
+    passing through itself.  Where it does, the posed face there is replaced by the template
+    posed the same way, bent to fit (intersections.patch_from_template; what that cannot mend
+    is smoothed apart), and the correction goes back into the shape; a mix's goes to the shapes
+    it adds to the smaller mix before it, shared by how far each moves each vertex.  Shapes
+    that fold by design (UNFOLD_EXEMPT) are left alone.  On the template itself
+    (``template_shapes`` all zero, ``combos=False``) the reference is the rest face.
+
+    A linear rig cannot be clean in every mix: these are the poses checked, and a correction
+    for a mix can undo a shape alone (the shapes in the mixes are checked once more, and the
+    mixes last)."""
+    from .intersections import _edges, faces_near, patch_from_template, untangle
+    from .laplacian import adjacency
+
+    bilap = _bilaplacian_cached(model)
+    bag = model.parts["mouth_bag"]
+    free = np.zeros(len(rest), bool)
+    free[bag] = True
+    lips = rest[mpt.INNER_LIPS]
+    dist = np.linalg.norm(rest - lips.mean(axis=0), axis=1) / np.ptp(lips[:, 0])
+    edge = float(np.median(np.linalg.norm(rest[model.faces[:, 0]] - rest[model.faces[:, 1]], axis=1)))
+    searches = {}
+    for radius in set(CHECK_RADIUS.values()):
+        near = dist < radius
+        # the cavity is searched too (jawOpen shows it), and always solved for, never held
+        faces = model.faces[(near | free)[model.faces].all(axis=1)]
+        searches[radius] = (faces, _edges(faces), adjacency(len(rest), faces), near & ~free)
+    near_mouth = dist < CHECK_RADIUS["mouth"]
+    lip_motion = {n: template_shapes[n] if np.any(template_shapes[n]) else shapes[n] for n in shapes}
+    moves_lips = {n for n, d in lip_motion.items() if np.linalg.norm(d[near_mouth & ~free], axis=1).max() > 1e-4}
+
+    def mend(group, out):
+        """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean)."""
+        posed = rest + sum(out[n] for n in group)
+        reference = model.vertices + sum(template_shapes[n] for n in group)
+        wide = len(group) > 1 or group[0].startswith("jaw")
+        faces, edges, adj, movable = searches[CHECK_RADIUS["wide" if wide else "mouth"]]
+        # the rest face is clean: only what this pose moves (and what lies near it) can cross
+        moved = (np.linalg.norm(posed - rest, axis=1) > MOVED_MM * 1e-3) & movable
+        near = faces_near(posed, faces, moved, 4 * edge)
+        if len(near) < 0.7 * len(faces):
+            faces, edges, adj = faces[near], None, None
+        # a few crossings smooth apart with small changes; a tangle needs the template's surface
+        fixed, left = untangle(posed, faces, movable)
+        if left:
+            fixed, left = patch_from_template(fixed, faces, reference, bilap, free=free, edges=edges, adj=adj)
+        if left:        # what the template cannot mend (a crossing its own shape does not have)
+            fixed = untangle(fixed, faces, movable)[0]
+        return fixed - posed
+
+    out = dict(shapes)
+    alone = [n for n in shapes if n in moves_lips and n not in UNFOLD_EXEMPT] if singles else []
+    # the shapes alone are independent of each other: two at a time (numpy lets go of the GIL)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for name, delta in zip(alone, pool.map(lambda n: mend((n,), shapes), alone)):
+            out[name] = out[name] + delta
+    if not combos:
+        return out
+    # the mixes in order, smallest first: each one's correction goes to the shapes it adds to
+    # the mixes before it (those are clean already and stay so).  Then the shapes alone in the
+    # mixes are checked again (a mix's correction may have undone one), and the mixes once more
+    # if that changed anything: the mixes are mended last
+    mixes = [g for g in CHECKED_COMBOS if all(n in out for n in g)]
+    members = sorted({n for g in mixes for n in g if n in moves_lips}, key=list(out).index)
+
+    def mend_mixes() -> bool:
+        changed, done = False, []
+        for group in mixes:
+            delta = mend(group, out)
+            if np.any(delta):
+                changed = True
+                inner = max((d for d in done if set(d) < set(group)), key=len, default=())
+                takers = [n for n in group if n not in inner and n in moves_lips] or list(group)
+                for n, w in zip(takers, _shares(out, takers)):
+                    out[n] = out[n] + w[:, None] * delta
+            done.append(group)
+        return changed
+
+    mend_mixes()
+    for _ in range(MIX_PASSES if singles else 0):
+        changed = False
+        for name in members:
+            delta = mend((name,), out)
+            if np.any(delta):
+                out[name] = out[name] + delta
+                changed = True
+        if not changed or not mend_mixes():
+            break
+    return out
+
+
+def _shares(shapes: Mapping[str, np.ndarray], names: list[str]) -> np.ndarray:
+    """(len(names), n) per-vertex shares of a correction among shapes: by how far each moves
+    each vertex (equal where none moves it)."""
+    mags = np.stack([np.linalg.norm(shapes[n], axis=1) for n in names])
+    total = mags.sum(axis=0)
+    return np.where(total > 1e-12, mags / np.maximum(total, 1e-12), 1.0 / len(names))
+
+
+def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False) -> np.ndarray:
+    """Where taking the expression off and closing the lips left the face passing through
+    itself (lip corners, mostly; nostrils of some drawn faces), it is smoothed apart, or where
+    that fails the template's surface is put back there, bent to fit
+    (intersections.patch_from_template).  The mouth cavity is always
+    solved for, never held; it is searched only with ``cavity`` (once it has been laid out
+    afresh by ``rebuild_mouth_bag``: before that its crossings mean nothing)."""
+    from .intersections import patch_from_template, untangle
+
+    faces, free = model.faces, None
+    if "mouth_bag" in model.parts:
+        if not cavity:
+            faces = faces[~np.isin(faces, model.parts["mouth_bag"]).any(axis=1)]
+        free = np.zeros(len(vertices), bool)
+        free[model.parts["mouth_bag"]] = True
+    movable = np.ones(len(vertices), bool) if free is None else ~free
+    # a few crossings smooth apart with small changes; a tangle (a drawn grin closed) needs the
+    # template's surface, which also takes the face's own shape there: only when smoothing fails
+    out, left = untangle(vertices, faces, movable)
+    if left:
+        out, left = patch_from_template(out, faces, model.vertices, _bilaplacian_cached(model), free=free)
+    if left:
+        out = untangle(out, faces, movable)[0]
+    return out
+
+
+_BILAP: dict = {}
+
+
+def _bilaplacian_cached(model: FaceModel):
+    from .laplacian import uniform_laplacian
+
+    key = (id(model.faces), len(model.vertices))
+    if key not in _BILAP:
+        _BILAP.clear()
+        lap = uniform_laplacian(len(model.vertices), model.faces)
+        _BILAP[key] = (lap.T @ lap).tocsr()
+    return _BILAP[key]
+
+
+def rebuild_mouth_bag(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
+    """The mouth cavity laid out afresh behind the rest face's lips (template_builtin's
+    ``mouth_bag_rings``).  Closing the lips and untangling them drag the cavity's rings along
+    until they fold; the cavity is hidden geometry whose only job is to be a clean pocket behind
+    the lips (and to hold the tongue), so it is rebuilt from the lips rather than repaired."""
+    from .template_builtin import mouth_bag_rings
+
+    if "mouth_bag" not in model.parts or "mouth_opening" not in model.parts:
+        return vertices
+    loop = model.parts["mouth_opening"]
+    upper = model.vertices[loop, 1] > model.vertices[loop, 1].mean()
     from .intersections import untangle
 
-    if "mouth_opening" not in model.parts:
-        return vertices
-    lips = vertices[mpt.INNER_LIPS]
-    movable = np.linalg.norm(vertices - lips.mean(axis=0), axis=1) < UNTANGLE_RADIUS * np.ptp(lips[:, 0])
-    if "mouth_bag" in model.parts:
-        movable[model.parts["mouth_bag"]] = True
-    return untangle(vertices, model.faces, movable)[0]
+    bag = model.parts["mouth_bag"]
+    out = vertices.copy()
+    out[bag] = mouth_bag_rings(vertices[loop], upper)
+    # a lip corner reaching far back can fold the deep rings over the tip, and the first ring
+    # can start out through a lip at a corner: smooth the cavity (only) apart there
+    movable = np.zeros(len(out), bool)
+    movable[bag] = True
+    return untangle(out, model.faces, movable)[0]
 
 
 LIP_GAP_TO_CLOSE = 0.06   # of the mouth width: a rest mouth open wider than this is closed

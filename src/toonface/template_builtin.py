@@ -30,7 +30,7 @@ from .fsutil import load_npz_cache, save_npz_cache
 from .protobuf_lite import parse_message, repeated_float32, repeated_varint
 from .types import FaceModel, SurfacePoints
 
-BUILDER_VERSION = 9
+BUILDER_VERSION = 13
 CENTIMETRES_TO_METRES = 0.01
 GEOMETRY_ENTRY = "geometry_pipeline_metadata_landmarks.binarypb"
 
@@ -186,7 +186,7 @@ def open_eyes_and_mouth(faces: np.ndarray) -> np.ndarray:
 # ring, in mouth widths: the rings open from the lip slit into an oval pocket that holds the
 # tongue however closed the lips are
 MOUTH_BAG_RINGS = ((0.2, 0.9, 0.08), (0.45, 0.8, 0.17), (0.7, 0.62, 0.2))
-MOUTH_BAG_DEPTH = 0.8
+MOUTH_BAG_TIP_BEHIND = 0.15
 
 
 def mouth_bag_rings(rim: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -208,7 +208,10 @@ def mouth_bag_rings(rim: np.ndarray, upper: np.ndarray) -> np.ndarray:
                              centre[1] + half_height * width * sin, slit)
         pts[:, 2] = rim[:, 2] - depth * width
         rings.append(pts)
-    rings.append((centre - np.array([0, 0.1 * width, MOUTH_BAG_DEPTH * width]))[None])
+    # the tip lies behind the whole last ring (whose ends, at the lip corners, reach deepest)
+    tip = centre - np.array([0, 0.1 * width, 0])
+    tip[2] = rings[-1][:, 2].min() - MOUTH_BAG_TIP_BEHIND * width
+    rings.append(tip[None])
     return np.vstack(rings)
 
 
@@ -302,5 +305,5 @@ def _builtin_template(levels: int, use_cache: bool) -> FaceModel:
         parts=parts,
         pose_landmarks=arrays["pose_ids"].astype(np.int64),
         pose_weights=arrays["pose_weights"],
-        version=f"mediapipe-canonical-mesh sha256:{model.sha256[:12]} subdiv:{levels}",
+        version=f"mediapipe-canonical-mesh sha256:{model.sha256[:12]} subdiv:{levels} build:{BUILDER_VERSION}",
     )

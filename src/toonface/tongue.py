@@ -1,9 +1,12 @@
-"""The tongue of the built-in head: a soft ellipsoid lying in the mouth cavity, appended to the
-face mesh after rigging (so export, rendering and posing need nothing new).
+"""The tongue of the built-in head, appended to the face mesh after rigging (so export,
+rendering and posing need nothing new).
 
-It rests behind the lower lip, follows whatever the lower lip does in every shape (the jaw
-carries it), and in tongueOut slides forward past the lips and stretches at the tip.
-Sizes are fractions of the mouth width.
+It is made from the mouth cavity itself (template_builtin's ``mouth_bag``): its underside is
+the cavity's floor drawn a little towards each ring's centre, its top a flatter copy of that
+floor.  Every tongue vertex is a fixed linear combination of cavity vertices and every shape
+moves it by the same combination of the cavity's displacements, so the tongue lies inside the
+cavity in the rest face and follows it through every shape and mix of shapes (as long as the
+cavity's rings stay convex).  tongueOut then slides it forward past the lips, the tip most.
 """
 from __future__ import annotations
 
@@ -11,15 +14,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import mediapipe_topology as mpt
-from .eyes import uv_sphere
 from .types import FaceModel
 
 TONGUE_RGB = (196, 92, 100)
-RADII = (0.27, 0.08, 0.26)          # half width, half thickness, half length (x mouth width)
-REST_OFFSET = (0.0, -0.10, -0.42)   # centre below and behind the inner-lip centre
-OUT_LENGTH = 0.60                   # tongueOut: how far the tip moves forward
-FOLLOW_LOWER_LIP = 0.8              # share of the lower lip's motion the tongue takes
+FLOOR_INSET = 0.8       # underside: this share of the way from a ring's centre to its floor
+TOP_FLATTEN = 0.5       # top: the underside's depth below the ring's centre, times this
+N_ROWS = 7              # tongue rows, interpolated between the cavity's rings
+TIP_RING = 0.8          # where the tip sits, in rings from the nearest the lips (0) to the deepest (2)
+ROOT_RING = 1.7         # and the root (short of the tip of the cavity, whose fan is steep)
+COLUMN_STEP = 2         # every how many floor vertices a tongue column is taken
+SIDE_MARGIN = 0.15      # share of the floor arc left free at each lip corner (the slit is thin)
+OUT_LENGTH = 0.60       # tongueOut: how far the tip moves forward (x mouth width)
 
 
 @dataclass(frozen=True)
@@ -32,26 +37,84 @@ class Tongue:
     expressions: dict[str, np.ndarray]
 
 
-def _lower_inner_lip(model: FaceModel) -> np.ndarray:
+def _floor_grid(model: FaceModel) -> tuple[np.ndarray, np.ndarray]:
+    """(rings (R, k) cavity vertex ids, columns (A,) positions along a ring of the lower arc,
+    corner to corner under the lower lip)."""
     from .expressions_builtin import loop_arc
 
-    return loop_arc(model.parts["mouth_opening"], 78, 308, 14)
+    loop = list(model.parts["mouth_opening"])
+    bag = np.asarray(model.parts["mouth_bag"])
+    k = len(loop)
+    rings = bag[: (len(bag) // k) * k].reshape(-1, k)
+    arc = np.array([loop.index(v) for v in loop_arc(loop, 78, 308, 14)])
+    margin = int(round(SIDE_MARGIN * (len(arc) - 1)))
+    arc = arc[margin:len(arc) - margin]
+    cols = arc[::COLUMN_STEP]
+    if cols[-1] != arc[-1]:
+        cols = np.append(cols, arc[-1])
+    return rings, cols
+
+
+def tongue_points(model: FaceModel, v: np.ndarray) -> np.ndarray:
+    """The tongue's vertices for face vertices ``v`` (n, 3): linear in ``v`` (no constant),
+    so applied to a displacement it gives the tongue's displacement.  Order: underside rows
+    (root to tip) x columns, then the top's inner columns in the same rows."""
+    rings, cols = _floor_grid(model)
+    centre = v[rings].mean(axis=1, keepdims=True)                     # (R, 1, 3)
+    under = v[rings[:, cols]].copy()                                  # (R, A, 3)
+    # drawn towards the ring's centre across the mouth, never in depth: the rings curve back
+    # with the lip corners, and a pull in depth there would take the tongue out of the cavity
+    under[..., :2] = centre[..., :2] + FLOOR_INSET * (under[..., :2] - centre[..., :2])
+    # rows at fractional ring positions, from TIP_RING to ROOT_RING
+    at = np.linspace(TIP_RING, ROOT_RING, N_ROWS)[::-1]
+    i = np.minimum(at.astype(int), len(under) - 2)
+    f = (at - i)[:, None, None]
+    under = under[i] * (1 - f) + under[i + 1] * f                      # root first
+    cy = (centre[i, 0, 1] * (1 - f[:, 0, 0]) + centre[i + 1, 0, 1] * f[:, 0, 0])
+    top = under[:, 1:-1].copy()
+    top[..., 1] = cy[:, None] + TOP_FLATTEN * (top[..., 1] - cy[:, None])
+    return np.concatenate([under.reshape(-1, 3), top.reshape(-1, 3)])
+
+
+def tongue_faces(model: FaceModel) -> np.ndarray:
+    """Triangles of the closed tongue surface over ``tongue_points``' layout (outward winding
+    is fixed by the caller from the signed volume)."""
+    rings, cols = _floor_grid(model)
+    n_rows, n_cols = N_ROWS, len(cols)
+    under = np.arange(n_rows * n_cols).reshape(n_rows, n_cols)
+    top = np.empty_like(under)
+    top[:, [0, -1]] = under[:, [0, -1]]                 # the corners are shared
+    top[:, 1:-1] = n_rows * n_cols + np.arange(n_rows * (n_cols - 2)).reshape(n_rows, n_cols - 2)
+    faces = []
+
+    def grid(g, flip):
+        a, b, c, d = g[:-1, :-1], g[1:, :-1], g[1:, 1:], g[:-1, 1:]
+        quads = np.stack([a, b, c, d], axis=-1).reshape(-1, 4)
+        tris = np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+        return tris[:, ::-1] if flip else tris
+
+    faces.append(grid(under, False))
+    faces.append(grid(top, True))
+    for row, flip in ((0, True), (n_rows - 1, False)):         # root and tip caps
+        strip = np.stack([under[row], top[row]])
+        tris = grid(strip, flip)
+        faces.append(tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])])
+    return np.vstack(faces)
 
 
 def build_tongue(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]) -> Tongue:
     """The tongue for a rest face (n, 3) and its (n, 3) expression displacements."""
-    lips = rest[mpt.INNER_LIPS]
-    width = float(np.ptp(lips[:, 0]))
-    centre = lips.mean(axis=0) + np.asarray(REST_OFFSET) * width
-    unit, faces, _, _ = uv_sphere(rings=10, segments=16)
-    # the sphere's pole axis is +z: the tip points forward
-    verts = centre + unit * np.asarray(RADII) * width
-    lower = _lower_inner_lip(model)
-    t = (unit[:, 2] + 1) / 2                                     # 0 at the root, 1 at the tip
+    verts = tongue_points(model, rest)
+    faces = tongue_faces(model)
+    p = verts[faces]
+    if np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() < 0:
+        faces = faces[:, ::-1].copy()
+    width = float(np.ptp(rest[model.parts["mouth_opening"], 0]))
+    z = verts[:, 2]
+    t = (z - z.min()) / max(np.ptp(z), 1e-12)                    # 0 at the root, 1 at the tip
     shapes = {}
     for name, disp in expressions.items():
-        follow = FOLLOW_LOWER_LIP * disp[lower].mean(axis=0)
-        d = np.tile(follow, (len(verts), 1))
+        d = tongue_points(model, disp)
         if name == "tongueOut":
             d = d + np.column_stack([np.zeros(len(verts)), -0.05 * width * t,
                                      OUT_LENGTH * width * (0.35 + 0.65 * t)])
