@@ -42,9 +42,10 @@ def portraits(all_: bool) -> list[tuple[str, object, str]]:
     return out
 
 
-def count(avatar, model, poses) -> dict[str, tuple[int, int]]:
-    """pose name -> (surface crossings, cavity/tongue crossings)."""
+def count(avatar, model, poses) -> dict[str, tuple[int, int, int]]:
+    """pose name -> (surface crossings, cavity/tongue crossings, folded visible triangles)."""
     from toonface.intersections import _edges, self_intersections
+    from toonface.rig import flipped_triangles
 
     cavity = np.zeros(len(avatar.vertices), bool)
     cavity[model.parts["mouth_bag"]] = True
@@ -54,7 +55,9 @@ def count(avatar, model, poses) -> dict[str, tuple[int, int]]:
     for name, w in poses.items():
         hits = self_intersections(avatar.pose(w), avatar.faces)
         inner = cavity[edges[hits[:, 0]]].any(axis=1) | cavity[avatar.faces[hits[:, 1]]].any(axis=1)
-        out[name] = (int((~inner).sum()), int(inner.sum()))
+        folds = flipped_triangles(avatar.vertices, avatar.pose(w), avatar.faces)
+        folds = folds[~cavity[avatar.faces[folds]].any(axis=1)]
+        out[name] = (int((~inner).sum()), int(inner.sum()), len(folds))
     return out
 
 
@@ -76,14 +79,14 @@ def main() -> None:
             continue
         c = count(a, model, COMBOS)
         rows.append(c)
-        print(f"{label:<58} " + " ".join(f"{f'{s} / {k}':>20}" for s, k in c.values()), flush=True)
+        print(f"{label:<58} " + " ".join(f"{f'{s} / {k} / {f}':>20}" for s, k, f in c.values()), flush=True)
     if args.all and rows:
-        print(f"\nsummary over {len(rows)} avatars (surface / cavity+tongue):")
+        print(f"\nsummary over {len(rows)} avatars (surface / cavity+tongue crossings, folded triangles):")
         for name in COMBOS:
-            s = np.array([r[name][0] for r in rows])
-            k = np.array([r[name][1] for r in rows])
+            s, k, f = (np.array([r[name][i] for r in rows]) for i in range(3))
             print(f"  {name:<22} clean surface {int((s == 0).sum())}/{len(rows)}, median {np.median(s):.0f}, max {s.max()};"
-                  f"  clean cavity {int((k == 0).sum())}/{len(rows)}, median {np.median(k):.0f}, max {k.max()}")
+                  f"  clean cavity {int((k == 0).sum())}/{len(rows)}, median {np.median(k):.0f}, max {k.max()};"
+                  f"  no folds {int((f == 0).sum())}/{len(rows)}, median {np.median(f):.0f}, max {f.max()}")
 
 
 if __name__ == "__main__":

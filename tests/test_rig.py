@@ -425,3 +425,24 @@ def test_common_combinations_do_not_pass_through_themselves(sample_avatar, which
     poses = [*COMBOS, {"mouthSmileLeft": 1, "mouthSmileRight": 1}, {"jawOpen": 1}, {}]
     found = {json.dumps(w): _crossings(a, w) for w in poses}
     assert all(c == (0, 0) for c in found.values()), found
+
+
+def test_mending_against_the_template_clears_the_checked_mixes(sample_avatar):
+    """rig.untangle_shapes (off in the pipeline, see rig.MEND_SHAPES): applied to the sample's
+    rig it leaves every mix in rig.CHECKED_COMBOS free of crossings, cavity included, and
+    changes the shapes only near the mouth."""
+    from toonface.intersections import self_intersections
+    from toonface.rig import CHECKED_COMBOS, untangle_shapes
+
+    model = toonface.pipeline.get_template("builtin")
+    n = len(model.vertices)
+    a = sample_avatar
+    rest = np.asarray(a.vertices[:n], float)
+    basis = {k: np.asarray(d[:n], float) for k, d in a.expressions.items()}
+    before = {c: len(self_intersections(rest + sum(basis[k] for k in c), model.faces)) for c in CHECKED_COMBOS}
+    out = untangle_shapes(model, rest, basis, template_expressions(model))
+    after = {c: len(self_intersections(rest + sum(out[k] for k in c), model.faces)) for c in CHECKED_COMBOS}
+    assert all(v == 0 for v in after.values()), (before, after)
+    lips = rest[mpt.INNER_LIPS]
+    far = np.linalg.norm(rest - lips.mean(axis=0), axis=1) > 2.0 * np.ptp(lips[:, 0])
+    assert all(np.allclose(out[k][far], basis[k][far]) for k in basis)
