@@ -53,9 +53,10 @@ def count(avatar, model, poses) -> dict[str, tuple[int, int, int]]:
     edges = _edges(np.asarray(avatar.faces))
     out = {}
     for name, w in poses.items():
-        hits = self_intersections(avatar.pose(w), avatar.faces)
+        posed = avatar.pose(w)
+        hits = self_intersections(posed, avatar.faces)
         inner = cavity[edges[hits[:, 0]]].any(axis=1) | cavity[avatar.faces[hits[:, 1]]].any(axis=1)
-        folds = flipped_triangles(avatar.vertices, avatar.pose(w), avatar.faces)
+        folds = flipped_triangles(avatar.vertices, posed, avatar.faces)
         folds = folds[~cavity[avatar.faces[folds]].any(axis=1)]
         out[name] = (int((~inner).sum()), int(inner.sum()), len(folds))
     return out

@@ -124,8 +124,7 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
     # fixed one)
     edge_len = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
     pad = 4.0 * edge_len
-    lo, hi = v[movable].min(axis=0) - pad, v[movable].max(axis=0) + pad
-    local = f[np.all((v[f].min(axis=1) <= hi) & (v[f].max(axis=1) >= lo), axis=1)]
+    local = f[faces_near(v, f, movable, pad)]
     adj = adjacency(len(v), f)
     deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
     region, edges = local, _edges(local)
@@ -140,9 +139,9 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
         mean = (adj[involved] @ v) / deg[involved, None]
         v[involved] += step * (mean - v[involved])
         # only what moved can have made or removed a crossing: search the triangles near it
-        lo, hi = v[involved].min(axis=0), v[involved].max(axis=0)
-        near = np.all((v[local].min(axis=1) <= hi + pad) & (v[local].max(axis=1) >= lo - pad), axis=1)
-        region = local[near]
+        moved = np.zeros(len(v), bool)
+        moved[involved] = True
+        region = local[faces_near(v, local, moved, pad)]
         edges = _edges(region)
         hits = _crossings(v, edges, region)
     return v, len(hits)

@@ -281,10 +281,7 @@ def order_rest_lips(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
     v = vertices
     for _ in range(LIP_ORDER_ROUNDS):
         lf = _LipFill(model, v)
-        ux, lx = v[lf.up, 0], v[lf.lo, 0]
-        ou, ol = np.argsort(ux), np.argsort(lx)
-        gap_u = v[lf.up, 1] - np.interp(ux, lx[ol], v[lf.lo, 1][ol])
-        gap_l = np.interp(lx, ux[ou], v[lf.up, 1][ou]) - v[lf.lo, 1]
+        gap_u, gap_l = lip_gap_change(lf.up, lf.lo, v, v)     # the gap itself: "opened" from 0
         need = LIP_CLEARANCE_MM * 1e-3
         if min(gap_u.min(), gap_l.min()) >= 0.5 * need:
             break
@@ -292,17 +289,34 @@ def order_rest_lips(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
     return v
 
 
-_ADJ: dict = {}
+_TOPOLOGY: dict = {}
+
+
+def _topology_cached(model: FaceModel, what: str):
+    """The template's vertex adjacency (``"adj"``) or uniform bi-Laplacian (``"bilap"``),
+    built once per topology and kept (for the last template used)."""
+    from .laplacian import adjacency, uniform_laplacian
+
+    key = (id(model.faces), len(model.vertices))
+    cache = _TOPOLOGY.get(key)
+    if cache is None:
+        _TOPOLOGY.clear()
+        cache = _TOPOLOGY[key] = {}
+    if what not in cache:
+        if what == "adj":
+            cache[what] = adjacency(len(model.vertices), model.faces)
+        else:
+            lap = uniform_laplacian(len(model.vertices), model.faces)
+            cache[what] = (lap.T @ lap).tocsr()
+    return cache[what]
 
 
 def _adjacency_cached(model: FaceModel):
-    from .laplacian import adjacency
+    return _topology_cached(model, "adj")
 
-    key = (id(model.faces), len(model.vertices))
-    if key not in _ADJ:
-        _ADJ.clear()
-        _ADJ[key] = adjacency(len(model.vertices), model.faces)
-    return _ADJ[key]
+
+def _bilaplacian_cached(model: FaceModel):
+    return _topology_cached(model, "bilap")
 
 
 def enforce_contacts(model: FaceModel, neutral: np.ndarray, shapes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -448,9 +462,8 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
                     singles: bool = True) -> dict[str, np.ndarray]:
     """Each shape that moves the mouth region, at weight 1, and each mix in ``CHECKED_COMBOS``
     is searched for the surface around the mouth (``CHECK_RADIUS``; the cavity included)
-    passing through itself.  Where it does, the posed face there is replaced by the template
-    posed the same way, bent to fit (intersections.patch_from_template; what that cannot mend
-    is smoothed apart), and the correction goes back into the shape; a mix's goes to the shapes
+    passing through itself.  Where it does, it is mended (``mend_crossings``, with the template
+    posed the same way as the reference), and the correction goes back into the shape; a mix's goes to the shapes
     it adds to the smaller mix before it, shared by how far each moves each vertex.  Shapes
     that fold by design (UNFOLD_EXEMPT) are left alone.  On the template itself
     (``template_shapes`` all zero, ``combos=False``) the reference is the rest face.
@@ -458,7 +471,7 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     A linear rig cannot be clean in every mix: these are the poses checked, and a correction
     for a mix can undo a shape alone (the shapes in the mixes are checked once more, and the
     mixes last)."""
-    from .intersections import _edges, faces_near, patch_from_template, untangle
+    from .intersections import _edges, faces_near
     from .laplacian import adjacency
 
     bilap = _bilaplacian_cached(model)
@@ -489,13 +502,7 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         near = faces_near(posed, faces, moved, 4 * edge)
         if len(near) < 0.7 * len(faces):
             faces, edges, adj = faces[near], None, None
-        # a few crossings smooth apart with small changes; a tangle needs the template's surface
-        fixed, left = untangle(posed, faces, movable)
-        if left:
-            fixed, left = patch_from_template(fixed, faces, reference, bilap, free=free, edges=edges, adj=adj)
-        if left:        # what the template cannot mend (a crossing its own shape does not have)
-            fixed = untangle(fixed, faces, movable)[0]
-        return fixed - posed
+        return mend_crossings(posed, faces, reference, bilap, movable, free, edges, adj) - posed
 
     out = dict(shapes)
     alone = [n for n in shapes if n in moves_lips and n not in UNFOLD_EXEMPT] if singles else []
@@ -553,8 +560,6 @@ def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False) 
     (intersections.patch_from_template).  The mouth cavity is always
     solved for, never held; it is searched only with ``cavity`` (once it has been laid out
     afresh by ``rebuild_mouth_bag``: before that its crossings mean nothing)."""
-    from .intersections import patch_from_template, untangle
-
     faces, free = model.faces, None
     if "mouth_bag" in model.parts:
         if not cavity:
@@ -562,28 +567,25 @@ def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False) 
         free = np.zeros(len(vertices), bool)
         free[model.parts["mouth_bag"]] = True
     movable = np.ones(len(vertices), bool) if free is None else ~free
-    # a few crossings smooth apart with small changes; a tangle (a drawn grin closed) needs the
-    # template's surface, which also takes the face's own shape there: only when smoothing fails
+    return mend_crossings(vertices, faces, model.vertices, _bilaplacian_cached(model), movable, free)
+
+
+def mend_crossings(vertices: np.ndarray, faces: np.ndarray, reference: np.ndarray, bilaplacian,
+                   movable: np.ndarray, free: np.ndarray | None, edges: np.ndarray | None = None,
+                   adj=None) -> np.ndarray:
+    """``vertices`` with its crossings among ``faces`` undone: a few crossings smooth apart
+    with small changes (intersections.untangle, ``movable`` vertices); a tangle (a drawn grin
+    closed) needs the ``reference`` surface, which also takes the face's own shape there
+    (intersections.patch_from_template), so only where smoothing fails; what that leaves is
+    smoothed once more."""
+    from .intersections import patch_from_template, untangle
+
     out, left = untangle(vertices, faces, movable)
     if left:
-        out, left = patch_from_template(out, faces, model.vertices, _bilaplacian_cached(model), free=free)
+        out, left = patch_from_template(out, faces, reference, bilaplacian, free=free, edges=edges, adj=adj)
     if left:
         out = untangle(out, faces, movable)[0]
     return out
-
-
-_BILAP: dict = {}
-
-
-def _bilaplacian_cached(model: FaceModel):
-    from .laplacian import uniform_laplacian
-
-    key = (id(model.faces), len(model.vertices))
-    if key not in _BILAP:
-        _BILAP.clear()
-        lap = uniform_laplacian(len(model.vertices), model.faces)
-        _BILAP[key] = (lap.T @ lap).tocsr()
-    return _BILAP[key]
 
 
 def rebuild_mouth_bag(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
@@ -591,14 +593,13 @@ def rebuild_mouth_bag(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
     ``mouth_bag_rings``).  Closing the lips and untangling them drag the cavity's rings along
     until they fold; the cavity is hidden geometry whose only job is to be a clean pocket behind
     the lips (and to hold the tongue), so it is rebuilt from the lips rather than repaired."""
+    from .intersections import untangle
     from .template_builtin import mouth_bag_rings
 
     if "mouth_bag" not in model.parts or "mouth_opening" not in model.parts:
         return vertices
     loop = model.parts["mouth_opening"]
     upper = model.vertices[loop, 1] > model.vertices[loop, 1].mean()
-    from .intersections import untangle
-
     bag = model.parts["mouth_bag"]
     out = vertices.copy()
     out[bag] = mouth_bag_rings(vertices[loop], upper)

@@ -55,11 +55,12 @@ def _floor_grid(model: FaceModel) -> tuple[np.ndarray, np.ndarray]:
     return rings, cols
 
 
-def tongue_points(model: FaceModel, v: np.ndarray) -> np.ndarray:
+def tongue_points(model: FaceModel, v: np.ndarray, grid: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The tongue's vertices for face vertices ``v`` (n, 3): linear in ``v`` (no constant),
     so applied to a displacement it gives the tongue's displacement.  Order: underside rows
-    (root to tip) x columns, then the top's inner columns in the same rows."""
-    rings, cols = _floor_grid(model)
+    (root to tip) x columns, then the top's inner columns in the same rows.  ``grid``:
+    ``_floor_grid(model)``, when the caller has it."""
+    rings, cols = _floor_grid(model) if grid is None else grid
     centre = v[rings].mean(axis=1, keepdims=True)                     # (R, 1, 3)
     under = v[rings[:, cols]].copy()                                  # (R, A, 3)
     # drawn towards the ring's centre across the mouth, never in depth: the rings curve back
@@ -76,10 +77,10 @@ def tongue_points(model: FaceModel, v: np.ndarray) -> np.ndarray:
     return np.concatenate([under.reshape(-1, 3), top.reshape(-1, 3)])
 
 
-def tongue_faces(model: FaceModel) -> np.ndarray:
+def tongue_faces(model: FaceModel, grid: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Triangles of the closed tongue surface over ``tongue_points``' layout (outward winding
     is fixed by the caller from the signed volume)."""
-    rings, cols = _floor_grid(model)
+    rings, cols = _floor_grid(model) if grid is None else grid
     n_rows, n_cols = N_ROWS, len(cols)
     under = np.arange(n_rows * n_cols).reshape(n_rows, n_cols)
     top = np.empty_like(under)
@@ -104,8 +105,9 @@ def tongue_faces(model: FaceModel) -> np.ndarray:
 
 def build_tongue(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]) -> Tongue:
     """The tongue for a rest face (n, 3) and its (n, 3) expression displacements."""
-    verts = tongue_points(model, rest)
-    faces = tongue_faces(model)
+    grid = _floor_grid(model)
+    verts = tongue_points(model, rest, grid)
+    faces = tongue_faces(model, grid)
     p = verts[faces]
     if np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() < 0:
         faces = faces[:, ::-1].copy()
@@ -114,7 +116,7 @@ def build_tongue(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     t = (z - z.min()) / max(np.ptp(z), 1e-12)                    # 0 at the root, 1 at the tip
     shapes = {}
     for name, disp in expressions.items():
-        d = tongue_points(model, disp)
+        d = tongue_points(model, disp, grid)
         if name == "tongueOut":
             d = d + np.column_stack([np.zeros(len(verts)), -0.05 * width * t,
                                      OUT_LENGTH * width * (0.35 + 0.65 * t)])
