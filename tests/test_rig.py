@@ -406,43 +406,70 @@ def test_no_shape_brings_the_lips_closer_than_at_rest(sample_avatar):
     assert not closing, closing                       # millimetres
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "blink+jawOpen+smile still crosses itself at the lip corners on some faces (4-10 crossings on "
-    "the sample and caricature 3) and a smile alone pulls the cavity's first ring through the lips; "
-    "mending every shape and mix against the template (rig.untangle_shapes) clears them but "
-    "weakens the smile as MediaPipe reads it, so it is off (rig.MEND_SHAPES)"))
+_COMBO_FACES = {"helen": "real_300w_helen_test/296814969_3.jpg",
+                "caricature": "caricature_wu2018/Caricature_w_landmark/3.jpg"}
+
+
+@pytest.fixture(scope="module")
+def combo_avatars(sample_avatar):
+    made = {"sample": sample_avatar}
+
+    def get(which):
+        if which not in made:
+            made[which] = toonface.make_avatar(require(EVALDATA / _COMBO_FACES[which]), style="none")
+        return made[which]
+    return get
+
+
+_COMBO_POSES = [*COMBOS, {"mouthSmileLeft": 1, "mouthSmileRight": 1}, {"jawOpen": 1}, {}]
+
+
 @pytest.mark.parametrize("which", ["sample", "helen", "caricature"])
-def test_common_combinations_do_not_pass_through_themselves(sample_avatar, which):
+def test_common_combinations_keep_the_visible_surface_clean(combo_avatars, which):
     """The issue's combinations (and a smile and jawOpen alone) make no self-intersections of
-    the visible surface, nor of the cavity and tongue behind it: on the sample portrait, a
-    HELEN photograph and a drawn caricature (the first ones the intersection benchmark used)."""
-    if which == "sample":
-        a = sample_avatar
-    else:
-        rel = {"helen": "real_300w_helen_test/296814969_3.jpg",
-               "caricature": "caricature_wu2018/Caricature_w_landmark/3.jpg"}[which]
-        a = toonface.make_avatar(require(EVALDATA / rel), style="none")
-    poses = [*COMBOS, {"mouthSmileLeft": 1, "mouthSmileRight": 1}, {"jawOpen": 1}, {}]
-    found = {json.dumps(w): _crossings(a, w) for w in poses}
-    assert all(c == (0, 0) for c in found.values()), found
+    the visible surface: on the sample portrait, a HELEN photograph and a drawn caricature (the
+    first ones the intersection benchmark used).  Without rig.untangle_shapes the sample crosses
+    at the lip corners (2 crossings in blink+jawOpen+smile, 7 in jawOpen)."""
+    a = combo_avatars(which)
+    found = {json.dumps(w): _crossings(a, w)[0] for w in _COMBO_POSES}
+    assert all(c == 0 for c in found.values()), found
 
 
-def test_mending_against_the_template_clears_the_checked_mixes(sample_avatar):
-    """rig.untangle_shapes (off in the pipeline, see rig.MEND_SHAPES): applied to the sample's
-    rig it leaves every mix in rig.CHECKED_COMBOS free of crossings, cavity included, and
-    changes the shapes only near the mouth."""
+@pytest.mark.parametrize("which", [
+    "sample", "helen",
+    pytest.param("caricature", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+        "a smile pulls the cavity's first ring through the lip corner of this drawn mouth (5 "
+        "crossings, 5-9 mm behind the lips' front; 10 of the 66 evaldata avatars in a smile, 7 in "
+        "blink+jawOpen+smile): smoothing the cavity apart there folds the lips")))])
+def test_common_combinations_keep_the_cavity_behind_the_lips(combo_avatars, which):
+    """Nor does the mouth cavity (or the tongue in it) pass through the lips or itself."""
+    a = combo_avatars(which)
+    found = {json.dumps(w): _crossings(a, w)[1] for w in _COMBO_POSES}
+    assert all(c == 0 for c in found.values()), found
+
+
+def test_mending_clears_the_checked_mixes_and_keeps_the_smile(sample_avatar, monkeypatch):
+    """rig.untangle_shapes on the sample's rig as transferred (rig.MEND_SHAPES off): the mixes
+    in rig.CHECKED_COMBOS cross before and are free of crossings after, cavity included; the
+    shapes change only near the mouth, and the smile's lip corners move as before (within
+    0.3 mm), so the expression keeps its look."""
+    from toonface import rig
     from toonface.intersections import self_intersections
     from toonface.rig import CHECKED_COMBOS, untangle_shapes
 
     model = toonface.pipeline.get_template("builtin")
     n = len(model.vertices)
-    a = sample_avatar
+    monkeypatch.setattr(rig, "MEND_SHAPES", False)
+    a = toonface.make_avatar(toonface.sample_portrait(512), style="none")
     rest = np.asarray(a.vertices[:n], float)
     basis = {k: np.asarray(d[:n], float) for k, d in a.expressions.items()}
     before = {c: len(self_intersections(rest + sum(basis[k] for k in c), model.faces)) for c in CHECKED_COMBOS}
+    assert sum(before.values()) > 0, before
     out = untangle_shapes(model, rest, basis, template_expressions(model))
     after = {c: len(self_intersections(rest + sum(out[k] for k in c), model.faces)) for c in CHECKED_COMBOS}
     assert all(v == 0 for v in after.values()), (before, after)
     lips = rest[mpt.INNER_LIPS]
     far = np.linalg.norm(rest - lips.mean(axis=0), axis=1) > 2.0 * np.ptp(lips[:, 0])
     assert all(np.allclose(out[k][far], basis[k][far]) for k in basis)
+    for k in ("mouthSmileLeft", "mouthSmileRight"):
+        assert np.linalg.norm(out[k][[61, 291]] - basis[k][[61, 291]], axis=1).max() < 3e-4, k

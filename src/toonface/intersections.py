@@ -108,12 +108,14 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, rounds: int = 12,
-             step: float = 0.8) -> tuple[np.ndarray, int]:
+             step: float = 0.8, hidden: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Smooth a mesh where it passes through itself: the vertices of every crossing edge and
     triangle (those ``movable``, (n,) bool) move ``step`` of the way to their neighbours' mean,
     round after round, until nothing crosses.  The triangles near the movable vertices are
-    searched (movable or not), and after the first round only those near what moved.  Returns
-    the vertices and the number of crossings left in the last region searched."""
+    searched (movable or not), and after the first round only those near what moved.
+    ``hidden`` (n,) bool: where a crossing involves a hidden vertex (the mouth cavity), only its
+    hidden vertices move, so the visible surface keeps its shape and the hidden one gives way.
+    Returns the vertices and the number of crossings left in the last region searched."""
     from .laplacian import adjacency
 
     v = np.asarray(vertices, dtype=np.float64).copy()
@@ -132,7 +134,13 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
     for _ in range(rounds):
         if len(hits) == 0:
             break
-        involved = np.unique(np.concatenate([edges[hits[:, 0]].ravel(), region[hits[:, 1]].ravel()]))
+        pair = np.concatenate([edges[hits[:, 0]], region[hits[:, 1]]], axis=1)   # (h, 5) vertices
+        if hidden is None:
+            involved = np.unique(pair)
+        else:
+            inner = hidden[pair].any(axis=1)
+            behind = pair[inner]
+            involved = np.unique(np.concatenate([pair[~inner].ravel(), behind[hidden[behind]]]))
         involved = involved[movable[involved]]
         if len(involved) == 0:
             break

@@ -62,9 +62,6 @@ def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
         # the authored shapes themselves keep the lips in order and the surface uncrossed
         # (a pressed or shrugged lip pushed through the other one; measured per shape)
         shapes = keep_lips_in_order(model, model.vertices, shapes)
-        if MEND_SHAPES:
-            zero = {n: np.zeros_like(d) for n, d in shapes.items()}
-            shapes = untangle_shapes(model, model.vertices, shapes, zero, combos=False)
     save_npz_cache(path, shapes)
     return shapes
 
@@ -139,17 +136,6 @@ def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: n
         ring = ring[moved[ring]]          # never moves what the shape leaves still (locality)
         disp[ring] = (adj[ring] @ disp) / deg[ring, None]
         bad = folded(disp)
-        if len(bad) == 0:
-            break
-    return disp
-    adj = _adjacency_cached(model)
-    deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
-    disp = disp.copy()
-    for _ in range(UNFOLD_ROUNDS):
-        verts = np.unique(model.faces[bad])
-        ring = np.unique(np.concatenate([verts, adj[verts].indices]))
-        disp[ring] = (adj[ring] @ disp) / deg[ring, None]
-        bad = flipped_triangles(rest, rest + disp, model.faces)
         if len(bad) == 0:
             break
     return disp
@@ -452,9 +438,13 @@ CHECKED_COMBOS = (
 # mouth widths around the mouth searched for crossings: the lips, their corners and the
 # nostrils; for the jaw's shapes and for the mixes the cheeks and jaw line too
 CHECK_RADIUS = {"mouth": 1.0, "wide": 1.9}
-MEND_SHAPES = False      # see untangle_shapes: off, it weakened the smile as MediaPipe reads it
+MEND_SHAPES = True       # untangle_shapes after transfer (the built-in template's faces)
 MOVED_MM = 0.05          # a vertex a pose moves less than this counts as still
 MIX_PASSES = 2           # rounds of (shapes alone in the mixes, then the mixes) after the first
+# a posed shape's crossings are smoothed apart in small steps: a step of 0.8 (the rest face's)
+# cleared as many but folded three times the triangles over (lip rims, measured on 66 faces)
+MEND_STEP = 0.3
+MEND_ROUNDS = 40
 
 
 def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.ndarray],
@@ -462,19 +452,21 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
                     singles: bool = True) -> dict[str, np.ndarray]:
     """Each shape that moves the mouth region, at weight 1, and each mix in ``CHECKED_COMBOS``
     is searched for the surface around the mouth (``CHECK_RADIUS``; the cavity included)
-    passing through itself.  Where it does, it is mended (``mend_crossings``, with the template
-    posed the same way as the reference), and the correction goes back into the shape; a mix's goes to the shapes
-    it adds to the smaller mix before it, shared by how far each moves each vertex.  Shapes
-    that fold by design (UNFOLD_EXEMPT) are left alone.  On the template itself
-    (``template_shapes`` all zero, ``combos=False``) the reference is the rest face.
+    passing through itself.  Where it does, it is smoothed apart (``smooth_apart``: the hidden
+    cavity gives way first, the lips only where that is not enough), and the correction goes
+    back into the shape; a mix's goes to the shapes it adds to the smaller mix before it,
+    shared by how far each moves each vertex.  Shapes that fold by design (UNFOLD_EXEMPT) are
+    left alone.  ``template_shapes`` tell which shapes move the lips.
+
+    Smoothing, not the template's surface (``patch_from_template``, as for the rest face):
+    the template's lips are 4-5 mm apart, and patches of it reopened the closed lips of a smile
+    until MediaPipe no longer read it as one (0.40 -> 0.03 on the sample).
 
     A linear rig cannot be clean in every mix: these are the poses checked, and a correction
     for a mix can undo a shape alone (the shapes in the mixes are checked once more, and the
     mixes last)."""
-    from .intersections import _edges, faces_near
-    from .laplacian import adjacency
+    from .intersections import faces_near
 
-    bilap = _bilaplacian_cached(model)
     bag = model.parts["mouth_bag"]
     free = np.zeros(len(rest), bool)
     free[bag] = True
@@ -486,7 +478,7 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         near = dist < radius
         # the cavity is searched too (jawOpen shows it), and always solved for, never held
         faces = model.faces[(near | free)[model.faces].all(axis=1)]
-        searches[radius] = (faces, _edges(faces), adjacency(len(rest), faces), near & ~free)
+        searches[radius] = (faces, near & ~free)
     near_mouth = dist < CHECK_RADIUS["mouth"]
     lip_motion = {n: template_shapes[n] if np.any(template_shapes[n]) else shapes[n] for n in shapes}
     moves_lips = {n for n, d in lip_motion.items() if np.linalg.norm(d[near_mouth & ~free], axis=1).max() > 1e-4}
@@ -494,15 +486,14 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     def mend(group, out):
         """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean)."""
         posed = rest + sum(out[n] for n in group)
-        reference = model.vertices + sum(template_shapes[n] for n in group)
         wide = len(group) > 1 or group[0].startswith("jaw")
-        faces, edges, adj, movable = searches[CHECK_RADIUS["wide" if wide else "mouth"]]
+        faces, movable = searches[CHECK_RADIUS["wide" if wide else "mouth"]]
         # the rest face is clean: only what this pose moves (and what lies near it) can cross
         moved = (np.linalg.norm(posed - rest, axis=1) > MOVED_MM * 1e-3) & movable
         near = faces_near(posed, faces, moved, 4 * edge)
         if len(near) < 0.7 * len(faces):
-            faces, edges, adj = faces[near], None, None
-        return mend_crossings(posed, faces, reference, bilap, movable, free, edges, adj) - posed
+            faces = faces[near]
+        return smooth_apart(posed, faces, movable | free, free) - posed
 
     out = dict(shapes)
     alone = [n for n in shapes if n in moves_lips and n not in UNFOLD_EXEMPT] if singles else []
@@ -542,6 +533,19 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
                 changed = True
         if not changed or not mend_mixes():
             break
+    return out
+
+
+def smooth_apart(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, hidden: np.ndarray) -> np.ndarray:
+    """A posed face's crossings among ``faces`` smoothed apart (intersections.untangle, steps of
+    ``MEND_STEP``): first moving only the ``hidden`` vertices of the crossings that involve the
+    cavity (it gives way behind the lips, which keep their look), then, for what is left, every
+    ``movable`` vertex of a crossing."""
+    from .intersections import untangle
+
+    out, left = untangle(vertices, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, hidden=hidden)
+    if left:
+        out = untangle(out, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP)[0]
     return out
 
 
