@@ -156,8 +156,7 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
 
 
 def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray, bilaplacian,
-                        rounds: int = 4, rings: int = 3, free: np.ndarray | None = None,
-                        edges: np.ndarray | None = None, adj=None) -> tuple[np.ndarray, int]:
+                        rounds: int = 4, rings: int = 3, free: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Replace the parts of a mesh that pass through themselves by the template's own surface
     there, bent to fit what surrounds them.
 
@@ -169,19 +168,18 @@ def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.nd
     corner folded over the other lip).  The region grows by two rings each round that still
     finds crossings; the result is the round with the fewest crossings (the input itself when
     no round had fewer).  ``free`` (n,) bool: vertices always solved for, never held (hidden
-    parts not in ``faces`` that hang off the region).  ``edges`` (``_edges(faces)``) and ``adj``
-    (their vertex adjacency) may be passed in when many calls share ``faces``.  Returns the
-    vertices and the crossings left."""
+    parts not in ``faces`` that hang off the region).  Returns the vertices and the crossings
+    left."""
     from .laplacian import adjacency, solve_with_fixed
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     t = np.asarray(template, dtype=np.float64)
-    edges = _edges(f) if edges is None else edges
+    edges = _edges(f)
     hits = _crossings(v, edges, f)
     if len(hits) == 0:
         return v, 0
-    adj = adjacency(len(v), f) if adj is None else adj
+    adj = adjacency(len(v), f)
     region = np.zeros(len(v), bool)
     if free is not None:
         region |= free

@@ -448,15 +448,15 @@ MEND_ROUNDS = 40
 
 
 def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.ndarray],
-                    template_shapes: Mapping[str, np.ndarray], combos: bool = True,
-                    singles: bool = True) -> dict[str, np.ndarray]:
+                    template_shapes: Mapping[str, np.ndarray], singles: bool = True) -> dict[str, np.ndarray]:
     """Each shape that moves the mouth region, at weight 1, and each mix in ``CHECKED_COMBOS``
     is searched for the surface around the mouth (``CHECK_RADIUS``; the cavity included)
     passing through itself.  Where it does, it is smoothed apart (``smooth_apart``: the hidden
     cavity gives way first, the lips only where that is not enough), and the correction goes
     back into the shape; a mix's goes to the shapes it adds to the smaller mix before it,
     shared by how far each moves each vertex.  Shapes that fold by design (UNFOLD_EXEMPT) are
-    left alone.  ``template_shapes`` tell which shapes move the lips.
+    left alone.  ``template_shapes`` tell which shapes move the lips.  ``singles=False``
+    checks the mixes only.
 
     Smoothing, not the template's surface (``patch_from_template``, as for the rest face):
     the template's lips are 4-5 mm apart, and patches of it reopened the closed lips of a smile
@@ -480,8 +480,8 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         faces = model.faces[(near | free)[model.faces].all(axis=1)]
         searches[radius] = (faces, near & ~free)
     near_mouth = dist < CHECK_RADIUS["mouth"]
-    lip_motion = {n: template_shapes[n] if np.any(template_shapes[n]) else shapes[n] for n in shapes}
-    moves_lips = {n for n, d in lip_motion.items() if np.linalg.norm(d[near_mouth & ~free], axis=1).max() > 1e-4}
+    moves_lips = {n for n in shapes
+                  if np.linalg.norm(template_shapes[n][near_mouth & ~free], axis=1).max() > 1e-4}
 
     def mend(group, out):
         """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean)."""
@@ -501,8 +501,6 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     with ThreadPoolExecutor(max_workers=2) as pool:
         for name, delta in zip(alone, pool.map(lambda n: mend((n,), shapes), alone)):
             out[name] = out[name] + delta
-    if not combos:
-        return out
     # the mixes in order, smallest first: each one's correction goes to the shapes it adds to
     # the mixes before it (those are clean already and stay so).  Then the shapes alone in the
     # mixes are checked again (a mix's correction may have undone one), and the mixes once more
@@ -575,8 +573,7 @@ def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False) 
 
 
 def mend_crossings(vertices: np.ndarray, faces: np.ndarray, reference: np.ndarray, bilaplacian,
-                   movable: np.ndarray, free: np.ndarray | None, edges: np.ndarray | None = None,
-                   adj=None) -> np.ndarray:
+                   movable: np.ndarray, free: np.ndarray | None) -> np.ndarray:
     """``vertices`` with its crossings among ``faces`` undone: a few crossings smooth apart
     with small changes (intersections.untangle, ``movable`` vertices); a tangle (a drawn grin
     closed) needs the ``reference`` surface, which also takes the face's own shape there
@@ -586,7 +583,7 @@ def mend_crossings(vertices: np.ndarray, faces: np.ndarray, reference: np.ndarra
 
     out, left = untangle(vertices, faces, movable)
     if left:
-        out, left = patch_from_template(out, faces, reference, bilaplacian, free=free, edges=edges, adj=adj)
+        out, left = patch_from_template(out, faces, reference, bilaplacian, free=free)
     if left:
         out = untangle(out, faces, movable)[0]
     return out
