@@ -435,14 +435,11 @@ def test_common_combinations_keep_the_visible_surface_clean(combo_avatars, which
     assert all(c == 0 for c in found.values()), found
 
 
-@pytest.mark.parametrize("which", [
-    "sample", "helen",
-    pytest.param("caricature", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-        "a smile pulls the cavity's first ring through the lip corner of this drawn mouth (5 "
-        "crossings, 5-9 mm behind the lips' front; 10 of the 66 evaldata avatars in a smile, 7 in "
-        "blink+jawOpen+smile): smoothing the cavity apart there folds the lips")))])
+@pytest.mark.parametrize("which", ["sample", "helen", "caricature"])
 def test_common_combinations_keep_the_cavity_behind_the_lips(combo_avatars, which):
-    """Nor does the mouth cavity (or the tongue in it) pass through the lips or itself."""
+    """Nor does the mouth cavity (or the tongue in it) pass through the lips or itself.  On the
+    caricature, before the lips' seam could give way (rig.smooth_apart), a smile pulled the
+    cavity's first ring through a lip corner (5 crossings)."""
     a = combo_avatars(which)
     found = {json.dumps(w): _crossings(a, w)[1] for w in _COMBO_POSES}
     assert all(c == 0 for c in found.values()), found

@@ -108,14 +108,18 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, rounds: int = 12,
-             step: float = 0.8, hidden: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+             step: float = 0.8, hidden: np.ndarray | None = None,
+             behind: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Smooth a mesh where it passes through itself: the vertices of every crossing edge and
     triangle (those ``movable``, (n,) bool) move ``step`` of the way to their neighbours' mean,
     round after round, until nothing crosses.  The triangles near the movable vertices are
-    searched (movable or not), and after the first round only those near what moved.
+    searched (movable or not); after each round only the edges and triangles that moved are
+    searched again, against what lies near them (``_crossings_after_move``).
     ``hidden`` (n,) bool: where a crossing involves a hidden vertex (the mouth cavity), only its
     hidden vertices move, so the visible surface keeps its shape and the hidden one gives way.
-    Returns the vertices and the number of crossings left in the last region searched."""
+    Returns the vertices and the number of crossings left among the triangles searched."""
+    import scipy.sparse as sp
+
     from .laplacian import adjacency
 
     v = np.asarray(vertices, dtype=np.float64).copy()
@@ -128,13 +132,18 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
     pad = 4.0 * edge_len
     local = f[faces_near(v, f, movable, pad)]
     adj = adjacency(len(v), f)
+    if behind is not None:
+        # a vertex in front is smoothed among its neighbours in front only
+        coo = adj.tocoo()
+        keep = behind[coo.row] | ~behind[coo.col]
+        adj = sp.csr_matrix((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=adj.shape)
     deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
-    region, edges = local, _edges(local)
-    hits = _crossings(v, edges, region)
+    local_edges = _edges(local)
+    hits = _crossings(v, local_edges, local)
+    pair = np.concatenate([local_edges[hits[:, 0]], local[hits[:, 1]]], axis=1)   # (h, 5) vertices
     for _ in range(rounds):
-        if len(hits) == 0:
+        if len(pair) == 0:
             break
-        pair = np.concatenate([edges[hits[:, 0]], region[hits[:, 1]]], axis=1)   # (h, 5) vertices
         if hidden is None:
             involved = np.unique(pair)
         else:
@@ -146,13 +155,32 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
             break
         mean = (adj[involved] @ v) / deg[involved, None]
         v[involved] += step * (mean - v[involved])
-        # only what moved can have made or removed a crossing: search the triangles near it
-        moved = np.zeros(len(v), bool)
-        moved[involved] = True
-        region = local[faces_near(v, local, moved, pad)]
-        edges = _edges(region)
-        hits = _crossings(v, edges, region)
-    return v, len(hits)
+        pair = _crossings_after_move(v, local, local_edges, pair, involved, pad)
+    return v, len(pair)
+
+
+def _crossings_after_move(v: np.ndarray, faces: np.ndarray, edges: np.ndarray, before: np.ndarray,
+                          moved_ids: np.ndarray, pad: float) -> np.ndarray:
+    """The crossings among ``faces`` (and their ``edges``) once the vertices ``moved_ids`` have
+    moved, as (h, 5) vertex rows (edge, triangle): those of ``before`` that touch nothing that
+    moved (unchanged), and every crossing of a moved edge or triangle, searched among the
+    triangles and edges within ``pad`` of the moved vertices."""
+    moved = np.zeros(len(v), bool)
+    moved[moved_ids] = True
+    kept = before[~moved[before].any(axis=1)]
+    lo, hi = v[moved_ids].min(axis=0) - pad, v[moved_ids].max(axis=0) + pad
+    tv, ev = v[faces], v[edges]
+    near_f = np.all((tv.min(axis=1) <= hi) & (tv.max(axis=1) >= lo), axis=1)
+    near_e = np.all((ev.min(axis=1) <= hi) & (ev.max(axis=1) >= lo), axis=1)
+    f_near, e_near = faces[near_f], edges[near_e]
+    f_moved, e_moved = f_near[moved[f_near].any(axis=1)], e_near[moved[e_near].any(axis=1)]
+    found = [kept]
+    for e_set, f_set in ((e_moved, f_near), (e_near, f_moved)):
+        if len(e_set) and len(f_set):
+            h = _crossings(v, e_set, f_set)
+            found.append(np.concatenate([e_set[h[:, 0]], f_set[h[:, 1]]], axis=1))
+    rows = np.concatenate(found, axis=0)
+    return np.unique(rows, axis=0) if len(rows) else rows.reshape(0, 5)
 
 
 def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray, bilaplacian,

@@ -20,7 +20,7 @@ from .deformation_transfer import transfer, transfer_system
 from .fsutil import load_npz_cache, save_npz_cache
 from .types import Eyeball, FaceModel
 
-EXPRESSIONS_VERSION = 25
+EXPRESSIONS_VERSION = 26
 NEUTRALISE_PRIOR = 3.0          # weight of MediaPipe's scores against the landmark refit
 NEUTRALISE_MIN_SCORE = 0.1      # shapes scored below this are not removed at all
 # eyeball turns for eyeLook* at weight 1 (degrees), as ARKit's ranges roughly span
@@ -452,11 +452,11 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     """Each shape that moves the mouth region, at weight 1, and each mix in ``CHECKED_COMBOS``
     is searched for the surface around the mouth (``CHECK_RADIUS``; the cavity included)
     passing through itself.  Where it does, it is smoothed apart (``smooth_apart``: the hidden
-    cavity gives way first, the lips only where that is not enough), and the correction goes
+    cavity and the lips' seam give way first, the lips only where that is not enough), and the correction goes
     back into the shape; a mix's goes to the shapes it adds to the smaller mix before it,
     shared by how far each moves each vertex.  Shapes that fold by design (UNFOLD_EXEMPT) are
     left alone.  ``template_shapes`` tell which shapes move the lips.  ``singles=False``
-    checks the mixes only.
+    skips the first check of every shape alone: the mixes only, and the shapes in them.
 
     Smoothing, not the template's surface (``patch_from_template``, as for the rest face):
     the template's lips are 4-5 mm apart, and patches of it reopened the closed lips of a smile
@@ -470,6 +470,8 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     bag = model.parts["mouth_bag"]
     free = np.zeros(len(rest), bool)
     free[bag] = True
+    seam = np.zeros(len(rest), bool)
+    seam[model.parts["mouth_opening"]] = True
     lips = rest[mpt.INNER_LIPS]
     dist = np.linalg.norm(rest - lips.mean(axis=0), axis=1) / np.ptp(lips[:, 0])
     edge = float(np.median(np.linalg.norm(rest[model.faces[:, 0]] - rest[model.faces[:, 1]], axis=1)))
@@ -493,7 +495,7 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         near = faces_near(posed, faces, moved, 4 * edge)
         if len(near) < 0.7 * len(faces):
             faces = faces[near]
-        return smooth_apart(posed, faces, movable | free, free) - posed
+        return smooth_apart(posed, faces, movable | free, free, seam) - posed
 
     out = dict(shapes)
     alone = [n for n in shapes if n in moves_lips and n not in UNFOLD_EXEMPT] if singles else []
@@ -522,7 +524,7 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         return changed
 
     mend_mixes()
-    for _ in range(MIX_PASSES if singles else 0):
+    for _ in range(MIX_PASSES):
         changed = False
         for name in members:
             delta = mend((name,), out)
@@ -534,17 +536,37 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     return out
 
 
-def smooth_apart(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, hidden: np.ndarray) -> np.ndarray:
+def smooth_apart(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, hidden: np.ndarray,
+                 seam: np.ndarray) -> np.ndarray:
     """A posed face's crossings among ``faces`` smoothed apart (intersections.untangle, steps of
-    ``MEND_STEP``): first moving only the ``hidden`` vertices of the crossings that involve the
-    cavity (it gives way behind the lips, which keep their look), then, for what is left, every
-    ``movable`` vertex of a crossing."""
+    ``MEND_STEP``): first moving only the hidden vertices of the crossings that involve the
+    cavity (``hidden``) or the line where the lips meet (``seam``), so the cavity gives way
+    behind the lips and the lips keep their look; then, for what is left, every ``movable``
+    vertex of a crossing.
+
+    The seam counts as hidden because, with the lips closed, the cavity's first ring crosses
+    the lip surface right at it (the lips' inner rim rolls over the seam at a corner): moving
+    the cavity alone cannot clear that, and the seam is out of sight in the poses that make it.
+    Where that route leaves crossings, the cavity-only one is tried from the start, and the
+    one that leaves fewer is kept."""
     from .intersections import untangle
 
-    out, left = untangle(vertices, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, hidden=hidden)
-    if left:
-        out = untangle(out, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP)[0]
-    return out
+    def route(moves_first: np.ndarray, front_only: bool) -> tuple[np.ndarray, int]:
+        behind = hidden if front_only else None
+        out, left = untangle(vertices, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, hidden=moves_first,
+                             behind=behind)
+        if left:
+            out, left = untangle(out, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, behind=behind)
+        return out, left
+
+    best, best_left = None, None
+    for moves_first, front_only in ((hidden | seam, True), (hidden | seam, False), (hidden, False)):
+        out, left = route(moves_first, front_only)
+        if best is None or left < best_left:
+            best, best_left = out, left
+        if not left:
+            break
+    return best
 
 
 def _shares(shapes: Mapping[str, np.ndarray], names: list[str]) -> np.ndarray:
