@@ -109,7 +109,7 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, rounds: int = 12,
              step: float = 0.8, hidden: np.ndarray | None = None,
-             behind: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+             behind: np.ndarray | None = None, patience: int | None = None) -> tuple[np.ndarray, int]:
     """Smooth a mesh where it passes through itself: the vertices of every crossing edge and
     triangle (those ``movable``, (n,) bool) move ``step`` of the way to their neighbours' mean,
     round after round, until nothing crosses.  The triangles near the movable vertices are
@@ -117,6 +117,9 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
     searched again, against what lies near them (``_crossings_after_move``).
     ``hidden`` (n,) bool: where a crossing involves a hidden vertex (the mouth cavity), only its
     hidden vertices move, so the visible surface keeps its shape and the hidden one gives way.
+    ``behind`` (n,) bool: a vertex outside it moves towards its neighbours outside it only (the
+    lips are never pulled into the cavity behind them).  ``patience``: stop once the number of
+    crossings has not reached a new low for that many rounds.
     Returns the vertices and the number of crossings left among the triangles searched."""
     import scipy.sparse as sp
 
@@ -141,9 +144,15 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
     local_edges = _edges(local)
     hits = _crossings(v, local_edges, local)
     pair = np.concatenate([local_edges[hits[:, 0]], local[hits[:, 1]]], axis=1)   # (h, 5) vertices
+    fewest, since = len(pair), 0
     for _ in range(rounds):
         if len(pair) == 0:
             break
+        if len(pair) < fewest:
+            fewest, since = len(pair), 0
+        elif patience is not None and since >= patience:
+            break
+        since += 1
         if hidden is None:
             involved = np.unique(pair)
         else:

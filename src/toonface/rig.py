@@ -20,7 +20,7 @@ from .deformation_transfer import transfer, transfer_system
 from .fsutil import load_npz_cache, save_npz_cache
 from .types import Eyeball, FaceModel
 
-EXPRESSIONS_VERSION = 26
+EXPRESSIONS_VERSION = 27
 NEUTRALISE_PRIOR = 3.0          # weight of MediaPipe's scores against the landmark refit
 NEUTRALISE_MIN_SCORE = 0.1      # shapes scored below this are not removed at all
 # eyeball turns for eyeLook* at weight 1 (degrees), as ARKit's ranges roughly span
@@ -445,6 +445,7 @@ MIX_PASSES = 2           # rounds of (shapes alone in the mixes, then the mixes)
 # cleared as many but folded three times the triangles over (lip rims, measured on 66 faces)
 MEND_STEP = 0.3
 MEND_ROUNDS = 40
+MEND_PATIENCE = 8
 
 
 def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.ndarray],
@@ -452,8 +453,8 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     """Each shape that moves the mouth region, at weight 1, and each mix in ``CHECKED_COMBOS``
     is searched for the surface around the mouth (``CHECK_RADIUS``; the cavity included)
     passing through itself.  Where it does, it is smoothed apart (``smooth_apart``: the hidden
-    cavity and the lips' seam give way first, the lips only where that is not enough), and the correction goes
-    back into the shape; a mix's goes to the shapes it adds to the smaller mix before it,
+    cavity and the lips' seam give way first, the lips only where that is not enough), and the
+    correction goes back into the shape; a mix's goes to the shapes it adds to the smaller mix before it,
     shared by how far each moves each vertex.  Shapes that fold by design (UNFOLD_EXEMPT) are
     left alone.  ``template_shapes`` tell which shapes move the lips.  ``singles=False``
     skips the first check of every shape alone: the mixes only, and the shapes in them.
@@ -539,24 +540,32 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
 def smooth_apart(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, hidden: np.ndarray,
                  seam: np.ndarray) -> np.ndarray:
     """A posed face's crossings among ``faces`` smoothed apart (intersections.untangle, steps of
-    ``MEND_STEP``): first moving only the hidden vertices of the crossings that involve the
-    cavity (``hidden``) or the line where the lips meet (``seam``), so the cavity gives way
-    behind the lips and the lips keep their look; then, for what is left, every ``movable``
-    vertex of a crossing.
+    ``MEND_STEP``).  A route is two passes: first only the hidden vertices of the crossings that
+    involve hidden ones move, then every ``movable`` vertex of what is left.  Three routes are
+    tried in turn, and the first that clears the pose (else the one leaving fewest) is kept:
+
+    1. hidden = the cavity (``hidden``) and the line where the lips meet (``seam``), and a vertex
+       outside the cavity is smoothed among its neighbours outside it only (untangle's
+       ``behind``);
+    2. the same hidden set, plain smoothing;
+    3. the cavity alone hidden, plain smoothing.
 
     The seam counts as hidden because, with the lips closed, the cavity's first ring crosses
     the lip surface right at it (the lips' inner rim rolls over the seam at a corner): moving
-    the cavity alone cannot clear that, and the seam is out of sight in the poses that make it.
-    Where that route leaves crossings, the cavity-only one is tried from the start, and the
-    one that leaves fewer is kept."""
+    the cavity alone cannot clear that, and with the lips closed the seam is out of sight.
+    Smoothing the lips among their own neighbours keeps them from being pulled into the cavity
+    (which folded their rims); where that does not clear a pose, the plainer routes may.
+    Measured on the 66 evaldata avatars (bench_intersections --all): the cavity-only route
+    alone left the cavity crossing the lips on 7-10 of them."""
     from .intersections import untangle
 
     def route(moves_first: np.ndarray, front_only: bool) -> tuple[np.ndarray, int]:
         behind = hidden if front_only else None
         out, left = untangle(vertices, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, hidden=moves_first,
-                             behind=behind)
+                             behind=behind, patience=MEND_PATIENCE)
         if left:
-            out, left = untangle(out, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, behind=behind)
+            out, left = untangle(out, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, behind=behind,
+                                 patience=MEND_PATIENCE)
         return out, left
 
     best, best_left = None, None
