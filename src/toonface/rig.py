@@ -20,7 +20,7 @@ from .deformation_transfer import transfer, transfer_system
 from .fsutil import load_npz_cache, save_npz_cache
 from .types import Eyeball, FaceModel
 
-EXPRESSIONS_VERSION = 27
+EXPRESSIONS_VERSION = 28
 NEUTRALISE_PRIOR = 3.0          # weight of MediaPipe's scores against the landmark refit
 NEUTRALISE_MIN_SCORE = 0.1      # shapes scored below this are not removed at all
 # eyeball turns for eyeLook* at weight 1 (degrees), as ARKit's ranges roughly span
@@ -428,9 +428,15 @@ def removal_that_keeps_lips_apart(model: FaceModel, neutral: np.ndarray, taken: 
 CLOSE_ATTEMPTS = 3
 # combinations checked (and corrected) after transfer, besides every shape alone: the ones
 # the rig is asked to keep clean, and the smile and jaw mixes that speech and laughter make
-# (in this order: a larger mix is corrected after the smaller ones it contains)
+# (in this order: a larger mix is corrected after the smaller ones it contains, and its
+# correction goes to the shapes it adds to the largest of those).  jawOpen alone comes first
+# so that jawOpen+mouthClose (ARKit's closed lips on an open jaw) corrects mouthClose only.
+# jawOpen+mouthFunnel was tried too: it cleared that mix on 65/66 avatars (16/66 before),
+# but its correction made mouthFunnel alone close the sample's lips past each other (0.4 mm)
 CHECKED_COMBOS = (
+    ("jawOpen",),
     ("mouthSmileLeft", "mouthSmileRight"),
+    ("jawOpen", "mouthClose"),
     ("jawOpen", "mouthSmileLeft", "mouthSmileRight"),
     ("eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthSmileLeft", "mouthSmileRight"),
     ("mouthPucker", "browInnerUp"),
@@ -456,7 +462,7 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     cavity and the lips' seam give way first, the lips only where that is not enough), and the
     correction goes back into the shape; a mix's goes to the shapes it adds to the smaller mix before it,
     shared by how far each moves each vertex.  Shapes that fold by design (UNFOLD_EXEMPT) are
-    left alone.  ``template_shapes`` tell which shapes move the lips.  ``singles=False``
+    not checked alone (mouthClose crosses the lips without jawOpen), only in mixes.  ``template_shapes`` tell which shapes move the lips.  ``singles=False``
     skips the first check of every shape alone: the mixes only, and the shapes in them.
 
     Smoothing, not the template's surface (``patch_from_template``, as for the rest face):
@@ -509,7 +515,7 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     # mixes are checked again (a mix's correction may have undone one), and the mixes once more
     # if that changed anything: the mixes are mended last
     mixes = [g for g in CHECKED_COMBOS if all(n in out for n in g)]
-    members = sorted({n for g in mixes for n in g if n in moves_lips}, key=list(out).index)
+    members = sorted({n for g in mixes for n in g if n in moves_lips and n not in UNFOLD_EXEMPT}, key=list(out).index)
 
     def mend_mixes() -> bool:
         changed, done = False, []
