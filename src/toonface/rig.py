@@ -20,7 +20,7 @@ from .deformation_transfer import transfer, transfer_system
 from .fsutil import load_npz_cache, save_npz_cache
 from .types import Eyeball, FaceModel
 
-EXPRESSIONS_VERSION = 28
+EXPRESSIONS_VERSION = 29
 NEUTRALISE_PRIOR = 3.0          # weight of MediaPipe's scores against the landmark refit
 NEUTRALISE_MIN_SCORE = 0.1      # shapes scored below this are not removed at all
 # eyeball turns for eyeLook* at weight 1 (degrees), as ARKit's ranges roughly span
@@ -393,13 +393,14 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
         rest = untangle_rest(model, rebuild_mouth_bag(model, rest), cavity=True)
     basis = transfer_expressions(model, rest, shapes)
     if model.identity_basis is None and "mouth_bag" in model.parts and MEND_SHAPES:
-        mended = untangle_shapes(model, rest, basis, shapes)
+        clean: dict = {}
+        mended = untangle_shapes(model, rest, basis, shapes, clean=clean)
         # smoothing a crossing apart can fold triangles over: unfold what the mending changed,
         # then mend the mixes once more (unfolding can undo a mix's mending)
         normals = np.cross(rest[model.faces[:, 1]] - rest[model.faces[:, 0]], rest[model.faces[:, 2]] - rest[model.faces[:, 0]])
         mended = {n: unfold(model, rest, d, normals) if n not in UNFOLD_EXEMPT and d is not basis[n] else d
                   for n, d in mended.items()}
-        basis = untangle_shapes(model, rest, mended, shapes, singles=False)
+        basis = untangle_shapes(model, rest, mended, shapes, singles=False, clean=clean)
     full = {n: basis.get(n, np.zeros_like(neutral)) for n in mpt.ARKIT_NAMES}
     return RigResult(rest, full, removed)
 
@@ -455,7 +456,8 @@ MEND_PATIENCE = 8
 
 
 def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.ndarray],
-                    template_shapes: Mapping[str, np.ndarray], singles: bool = True) -> dict[str, np.ndarray]:
+                    template_shapes: Mapping[str, np.ndarray], singles: bool = True,
+                    clean: dict | None = None) -> dict[str, np.ndarray]:
     """Each shape that moves the mouth region, at weight 1, and each mix in ``CHECKED_COMBOS``
     is searched for the surface around the mouth (``CHECK_RADIUS``; the cavity included)
     passing through itself.  Where it does, it is smoothed apart (``smooth_apart``: the hidden
@@ -464,6 +466,9 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     shared by how far each moves each vertex.  Shapes that fold by design (UNFOLD_EXEMPT) are
     not checked alone (mouthClose crosses the lips without jawOpen), only in mixes.  ``template_shapes`` tell which shapes move the lips.  ``singles=False``
     skips the first check of every shape alone: the mixes only, and the shapes in them.
+    ``clean`` (pass the same dict to several calls) remembers the poses found clean, with the
+    shape arrays they were found clean with: a pose whose shapes are still those very arrays is
+    not searched again.
 
     Smoothing, not the template's surface (``patch_from_template``, as for the rest face):
     the template's lips are 4-5 mm apart, and patches of it reopened the closed lips of a smile
@@ -492,8 +497,13 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     moves_lips = {n for n in shapes
                   if np.linalg.norm(template_shapes[n][near_mouth & ~free], axis=1).max() > 1e-4}
 
+    known = {} if clean is None else clean
+
     def mend(group, out):
         """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean)."""
+        seen = known.get(group)
+        if seen is not None and all(a is out[n] for a, n in zip(seen, group)):
+            return np.zeros_like(rest)
         posed = rest + sum(out[n] for n in group)
         wide = len(group) > 1 or group[0].startswith("jaw")
         faces, movable = searches[CHECK_RADIUS["wide" if wide else "mouth"]]
@@ -502,7 +512,10 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         near = faces_near(posed, faces, moved, 4 * edge)
         if len(near) < 0.7 * len(faces):
             faces = faces[near]
-        return smooth_apart(posed, faces, movable | free, free, seam) - posed
+        delta = smooth_apart(posed, faces, movable | free, free, seam) - posed
+        if not np.any(delta):
+            known[group] = tuple(out[n] for n in group)
+        return delta
 
     out = dict(shapes)
     alone = [n for n in shapes if n in moves_lips and n not in UNFOLD_EXEMPT] if singles else []
@@ -510,6 +523,8 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     with ThreadPoolExecutor(max_workers=2) as pool:
         for name, delta in zip(alone, pool.map(lambda n: mend((n,), shapes), alone)):
             out[name] = out[name] + delta
+            if not np.any(delta):
+                known[(name,)] = (out[name],)
     # the mixes in order, smallest first: each one's correction goes to the shapes it adds to
     # the mixes before it (those are clean already and stay so).  Then the shapes alone in the
     # mixes are checked again (a mix's correction may have undone one), and the mixes once more
