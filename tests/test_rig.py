@@ -421,17 +421,19 @@ def combo_avatars(sample_avatar):
     return get
 
 
-# the issue's combinations, a smile and jawOpen alone, and ARKit's closed lips on an open jaw
+# the issue's combinations, a smile and jawOpen alone, ARKit's closed lips on an open jaw and
+# the "oo" of speech
 _COMBO_POSES = [*COMBOS, {"mouthSmileLeft": 1, "mouthSmileRight": 1}, {"jawOpen": 1},
-                {"jawOpen": 1, "mouthClose": 1}, {}]
+                {"jawOpen": 1, "mouthClose": 1}, {"jawOpen": 1, "mouthFunnel": 1}, {}]
 
 
 @pytest.mark.parametrize("which", ["sample", "helen", "caricature"])
 def test_common_combinations_keep_the_visible_surface_clean(combo_avatars, which):
-    """The issue's combinations (and a smile, jawOpen alone, and jawOpen+mouthClose) make no
-    self-intersections of the visible surface: on the sample portrait, a HELEN photograph and a
-    drawn caricature (the first ones the intersection benchmark used).  Without rig.untangle_shapes the sample crosses
-    at the lip corners (2 crossings in blink+jawOpen+smile, 7 in jawOpen)."""
+    """The issue's combinations (and a smile, jawOpen alone, jawOpen+mouthClose and
+    jawOpen+mouthFunnel) make no self-intersections of the visible surface: on the sample
+    portrait, a HELEN photograph and a drawn caricature (the first ones the intersection
+    benchmark used).  Without rig.untangle_shapes the sample crosses at the lip corners (2
+    crossings in blink+jawOpen+smile, 7 in jawOpen)."""
     a = combo_avatars(which)
     found = {json.dumps(w): _crossings(a, w)[0] for w in _COMBO_POSES}
     assert all(c == 0 for c in found.values()), found

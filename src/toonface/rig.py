@@ -20,7 +20,7 @@ from .deformation_transfer import transfer, transfer_system
 from .fsutil import load_npz_cache, save_npz_cache
 from .types import Eyeball, FaceModel
 
-EXPRESSIONS_VERSION = 29
+EXPRESSIONS_VERSION = 30
 NEUTRALISE_PRIOR = 3.0          # weight of MediaPipe's scores against the landmark refit
 NEUTRALISE_MIN_SCORE = 0.1      # shapes scored below this are not removed at all
 # eyeball turns for eyeLook* at weight 1 (degrees), as ARKit's ranges roughly span
@@ -430,13 +430,15 @@ CLOSE_ATTEMPTS = 3
 # combinations checked (and corrected) after transfer, besides every shape alone: the ones
 # the rig is asked to keep clean, and the smile and jaw mixes that speech and laughter make
 # (in this order: a larger mix is corrected after the smaller ones it contains, and its
-# correction goes to the shapes it adds to the largest of those).  jawOpen alone comes first
-# so that jawOpen+mouthClose (ARKit's closed lips on an open jaw) corrects mouthClose only.
-# jawOpen+mouthFunnel was tried too: it cleared that mix on 65/66 avatars (16/66 before),
-# but its correction made mouthFunnel alone close the sample's lips past each other (0.4 mm)
+# correction goes to the shapes it adds to the largest of those).  jawOpen+mouthFunnel (the
+# "oo" of speech) comes before jawOpen alone, so its correction is shared by jawOpen and
+# mouthFunnel (given to mouthFunnel alone, it made that shape close the sample's lips past
+# each other by 0.4 mm); jawOpen alone comes before jawOpen+mouthClose (ARKit's closed lips on
+# an open jaw), so that mix corrects mouthClose only
 CHECKED_COMBOS = (
-    ("jawOpen",),
     ("mouthSmileLeft", "mouthSmileRight"),
+    ("jawOpen", "mouthFunnel"),
+    ("jawOpen",),
     ("jawOpen", "mouthClose"),
     ("jawOpen", "mouthSmileLeft", "mouthSmileRight"),
     ("eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthSmileLeft", "mouthSmileRight"),
