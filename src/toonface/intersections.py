@@ -157,8 +157,8 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
             involved = np.unique(pair)
         else:
             inner = hidden[pair].any(axis=1)
-            behind = pair[inner]
-            involved = np.unique(np.concatenate([pair[~inner].ravel(), behind[hidden[behind]]]))
+            hid_rows = pair[inner]
+            involved = np.unique(np.concatenate([pair[~inner].ravel(), hid_rows[hidden[hid_rows]]]))
         involved = involved[movable[involved]]
         if len(involved) == 0:
             break

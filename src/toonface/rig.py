@@ -464,10 +464,11 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     is searched for the surface around the mouth (``CHECK_RADIUS``; the cavity included)
     passing through itself.  Where it does, it is smoothed apart (``smooth_apart``: the hidden
     cavity and the lips' seam give way first, the lips only where that is not enough), and the
-    correction goes back into the shape; a mix's goes to the shapes it adds to the smaller mix before it,
-    shared by how far each moves each vertex.  Shapes that fold by design (UNFOLD_EXEMPT) are
-    not checked alone (mouthClose crosses the lips without jawOpen), only in mixes.  ``template_shapes`` tell which shapes move the lips.  ``singles=False``
-    skips the first check of every shape alone: the mixes only, and the shapes in them.
+    correction goes back into the shape; a mix's goes to the shapes it adds to the smaller mix
+    before it, shared by how far each moves each vertex.  Shapes that fold by design
+    (UNFOLD_EXEMPT) are not checked alone (mouthClose crosses the lips without jawOpen), only in
+    mixes.  ``template_shapes`` tell which shapes move the lips.  ``singles=False`` skips the
+    first check of every shape alone: the mixes only, and the shapes in them.
     ``clean`` (pass the same dict to several calls) remembers the poses found clean, with the
     shape arrays they were found clean with: a pose whose shapes are still those very arrays is
     not searched again.
