@@ -79,7 +79,7 @@ def cmd_make(args: argparse.Namespace) -> int:
                    style=args.style, exaggerate=args.exaggerate, rig=not args.no_rig,
                    keep_expression=args.keep_expression,
                    landmarker_model=args.landmarker_model, segmenter_model=args.segmenter_model,
-                   template=args.template)
+                   template=args.template, detector_response=not args.geometric_landmarks)
     source = sample_portrait(args.sample_size) if args.sample else args.image
     avatar = make_avatar(source, options=opts, progress=progress)
     progress("export", 0, 0)
@@ -128,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--no-rig", action="store_true", help="no morph targets (a static head)")
     m.add_argument("--template", default="builtin", metavar="NAME",
                    help="builtin (default) or ict:PATH (an ICT-FaceKit checkout)")
+    m.add_argument("--geometric-landmarks", action="store_true",
+                   help="ict: fit the landmarks through the registered canonical mesh instead of "
+                        "MediaPipe's response to the template, measured on renders once (~1 min) and cached")
     m.add_argument("--eye-refine", action="store_true",
                    help="snap the eye-contour landmarks to the segmented eye boundary (paper 3.2.1); "
                         "off by default: on our evaluation it helps some drawn eyes and hurts photos")

@@ -42,6 +42,9 @@ from .coarse import estimate_similarity_weighted, image_to_camera, project_ortho
 from .types import CoarseFit, FaceModel, FaceObservation, Pose
 
 LAMBDA_ID = 2.0e-3 ** 2     # m^2: a 2 mm landmark noise against unit-variance identity modes
+# on the detector's response: 4 mm (bench/bench_ict_identity.py, known identities median ratio to
+# the mean face 0.72 / max 0.99 against 0.70 / 1.10 at 2 mm; the james scan 2.93 against 3.34 mm)
+LAMBDA_ID_RESPONSE = 4.0e-3 ** 2
 LAMBDA_EXP = 2.0e-3 ** 2    # m^2 per unit of expression weight
 ALPHA_BOUND = 4.0
 JAW_CONTOUR_WEIGHT = 1.0
@@ -158,19 +161,48 @@ def fit_coefficients_linear(pose: Pose, mean: np.ndarray, basis: np.ndarray, tar
     return lsq_linear(chol.T, rhs, bounds=(lower, upper), method="bvls").x
 
 
+def refine_pose_2d(pose: Pose, points: np.ndarray, targets2d: np.ndarray) -> Pose:
+    """Paper Eq. 4 fitted to the 2D landmarks alone: the rotation, scale and image translation
+    minimising ``sum_i ||s Pi R x_i + t - q_i||^2 / s^2`` (metres on the face) from ``pose``
+    (Levenberg-Marquardt; the depth translation is kept).  points (m, 3) model frame, targets2d
+    (m, 2) px.  MediaPipe's depth tilts the Umeyama pose by several degrees of pitch on renders
+    of known pose; its 2D points do not."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    tz = float(pose.translation[2])
+
+    def unpack(x: np.ndarray) -> Pose:
+        return Pose(Rotation.from_rotvec(x[:3]).as_matrix(), float(np.exp(x[3])), np.array([x[4], x[5], tz]))
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        p = unpack(x)
+        return ((project_orthographic(p, points) - targets2d) / p.scale).ravel()
+
+    x0 = np.r_[Rotation.from_matrix(pose.rotation).as_rotvec(), np.log(pose.scale), pose.translation[:2]]
+    return unpack(least_squares(residual, x0, method="lm").x)
+
+
 def fit_coarse_morphable(model: FaceModel, obs: FaceObservation, adjust: str = "id+exp",
-                         iterations: int = 4, lambda_id: float = LAMBDA_ID, lambda_exp: float = LAMBDA_EXP,
-                         expression_prior: str = "zero", contour: bool = True) -> CoarseFit:
+                         iterations: int = 4, lambda_id: float | None = None, lambda_exp: float = LAMBDA_EXP,
+                         expression_prior: str = "zero", contour: bool = True,
+                         response=None) -> CoarseFit:
     """Pose, identity and expression coefficients from the detected landmarks (paper Eq. 7-8).
 
     model : a FaceModel with ``identity_basis`` (k, n, 3) and ``expressions``.
     obs : the detection (478 landmarks, image px).
     adjust : "id+exp" (paper's full fit), "exp" (identity stays the mean), "id" (no expression).
     iterations : rounds of pose then coefficients.
-    lambda_id, lambda_exp : Eq. 6 weights in m^2 (see the module docstring).
+    lambda_id, lambda_exp : Eq. 6 weights in m^2 (see the module docstring); ``lambda_id`` None:
+        LAMBDA_ID, or LAMBDA_ID_RESPONSE with a ``response``.
     expression_prior : "zero" (Eq. 6) or "detected" (pull ``beta`` to MediaPipe's ARKit scores).
     contour : match the jaw points to the silhouette among ICT's jawline vertices, which follows
-        the pose (else the model's own iBUG jaw surface points, fixed).
+        the pose (else the model's own iBUG jaw surface points, fixed).  Without ``response`` only.
+    response : a detector_response.DetectorResponse: the landmarks are MediaPipe's 468 mesh
+        points as the detector reports them (``mean + basis @ alpha``, measured on renders; the
+        expressions move them as the surface does), the pose is refitted to the 2D points each
+        round (``refine_pose_2d``), and there is no contour matching.  None: the geometric
+        correspondence (``landmarks478``) with the jaw contour, the pose from the detected depth.
     Returns a CoarseFit whose vertices are the fitted shape (identity and expression) in the
     model frame, with the coefficients.
     """
@@ -184,6 +216,8 @@ def fit_coarse_morphable(model: FaceModel, obs: FaceObservation, adjust: str = "
         use[:k_id] = True
     if "exp" in adjust:
         use[k_id:] = True
+    if lambda_id is None:
+        lambda_id = LAMBDA_ID if response is None else LAMBDA_ID_RESPONSE
     reg = np.concatenate([np.full(k_id, lambda_id), np.full(k - k_id, lambda_exp)])
     prior = np.zeros(k)
     if expression_prior == "detected":
@@ -191,6 +225,9 @@ def fit_coarse_morphable(model: FaceModel, obs: FaceObservation, adjust: str = "
     lower = np.concatenate([np.full(k_id, -ALPHA_BOUND), np.zeros(k - k_id)])
     upper = np.concatenate([np.full(k_id, ALPHA_BOUND), np.ones(k - k_id)])
 
+    if response is not None:
+        return _fit_with_response(model, obs, response, use, reg, prior, lower, upper, iterations,
+                                  basis, names, k_id)
     mp_ids = _landmark_rows(model)
     corners, bary = _points_rows(model, mp_ids)
     contour2d = (_ibug68_mix() @ obs.landmarks[:, :2])[:17]
@@ -237,6 +274,32 @@ def fit_coarse_morphable(model: FaceModel, obs: FaceObservation, adjust: str = "
     vertices = model.vertices + np.tensordot(c, basis, axes=1)
     mean, b = shape_at(np.vstack([corners, jaw_corners]), np.vstack([bary, jaw_bary]))
     proj = project_orthographic(pose, mean + b @ c)
+    residual = float(np.sqrt(np.mean(np.sum((proj - targets) ** 2, axis=1))))
+    return CoarseFit(pose, vertices, dict(obs.blendshapes), residual,
+                     identity_coefficients=c[:k_id].copy(),
+                     expression_coefficients={n: float(v) for n, v in zip(names, c[k_id:])})
+
+
+def _fit_with_response(model: FaceModel, obs: FaceObservation, response, use: np.ndarray, reg: np.ndarray,
+                       prior: np.ndarray, lower: np.ndarray, upper: np.ndarray, iterations: int,
+                       basis: np.ndarray, names: list[str], k_id: int) -> CoarseFit:
+    """``fit_coarse_morphable`` on the detector's response model (see its ``response``)."""
+    ids = np.arange(len(response.mean))
+    corners, bary = _points_rows(model, ids)
+    expr = np.einsum("mj,kmjd->mdk", bary, basis[k_id:][:, corners])      # (m, 3, K_exp) geometric
+    lm_basis = np.concatenate([response.basis, expr], axis=2)              # (m, 3, K)
+    targets = obs.landmarks[ids, :2]
+    weights = np.ones(len(ids))
+    c = np.zeros(basis.shape[0])
+    pl = model.pose_landmarks
+    pose = estimate_similarity_weighted(response.mean[pl], image_to_camera(obs.landmarks[pl]), model.pose_weights)
+    for _ in range(iterations):
+        pose = refine_pose_2d(pose, response.mean + lm_basis @ c, targets)
+        fixed = lm_basis[:, :, ~use] @ c[~use]
+        c[use] = fit_coefficients_linear(pose, response.mean + fixed, lm_basis[:, :, use], targets, weights,
+                                         reg[use], prior[use], lower[use], upper[use])
+    vertices = model.vertices + np.tensordot(c, basis, axes=1)
+    proj = project_orthographic(pose, response.mean + lm_basis @ c)
     residual = float(np.sqrt(np.mean(np.sum((proj - targets) ** 2, axis=1))))
     return CoarseFit(pose, vertices, dict(obs.blendshapes), residual,
                      identity_coefficients=c[:k_id].copy(),

@@ -46,6 +46,7 @@ class Options:
     landmarker_model: str | None = None
     segmenter_model: str | None = None
     person_mask: bool = True
+    detector_response: bool = True   # morphable templates: fit MediaPipe's measured response (detector_response.py)
 
 
 @dataclass
@@ -153,6 +154,23 @@ def ibug68_mixing_matrix(mixes: list | None = None, n_points: int = 478) -> np.n
     return mix / mix.sum(axis=1, keepdims=True)
 
 
+def _response_for(model: FaceModel, timer: Timer):
+    """The model's DetectorResponse (measured once per template and cached; progress reported
+    through the timer's callback) and warnings; None and a warning where it cannot be measured."""
+    from .detector_response import detector_response
+    from .render import RenderUnavailable
+
+    def progress(done: int, total: int) -> None:
+        if timer.progress and (done == 1 or done % 20 == 0 or done == total):
+            timer.progress(f"coarse: measuring MediaPipe's response to the template (once) {done}/{total}", 0, 0)
+
+    try:
+        return detector_response(model, progress), []
+    except (RenderUnavailable, RuntimeError) as exc:
+        return None, [f"MediaPipe's response to the template could not be measured ({exc}); "
+                      "the fit uses the geometric landmark correspondence"]
+
+
 def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | None = None) -> FitResult:
     """detect -> coarse -> eye refinement -> fine on a loaded image."""
     opt = options or Options()
@@ -180,7 +198,9 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
         if model.identity_basis is not None:  # --- morphable model (coarse_morphable.py) ---
             from .coarse_morphable import fit_coarse_morphable
 
-            coarse = fit_coarse_morphable(model, obs)
+            response, notes = _response_for(model, timer) if opt.detector_response else (None, [])
+            warnings += notes
+            coarse = fit_coarse_morphable(model, obs, response=response)
         else:
             coarse = fit_coarse(model, obs)
     with timer.stage("fine"):
