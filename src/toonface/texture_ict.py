@@ -16,8 +16,14 @@ Two layers, both rasterised in UV space on the GPU context of :mod:`toonface.ren
    interpolation of its corners' image positions: one raster gives, per atlas texel, the input
    pixel to sample (exactly the per-triangle affine map UV -> image), then one ``cv2.remap``.
 
-The image layer is feathered over the base (a few texels), and texels no triangle covers are
-padded from their neighbours (so mipmaps do not bleed black across UV seams).
+The image layer is matched to the base at its outer edge (:func:`blend_into_base`: the two meet
+half way and the difference fades over a few dozen texels either side, so there is no seam
+around the face; bench/bench_ict_atlas.py), skin inside the face the camera did not see (under
+the lids, nostrils) is inpainted from around it, the edge is feathered (a few texels), and
+texels no triangle covers are padded from their neighbours (so mipmaps do not bleed black
+across UV seams).  The hair colour reaches full strength just under the image layer's top edge,
+so a fringe meets hair, not a band of skin.  A near-black iris (drawn, or stylized) is lifted to
+a readable lightness (:func:`iris_colour`) and gets a catchlight.
 """
 from __future__ import annotations
 
@@ -32,6 +38,7 @@ from .types import FaceModel, FaceObservation, Pose, Texture
 ATLAS_HEIGHT = 2048            # texels; the atlas is twice as wide (4 x 2 cells of ATLAS_HEIGHT / 2)
 MIN_FACING = 0.2               # cos of the steepest view angle a triangle may take image colour at
 FEATHER_TEXELS = 4
+BLEND_REACH_TEXELS = 24        # how far in (texels of a 2048-high atlas) the image layer is matched to the base
 PAD_TEXELS = 6
 TEETH_RGB = (236, 230, 214)
 GUMS_RGB = (196, 104, 106)
@@ -231,8 +238,9 @@ def base_colours(model: FaceModel, vertices: np.ndarray, colours: dict[str, np.n
     lv = model.landmark_vertices
     if "hair" in colours:
         # the scalp: above a line from the forehead top (MediaPipe 10) at the front down to the
-        # eyebrows' height at the back of the head, faded over 1.5 cm
-        y_front = vertices[lv[10], 1] - 0.005
+        # eyebrows' height at the back of the head, faded over 1.5 cm, the fade ending under the
+        # image layer's top edge (which the hair above the face then meets: no band of skin)
+        y_front = vertices[lv[10], 1] - 0.02
         y_back = vertices[lv[[105, 334]], 1].mean()
         z = vertices[:, 2]
         zf, zb = vertices[lv[10], 2], z.min()
@@ -288,8 +296,28 @@ def eyeball_uv(model: FaceModel) -> np.ndarray:
     return uv
 
 
+IRIS_MIN_LIGHTNESS = 32.0   # CIELAB L*: a drawn or stylized iris is often near black
+CATCHLIGHT = (0.3, -0.3, 0.11)   # (x, y) offset and radius, in iris radii; +x the subject's left, -y up
+
+
+def iris_colour(rgb) -> np.ndarray:
+    """The measured iris colour with its CIELAB lightness raised to at least
+    ``IRIS_MIN_LIGHTNESS`` (hue and chroma kept; a grey one takes brown's), so the pupil still
+    reads against it."""
+    lab = cv2.cvtColor(np.asarray(rgb, np.float32).reshape(1, 1, 3) / 255.0, cv2.COLOR_RGB2LAB)
+    if lab[0, 0, 0] < IRIS_MIN_LIGHTNESS:
+        lab[..., 0] = IRIS_MIN_LIGHTNESS
+        chroma = float(np.hypot(lab[0, 0, 1], lab[0, 0, 2]))
+        if chroma < 10.0:   # a near-black iris has no hue to keep: the commonest, brown
+            brown = cv2.cvtColor(np.asarray(DEFAULT_IRIS_RGB, np.float32).reshape(1, 1, 3) / 255.0,
+                                 cv2.COLOR_RGB2LAB)
+            lab[..., 1:] = brown[..., 1:]
+    return np.clip(cv2.cvtColor(lab, cv2.COLOR_LAB2RGB).reshape(3) * 255.0, 0, 255)
+
+
 def _paint_eyes(atlas: np.ndarray, iris_rgb: np.ndarray) -> None:
-    """Paint the eyeball cell in place: sclera, iris (darker towards the limbus), pupil."""
+    """Paint the eyeball cell in place: sclera, iris (darker towards the limbus), pupil and a
+    small catchlight (the same for both eyes, as from one light)."""
     from .template_ict import ATLAS_COLUMNS, ATLAS_ROWS
 
     h, w = atlas.shape[:2]
@@ -303,6 +331,10 @@ def _paint_eyes(atlas: np.ndarray, iris_rgb: np.ndarray) -> None:
     ic = np.asarray(iris_rgb, np.float32) * (1.0 - 0.45 * limbus)
     col = (1 - iris) * np.array(SCLERA_RGB, np.float32) + iris * ic
     col = (1 - pupil) * col + pupil * np.array(PUPIL_RGB, np.float32)
+    cx, cy, cr = (c * IRIS_FRACTION * 0.48 for c in CATCHLIGHT)
+    rc = np.hypot((xx + 0.5) / cw - 0.5 - cx, (yy + 0.5) / ch - 0.5 - cy)
+    glint = np.clip((cr - rc) / (0.3 * cr) + 0.5, 0, 1)[..., None]
+    col = (1 - glint) * col + glint * np.array((250, 250, 246), np.float32)
     atlas[y0:y0 + ch, x0:x0 + cw] = np.clip(np.rint(col), 0, 255).astype(np.uint8)
 
 
@@ -318,6 +350,42 @@ def _pad(img: np.ndarray, covered: np.ndarray, texels: int) -> np.ndarray:
     grow = (c > 0.5) & ~covered
     out[grow] = np.clip(np.rint(s[grow] / c[grow][:, None]), 0, 255).astype(np.uint8)
     return out
+
+
+def image_layer(model: FaceModel, pose: Pose, vertices: np.ndarray, uv: np.ndarray, obs: FaceObservation,
+                image_size: tuple[int, int], atlas_size: tuple[int, int]):
+    """Where the atlas takes the image's colour: for the atlas's top-left quarter (cells 0-1,
+    where all skin triangles lie), the input pixel each texel samples, ``mapx``, ``mapy``
+    (qh, qw) float32 for ``cv2.remap``, and ``inside`` (qh, qw) bool: the texels of visible,
+    front-facing skin triangles inside the detected face region."""
+    w, h = image_size
+    faces = model.faces
+    n = len(vertices)
+    skin = np.zeros(n, bool)
+    skin[_ids(model, *SKIN_PARTS)] = True
+    cand = np.flatnonzero(np.all(skin[faces], axis=1))
+    cam = pose.to_camera(vertices)
+    e1 = cam[faces[cand, 1]] - cam[faces[cand, 0]]
+    e2 = cam[faces[cand, 2]] - cam[faces[cand, 0]]
+    nrm = np.cross(e1, e2)
+    facing = nrm[:, 2] / np.maximum(np.linalg.norm(nrm, axis=1), 1e-30)
+    vis = visible_triangles(vertices, faces, pose, (w, h))
+    sel = cand[(facing > MIN_FACING) & vis[cand]]
+    sel = sel[np.all(uv[faces[sel]] <= 0.5, axis=(1, 2))]
+    px = project_orthographic(pose, vertices)
+    attr = np.column_stack([px, np.ones((n, 2))]).astype(np.float32)
+    qw, qh = atlas_size[0] // 2, atlas_size[1] // 2
+    lookup = raster_uv(uv, faces[sel], attr, (qw, qh), window=(0.0, 0.0, 0.5, 0.5))
+    has = lookup[..., 3] > 0.5
+    mapx = np.where(has, lookup[..., 0] - 0.5, -1.0).astype(np.float32)  # pixel centres
+    mapy = np.where(has, lookup[..., 1] - 0.5, -1.0).astype(np.float32)
+    region = face_region_mask(obs, model.parts["lm_face_oval"], (h, w)).astype(np.uint8)
+    region = cv2.erode(region, np.ones((3, 3), np.uint8))
+    inside = cv2.remap(region, mapx, mapy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT).astype(bool) & has
+    # no slivers: the visibility and facing tests leave single triangles at the silhouette
+    k = np.ones((3, 3), np.uint8)
+    inside = cv2.dilate(cv2.erode(inside.astype(np.uint8), k, iterations=3), k, iterations=3).astype(bool) & has
+    return mapx, mapy, inside
 
 
 def build_texture_ict(model: FaceModel, pose: Pose, vertices: np.ndarray, image: np.ndarray,
@@ -336,48 +404,86 @@ def build_texture_ict(model: FaceModel, pose: Pose, vertices: np.ndarray, image:
     covered = base_img[..., 3] > 127
     atlas = _pad(base_img[..., :3], covered, PAD_TEXELS)
 
-    # image layer: visible, front-facing skin triangles (they all lie in cells 0-1: the atlas's
-    # top-left quarter, the only part the lookup raster covers)
-    n = len(vertices)
-    skin = np.zeros(n, bool)
-    skin[_ids(model, *SKIN_PARTS)] = True
-    cand = np.flatnonzero(np.all(skin[faces], axis=1))
-    cam = pose.to_camera(vertices)
-    e1 = cam[faces[cand, 1]] - cam[faces[cand, 0]]
-    e2 = cam[faces[cand, 2]] - cam[faces[cand, 0]]
-    nrm = np.cross(e1, e2)
-    facing = nrm[:, 2] / np.maximum(np.linalg.norm(nrm, axis=1), 1e-30)
-    vis = visible_triangles(vertices, faces, pose, (w, h))
-    sel = cand[(facing > MIN_FACING) & vis[cand]]
-    sel = sel[np.all(uv[faces[sel]] <= 0.5, axis=(1, 2))]
-    px = project_orthographic(pose, vertices)
-    attr = np.column_stack([px, np.ones((n, 2))]).astype(np.float32)
+    mapx, mapy, inside = image_layer(model, pose, vertices, uv, obs, (w, h), size)
     qw, qh = size[0] // 2, size[1] // 2
-    lookup = raster_uv(uv, faces[sel], attr, (qw, qh), window=(0.0, 0.0, 0.5, 0.5))
-    has = lookup[..., 3] > 0.5
-    mapx = np.where(has, lookup[..., 0] - 0.5, -1.0).astype(np.float32)  # pixel centres
-    mapy = np.where(has, lookup[..., 1] - 0.5, -1.0).astype(np.float32)
-    region = face_region_mask(obs, model.parts["lm_face_oval"], (h, w)).astype(np.uint8)
-    region = cv2.erode(region, np.ones((3, 3), np.uint8))
-    inside = cv2.remap(region, mapx, mapy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT).astype(bool) & has
     if inside.any():
         ys, xs = np.nonzero(inside)
-        pad = 2 * FEATHER_TEXELS + 2
+        pad = max(2 * FEATHER_TEXELS, 4 * BLEND_REACH_TEXELS) + 2
         y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, qh)
         x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, qw)
         sampled = cv2.remap(image, mapx[y0:y1, x0:x1], mapy[y0:y1, x0:x1], cv2.INTER_LINEAR,
                             borderMode=cv2.BORDER_CONSTANT).astype(np.float32)
-        ins = inside[y0:y1, x0:x1]
-        alpha = ins.astype(np.float32)
-        if FEATHER_TEXELS:
-            alpha = cv2.erode(alpha, np.ones((3, 3), np.uint8), iterations=FEATHER_TEXELS // 2)
-            k = 2 * FEATHER_TEXELS + 1
-            alpha = cv2.GaussianBlur(alpha, (k, k), FEATHER_TEXELS / 2.0) * ins
         block = atlas[y0:y1, x0:x1].astype(np.float32)
-        a = alpha[..., None]
-        atlas[y0:y1, x0:x1] = np.clip(np.rint(block * (1 - a) + sampled * a), 0, 255).astype(np.uint8)
-    _paint_eyes(atlas, colours["iris"])
+        atlas[y0:y1, x0:x1] = blend_into_base(block, sampled, inside[y0:y1, x0:x1])
+    _paint_eyes(atlas, iris_colour(colours["iris"]))
     return Texture(uv=uv, image=np.ascontiguousarray(atlas))
+
+
+def blend_into_base(base: np.ndarray, image: np.ndarray, inside: np.ndarray,
+                    reach: int | None = None, feather: int | None = None) -> np.ndarray:
+    """The image layer ``image`` (h, w, 3) float laid over ``base`` (h, w, 3) float where
+    ``inside`` (h, w) bool, with no seam where it ends.  On the region's outer rim (holes such as
+    the eye and mouth openings do not count) the colour difference base - image is measured, and
+    each texel takes that of its nearest rim texel (smoothed); half of it is added to the image, fading to
+    nothing ``2 * reach`` texels in, and half taken from the base, fading over ``4 * reach`` out,
+    so the two layers meet at the edge and each is untouched far from it.  Then a
+    ``feather``-texel alpha ramp, and the holes are inpainted from around them (Telea).  This is the smooth, low-frequency part of a Poisson blend
+    (Perez et al. 2003) without its solve.  Laid over the base unmatched, the image's light and
+    the toon palette left a hard band around the face and across the forehead.  Returns uint8."""
+    reach = BLEND_REACH_TEXELS if reach is None else reach
+    feather = FEATHER_TEXELS if feather is None else feather
+    k3 = np.ones((3, 3), np.uint8)
+    img, bas = image, base
+    holes = np.zeros(inside.shape, bool)
+    if reach > 0:
+        filled = _fill_holes(inside)
+        f8 = filled.astype(np.uint8)
+        # the rim band a few texels in: the toon style's outlines run along the face oval itself
+        rim = inside & cv2.erode(f8, k3, iterations=3).astype(bool) & ~cv2.erode(f8, k3, iterations=7).astype(bool)
+        # the difference on the rim, smoothed a little along it, then carried to every texel
+        # from its nearest rim texel and smoothed again (no creases between rim texels)
+        num = cv2.GaussianBlur((base - image) * rim[..., None], (9, 9), 2.0)
+        den = cv2.GaussianBlur(rim.astype(np.float32), (9, 9), 2.0)
+        diff = (num / np.maximum(den, 1e-6)[..., None]).reshape(-1, 3)
+        src = (~rim).astype(np.uint8)
+        _, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+        rim_ids = np.flatnonzero(src.ravel() == 0)
+        spread = diff[rim_ids[np.clip(labels.ravel() - 1, 0, len(rim_ids) - 1)]].reshape(base.shape)
+        spread = cv2.GaussianBlur(spread, (0, 0), reach / 4.0)
+        d_in = cv2.distanceTransform(f8, cv2.DIST_L2, 5)
+        d_out = cv2.distanceTransform(1 - f8, cv2.DIST_L2, 5)
+        img = image + 0.5 * (_fade(d_in, 2 * reach) * inside)[..., None] * spread
+        holes = filled & ~inside
+        # d_out = 0 inside, so the base under the feather is matched too (the holes are inpainted)
+        bas = base - 0.5 * (_fade(d_out, 4 * reach) * ~holes)[..., None] * spread
+    cover = inside | holes             # the holes are inpainted: only the outer edge is feathered
+    alpha = cover.astype(np.float32)
+    if feather:
+        alpha = cv2.erode(alpha, k3, iterations=feather // 2)
+        k = 2 * feather + 1
+        alpha = cv2.GaussianBlur(alpha, (k, k), feather / 2.0) * cover
+    a = alpha[..., None]
+    out = np.clip(np.rint(bas * (1 - a) + img * a), 0, 255).astype(np.uint8)
+    if holes.any():
+        # skin the input camera did not see inside the face (under the lids, in the nostrils and
+        # lip corners): coloured from around it, not the flat base colour (it shows in a blink)
+        out = cv2.inpaint(np.ascontiguousarray(out), holes.astype(np.uint8), 3, cv2.INPAINT_TELEA)
+    return out
+
+
+def _fade(d: np.ndarray, length: float) -> np.ndarray:
+    """1 at distance 0, 0 from ``length`` on, smooth (1 - smoothstep)."""
+    t = np.clip(d / length, 0.0, 1.0)
+    return 1.0 - t * t * (3.0 - 2.0 * t)
+
+
+def _fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with its enclosed holes filled: everything not reachable from the border
+    through unmasked texels."""
+    m = np.pad(mask.astype(np.uint8), 1)
+    flood = m.copy()
+    cv2.floodFill(flood, np.zeros((m.shape[0] + 2, m.shape[1] + 2), np.uint8), (0, 0), 2)
+    return (flood != 2)[1:-1, 1:-1]
 
 
 # ICT's helper meshes that only make sense with translucent / alpha-tested shading (Unreal's eye
