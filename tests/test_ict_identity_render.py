@@ -10,8 +10,8 @@ is the mean face: the fit should beat it.
 
 Measured (this machine; ratio = fit error / mean-face error, corr = corr(alpha_fit, alpha)):
 
-* on the response: ratio 0.51-0.78 (mean 0.64), corr 0.43-0.80 (mean 0.62) on seeds 1-2; over
-  seeds 1-6 at both yaws (bench/bench_ict_identity.py) median ratio 0.72, max 0.99, median
+* on the response: ratio 0.52-0.80 (mean 0.69), corr 0.53-0.75 (mean 0.66) on seeds 1-2; over
+  seeds 1-6 at both yaws (bench/bench_ict_identity.py) median ratio 0.74, max 0.90, median
   corr 0.50.  These renders are not the calibration's:
   other identities, another size (768 against 512 px), another yaw (20 deg against +-25), and a
   texture built by ``make`` on the response-fitted head rather than on the geometric one;
@@ -145,6 +145,6 @@ def test_identity_fit_reproduces_known_identity(cases):
     print("identity fits (seed, yaw, ratio, geometric ratio, corr):", rows)
     ratio = np.array([r[2] for r in rows])
     corr = np.array([r[4] for r in rows])
-    assert np.all(ratio < 0.9) and ratio.mean() < 0.75, rows           # measured 0.51-0.78, mean 0.64
-    assert np.all(corr > 0.3) and corr.mean() > 0.45, rows             # measured 0.43-0.80, mean 0.62
+    assert np.all(ratio < 0.9) and ratio.mean() < 0.75, rows           # measured 0.52-0.80, mean 0.69
+    assert np.all(corr > 0.3) and corr.mean() > 0.45, rows             # measured 0.53-0.75, mean 0.66
     assert all(r[2] < r[3] for r in rows), rows                        # geometric: 1.4-2.5

@@ -42,8 +42,9 @@ from .coarse import estimate_similarity_weighted, image_to_camera, project_ortho
 from .types import CoarseFit, FaceModel, FaceObservation, Pose
 
 LAMBDA_ID = 2.0e-3 ** 2     # m^2: a 2 mm landmark noise against unit-variance identity modes
-# on the detector's response: 4 mm (bench/bench_ict_identity.py, known identities median ratio to
-# the mean face 0.72 / max 0.99 against 0.70 / 1.10 at 2 mm; the james scan 2.93 against 3.34 mm)
+# on the detector's response: 4 mm (bench/bench_ict_identity.py without the jaw contour: known
+# identities' median ratio to the mean face 0.72 / max 0.99 against 0.70 / 1.10 at 2 mm; the
+# james scan 2.93 against 3.34 mm)
 LAMBDA_ID_RESPONSE = 4.0e-3 ** 2
 LAMBDA_EXP = 2.0e-3 ** 2    # m^2 per unit of expression weight
 ALPHA_BOUND = 4.0
@@ -197,12 +198,14 @@ def fit_coarse_morphable(model: FaceModel, obs: FaceObservation, adjust: str = "
         LAMBDA_ID, or LAMBDA_ID_RESPONSE with a ``response``.
     expression_prior : "zero" (Eq. 6) or "detected" (pull ``beta`` to MediaPipe's ARKit scores).
     contour : match the jaw points to the silhouette among ICT's jawline vertices, which follows
-        the pose (else the model's own iBUG jaw surface points, fixed).  Without ``response`` only.
+        the pose (else the model's own iBUG jaw surface points, fixed; on a ``response``, its own
+        face-oval points).
     response : a detector_response.DetectorResponse: the landmarks are MediaPipe's 468 mesh
         points as the detector reports them (``mean + basis @ alpha``, measured on renders; the
-        expressions move them as the surface does), the pose is refitted to the 2D points each
-        round (``refine_pose_2d``), and there is no contour matching.  None: the geometric
-        correspondence (``landmarks478``) with the jaw contour, the pose from the detected depth.
+        expressions move them as the surface does), those on the jaw replaced by the contour
+        (with ``contour``), and the pose is refitted to the 2D points each round
+        (``refine_pose_2d``).  None: the geometric correspondence (``landmarks478``), the pose
+        from the detected depth.
     Returns a CoarseFit whose vertices are the fitted shape (identity and expression) in the
     model frame, with the coefficients.
     """
@@ -227,7 +230,7 @@ def fit_coarse_morphable(model: FaceModel, obs: FaceObservation, adjust: str = "
 
     if response is not None:
         return _fit_with_response(model, obs, response, use, reg, prior, lower, upper, iterations,
-                                  basis, names, k_id)
+                                  basis, names, k_id, contour)
     mp_ids = _landmark_rows(model)
     corners, bary = _points_rows(model, mp_ids)
     contour2d = (_ibug68_mix() @ obs.landmarks[:, :2])[:17]
@@ -282,25 +285,49 @@ def fit_coarse_morphable(model: FaceModel, obs: FaceObservation, adjust: str = "
 
 def _fit_with_response(model: FaceModel, obs: FaceObservation, response, use: np.ndarray, reg: np.ndarray,
                        prior: np.ndarray, lower: np.ndarray, upper: np.ndarray, iterations: int,
-                       basis: np.ndarray, names: list[str], k_id: int) -> CoarseFit:
-    """``fit_coarse_morphable`` on the detector's response model (see its ``response``)."""
+                       basis: np.ndarray, names: list[str], k_id: int, contour: bool) -> CoarseFit:
+    """``fit_coarse_morphable`` on the detector's response model (see its ``response``).  With
+    ``contour`` the face-oval points on the jaw are replaced, as in the geometric fit, by the
+    iBUG jaw contour matched each round to the silhouette among ICT's jawline vertices (the
+    response's points are fixed on the head; the silhouette moves over the jaw with the pose)."""
     ids = np.arange(len(response.mean))
+    if contour:
+        jaw_ids = np.flatnonzero(_ibug68_mix()[:17].any(axis=0))
+        ids = np.setdiff1d(ids, jaw_ids)
     corners, bary = _points_rows(model, ids)
     expr = np.einsum("mj,kmjd->mdk", bary, basis[k_id:][:, corners])      # (m, 3, K_exp) geometric
-    lm_basis = np.concatenate([response.basis, expr], axis=2)              # (m, 3, K)
+    mean_r = response.mean[ids]
+    basis_r = np.concatenate([response.basis[ids], expr], axis=2)         # (m, 3, K)
     targets = obs.landmarks[ids, :2]
-    weights = np.ones(len(ids))
+    contour2d = (_ibug68_mix() @ obs.landmarks[:, :2])[:17]
+    lm68 = model.parts["landmarks68_vertices"]
+    cand = np.unique(np.concatenate([*jaw_candidates(model), lm68[:17]]))
     c = np.zeros(basis.shape[0])
     pl = model.pose_landmarks
     pose = estimate_similarity_weighted(response.mean[pl], image_to_camera(obs.landmarks[pl]), model.pose_weights)
+
+    def system(c: np.ndarray):
+        """The landmark model (mean, basis) and targets: the response's points, then the jaw."""
+        if not contour:
+            return mean_r, basis_r, targets
+        cur = np.zeros((len(model.vertices), 3))
+        cur[cand] = model.vertices[cand] + np.tensordot(c, basis[:, cand], axes=1)
+        jaw = contour_correspondences(model, pose, cur, contour2d)
+        return (np.vstack([mean_r, model.vertices[jaw]]),
+                np.concatenate([basis_r, np.moveaxis(basis[:, jaw], 0, -1)]),
+                np.vstack([targets, contour2d]))
+
     for _ in range(iterations):
-        pose = refine_pose_2d(pose, response.mean + lm_basis @ c, targets)
+        mean, lm_basis, tgt = system(c)
+        pose = refine_pose_2d(pose, mean + lm_basis @ c, tgt)
+        mean, lm_basis, tgt = system(c)
         fixed = lm_basis[:, :, ~use] @ c[~use]
-        c[use] = fit_coefficients_linear(pose, response.mean + fixed, lm_basis[:, :, use], targets, weights,
+        c[use] = fit_coefficients_linear(pose, mean + fixed, lm_basis[:, :, use], tgt, np.ones(len(tgt)),
                                          reg[use], prior[use], lower[use], upper[use])
     vertices = model.vertices + np.tensordot(c, basis, axes=1)
-    proj = project_orthographic(pose, response.mean + lm_basis @ c)
-    residual = float(np.sqrt(np.mean(np.sum((proj - targets) ** 2, axis=1))))
+    mean, lm_basis, tgt = system(c)
+    proj = project_orthographic(pose, mean + lm_basis @ c)
+    residual = float(np.sqrt(np.mean(np.sum((proj - tgt) ** 2, axis=1))))
     return CoarseFit(pose, vertices, dict(obs.blendshapes), residual,
                      identity_coefficients=c[:k_id].copy(),
                      expression_coefficients={n: float(v) for n, v in zip(names, c[k_id:])})
