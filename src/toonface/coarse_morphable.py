@@ -28,6 +28,13 @@ matched to the nearest projection among its side's Multi-PIE vertices and ICT's 
 jawline set (the silhouette moves over the jaw as the head turns; eos' contour fitting does the
 same).
 
+Landmarks of the detector's own model (``response``, detector_response.py; the pipeline's
+default for ICT): MediaPipe's 468 points where MediaPipe was measured to report them on renders
+of the template, moving with the identity as measured, the jaw contour as above, and the pose
+refitted to the 2D points alone (``refine_pose_2d``).  Through the geometric correspondence
+identity-only fits of known identities were worse than the mean face; on the response they
+beat it (tests/test_ict_identity_render.py).
+
 Variants (paper Table 2): ``adjust="exp"`` fits the expression only (identity = mean), ``"id+exp"``
 both (default), ``"id"`` the identity only (expression = neutral).
 """

@@ -58,16 +58,30 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return path
 
 
+_PNG_MEMO: dict[bytes, bytes] = {}
+
+
 def png_bytes(image: np.ndarray) -> bytes:
-    """PNG encoding of an (h, w), (h, w, 3) or (h, w, 4) uint8 image."""
+    """PNG encoding of an (h, w), (h, w, 3) or (h, w, 4) uint8 image.  The last encoding is
+    remembered by the pixels' digest: ``Avatar.save`` writes the same texture into the glb and
+    beside the obj, and a 4096 x 2048 atlas takes most of a second to encode."""
+    import hashlib
+
     from PIL import Image
 
     arr = np.asarray(image)
     if arr.dtype != np.uint8:
         arr = np.clip(arr, 0, 255).astype(np.uint8)
+    arr = np.ascontiguousarray(arr)
+    key = hashlib.sha1(arr.tobytes()).digest() + repr(arr.shape).encode()
+    hit = _PNG_MEMO.get(key)
+    if hit is not None:
+        return hit
     buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(arr)).save(buf, format="PNG")
-    return buf.getvalue()
+    Image.fromarray(arr).save(buf, format="PNG")
+    _PNG_MEMO.clear()
+    _PNG_MEMO[key] = buf.getvalue()
+    return _PNG_MEMO[key]
 
 
 def toonface_version() -> str:
