@@ -49,7 +49,7 @@ def test_view_camera_matches_the_renderer_projection():
 
 
 @needs_ict
-def test_response_is_measured_once_cached_and_plausible():
+def test_response_is_measured_once_cached_and_plausible(monkeypatch):
     """Measured on renders of the mean head (or read from this run's cache): the points lie on
     the face, near but not on the geometric correspondence, they move with the identity modes
     about as much as the surface does, and a second load reads the same arrays from disk."""
@@ -74,7 +74,13 @@ def test_response_is_measured_once_cached_and_plausible():
     motion = np.linalg.norm(resp.basis, axis=1).mean(axis=0)
     assert 0.3 < motion[0] / geo_motion[0] < 2.0                 # the first mode: 2.7 against 2.8 mm
     dr._MEMO.clear()
-    again = dr.detector_response(model)                          # from the disk cache, no renders
+    dr._BY_MODEL.clear()
+
+    def no_renders(*args, **kwargs):
+        raise AssertionError("measured again instead of reading the cache")
+
+    monkeypatch.setattr(dr, "measure_response", no_renders)
+    again = dr.detector_response(model)                          # from the disk cache
     assert np.array_equal(again.mean, resp.mean) and np.array_equal(again.basis, resp.basis)
 
 

@@ -170,6 +170,7 @@ def _model_residual(mean: np.ndarray, g: np.ndarray, seen: dict) -> np.ndarray:
 
 
 _MEMO: dict[str, DetectorResponse] = {}
+_BY_MODEL: dict[int, tuple[FaceModel, DetectorResponse]] = {}
 
 
 def detector_response(model: FaceModel, progress: Callable[[int, int], None] | None = None,
@@ -179,8 +180,12 @@ def detector_response(model: FaceModel, progress: Callable[[int, int], None] | N
     from .fsutil import save_npz_cache
     from .template_builtin import cache_dir
 
+    by_id = _BY_MODEL.get(id(model))
+    if use_cache and by_id is not None and by_id[0] is model:
+        return by_id[1]             # the same FaceModel object: no need to hash its arrays again
     key = response_key(model)
     if use_cache and key in _MEMO:
+        _BY_MODEL[id(model)] = (model, _MEMO[key])
         return _MEMO[key]
     path = cache_dir() / f"ict-response-{key}.npz"
     resp = None
@@ -198,4 +203,6 @@ def detector_response(model: FaceModel, progress: Callable[[int, int], None] | N
             save_npz_cache(path, {"mean": resp.mean, "basis": resp.basis, "residual": resp.residual})
     if use_cache:
         _MEMO[key] = resp
+        _BY_MODEL.clear()
+        _BY_MODEL[id(model)] = (model, resp)
     return resp
