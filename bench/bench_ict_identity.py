@@ -38,14 +38,10 @@ JAMES_IDS = np.r_[0:17, 34:43, 48:68]
 
 def similarity(src: np.ndarray, dst: np.ndarray):
     """(s, R, t) least-squares similarity taking src (m, 3) onto dst (m, 3) (Umeyama 1991)."""
-    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
-    a, b = src - mu_s, dst - mu_d
-    u, sig, vt = np.linalg.svd(b.T @ a / len(src))
-    d = np.ones(3)
-    d[-1] = np.sign(np.linalg.det(u @ vt))
-    rot = u @ np.diag(d) @ vt
-    s = float((sig * d).sum() / (a ** 2).sum() * len(src))
-    return s, rot, mu_d - s * rot @ mu_s
+    from toonface.coarse import estimate_similarity_weighted
+
+    pose = estimate_similarity_weighted(src, dst)
+    return pose.scale, pose.rotation, pose.translation
 
 
 def face_error(model, vertices: np.ndarray, truth: np.ndarray) -> float:
@@ -54,12 +50,22 @@ def face_error(model, vertices: np.ndarray, truth: np.ndarray) -> float:
     return float(np.linalg.norm(s * vertices[face] @ r.T + t - truth[face], axis=1).mean())
 
 
-def known_identities(model, response, seeds: int) -> None:
-    import toonface
-    from toonface.coarse_morphable import fit_coarse_morphable
+def render_detect(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, texture: np.ndarray, yaw: float,
+                  label: str):
+    """MediaPipe's detection (as ``make`` detects) on a lambert render of the textured mesh at
+    ``yaw`` degrees, 768 px, on mid grey."""
     from toonface.detect import detect_face
     from toonface.render import orbit_view, render_meshes
     from toonface.types import LoadedImage
+
+    view = orbit_view(vertices, yaw, 0.0, size=SIZE, margin=0.1)
+    rgb, _ = render_meshes([(vertices, faces, uv, texture)], view, SIZE, background=BACKGROUND, shading="lambert")
+    return detect_face(LoadedImage(rgb, label, SIZE), with_mask=False)[0]
+
+
+def known_identities(model, response, seeds: int) -> None:
+    import toonface
+    from toonface.coarse_morphable import fit_coarse_morphable
 
     avatar = toonface.make_avatar(toonface.sample_portrait(768), template=f"ict:{ICT}", style="none")
     k = len(model.identity_basis)
@@ -69,10 +75,7 @@ def known_identities(model, response, seeds: int) -> None:
         truth = model.vertices + np.tensordot(alpha, model.identity_basis, axes=1)
         base = face_error(model, model.vertices, truth)
         for yaw in (0.0, 20.0):
-            view = orbit_view(truth, yaw, 0.0, size=SIZE, margin=0.1)
-            rgb, _ = render_meshes([(truth, avatar.faces, avatar.texture.uv, avatar.texture.image)], view, SIZE,
-                                   background=BACKGROUND, shading="lambert")
-            obs, _ = detect_face(LoadedImage(rgb, f"seed {seed}", SIZE), with_mask=False)
+            obs = render_detect(truth, avatar.faces, avatar.texture.uv, avatar.texture.image, yaw, f"seed {seed}")
             row = [seed, yaw]
             for resp in (response, None):
                 fit = fit_coarse_morphable(model, obs, adjust="id", response=resp)
@@ -93,9 +96,6 @@ def james_scan(model, response) -> None:
     from scipy.spatial import cKDTree
 
     from toonface.coarse_morphable import fit_coarse_morphable
-    from toonface.detect import detect_face
-    from toonface.render import orbit_view, render_meshes
-    from toonface.types import LoadedImage
 
     mesh = trimesh.load(JAMES / "james.obj", process=False)
     flip = np.array([-1.0, -1.0, 1.0])   # the scan is upside down in our frame: turn it about z
@@ -137,9 +137,7 @@ def james_scan(model, response) -> None:
     mean = surface_error(model.vertices)
     rows = []
     for yaw in (-20.0, 0.0, 20.0):
-        view = orbit_view(verts, yaw, 0.0, size=SIZE, margin=0.1)
-        rgb, _ = render_meshes([(verts, faces, uv, texture)], view, SIZE, background=BACKGROUND, shading="lambert")
-        obs, _ = detect_face(LoadedImage(rgb, f"james yaw {yaw:g}", SIZE), with_mask=False)
+        obs = render_detect(verts, faces, uv, texture, yaw, f"james yaw {yaw:g}")
         row = [yaw]
         for resp in (response, None):
             for adjust in ("id", "id+exp"):

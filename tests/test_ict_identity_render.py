@@ -42,29 +42,22 @@ SEEDS = (1, 2)
 YAWS = (0.0, 20.0)
 
 
-def umeyama_aligned(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """``src`` (m, 3) moved by the least-squares similarity (scale, rotation, translation) onto
-    ``dst`` (m, 3) (Umeyama 1991)."""
-    mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
-    a, b = src - mu_s, dst - mu_d
-    u, sig, vt = np.linalg.svd(b.T @ a / len(src))
-    d = np.ones(3)
-    d[-1] = np.sign(np.linalg.det(u @ vt))
-    rot = u @ np.diag(d) @ vt
-    scale = float((sig * d).sum() / (a ** 2).sum() * len(src))
-    return scale * a @ rot.T + mu_d
-
-
 def face_error(model, vertices: np.ndarray, truth: np.ndarray) -> float:
-    """Mean face-region vertex distance (metres) after the Umeyama similarity onto the truth."""
+    """Mean face-region vertex distance (metres) after the least-squares similarity (Umeyama)
+    onto the truth."""
+    from toonface.coarse import estimate_similarity_weighted
+
     face = model.parts["face"]
-    return float(np.linalg.norm(umeyama_aligned(vertices[face], truth[face]) - truth[face], axis=1).mean())
+    aligned = estimate_similarity_weighted(vertices[face], truth[face]).to_camera(vertices[face])
+    return float(np.linalg.norm(aligned - truth[face], axis=1).mean())
 
 
 def project(view: np.ndarray, points: np.ndarray, size=SIZE) -> np.ndarray:
     """(m, 2) image px of model points under a (4, 4) orthographic model -> clip matrix."""
-    clip = np.c_[points, np.ones(len(points))] @ view.T
-    return np.c_[(clip[:, 0] + 1) * 0.5 * size[0], (1 - clip[:, 1]) * 0.5 * size[1]]
+    from toonface.detector_response import view_camera
+
+    a, b = view_camera(view, size)
+    return points @ a.T + b
 
 
 @pytest.fixture(scope="module")

@@ -424,11 +424,12 @@ def blend_into_base(base: np.ndarray, image: np.ndarray, inside: np.ndarray,
     """The image layer ``image`` (h, w, 3) float laid over ``base`` (h, w, 3) float where
     ``inside`` (h, w) bool, with no seam where it ends.  On the region's outer rim (holes such as
     the eye and mouth openings do not count) the colour difference base - image is measured, and
-    each texel takes that of its nearest rim texel (smoothed); half of it is added to the image, fading to
-    nothing ``2 * reach`` texels in, and half taken from the base, fading over ``4 * reach`` out,
-    so the two layers meet at the edge and each is untouched far from it.  Then a
-    ``feather``-texel alpha ramp, and the holes are inpainted from around them (Telea).  This is the smooth, low-frequency part of a Poisson blend
-    (Perez et al. 2003) without its solve.  Laid over the base unmatched, the image's light and
+    each texel takes that of its nearest rim texel (smoothed); half of it is added to the image,
+    fading to nothing ``2 * reach`` texels in, and half taken from the base, fading over
+    ``4 * reach`` out, so the two layers meet at the edge and each is untouched far from it.
+    Then a ``feather``-texel alpha ramp, and the holes are inpainted from around them (Telea).
+    This is the smooth, low-frequency part of a Poisson blend (Perez et al. 2003) without its
+    solve.  Laid over the base unmatched, the image's light and
     the toon palette left a hard band around the face and across the forehead.  Returns uint8."""
     reach = BLEND_REACH_TEXELS if reach is None else reach
     feather = FEATHER_TEXELS if feather is None else feather
