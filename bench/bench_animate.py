@@ -28,7 +28,7 @@ DEFAULT_VIDEO = REPO.parent / "shared" / "evaldata" / "video_vtoonify" / "529.mp
 
 
 def _synthetic_weights(path: Path, frames: int, fps: float = 30.0) -> Path:
-    from toonface.animate import write_weights
+    from toonface.apps.animate import write_weights
 
     t = np.arange(frames) / fps
     names = ["jawOpen", "eyeBlinkLeft", "eyeBlinkRight", "mouthSmileLeft", "mouthSmileRight", "headYaw", "headPitch"]
@@ -51,11 +51,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import toonface
-    from toonface.animate import VideoDriver, WeightsPlayer, animate
-    from toonface.render import get_context
+    from toonface.apps.animate import VideoDriver, WeightsPlayer, animate
+    from toonface.render.gl import get_context
 
     if args.avatar:
-        from toonface.import_gltf import load_glb
+        from toonface.avatar_import import load_glb
 
         avatar = load_glb(args.avatar)
     else:

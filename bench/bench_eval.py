@@ -25,7 +25,7 @@ def main(argv=None) -> int:
         print(f"bench_eval: {args.data_dir}: no evaluation data there", file=sys.stderr)
         return 2
     out = Path(args.output or tempfile.mkdtemp(prefix="toonface-eval-")) / "report"
-    from toonface.cli import main as toonface_main
+    from toonface.apps.cli import main as toonface_main
 
     argv2 = ["eval", args.data_dir, "-o", str(out), "--quiet", "--force"]
     if args.limit:

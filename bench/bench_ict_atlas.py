@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def seam_jump(atlas: np.ndarray, inside: np.ndarray, sigma: float = 4.0) -> float:
-    from toonface.texture_ict import _fill_holes
+    from toonface.templates.ict.texture import _fill_holes
 
     region = _fill_holes(inside)
     q = atlas[:region.shape[0], :region.shape[1]].astype(np.float32)
@@ -51,9 +51,9 @@ def main() -> None:
     if not (Path(args.ict) / "FaceXModel" / "generic_neutral_mesh.obj").is_file():
         print(f"skipped: no ICT-FaceKit at {args.ict}")
         return
-    from toonface import texture_ict as ti
+    from toonface.io.samples import sample_portrait
     from toonface.pipeline import Options, fit_face
-    from toonface.samples import sample_portrait
+    from toonface.templates.ict import texture as ti
 
     reach = ti.BLEND_REACH_TEXELS
     for style in ("toon", "none"):

@@ -17,9 +17,9 @@ IMAGE = Path(sys.argv[2]) if len(sys.argv) > 2 else ROOT.parent / "shared" / "ev
 
 
 def main() -> None:
-    from toonface import template_ict
-    from toonface.io_image import load_image
+    from toonface.io.image import load_image
     from toonface.pipeline import Options, Timer, fit_face, make_avatar
+    from toonface.templates.ict import mesh as template_ict
 
     with tempfile.TemporaryDirectory() as tmp:
         old = os.environ.get("TOONFACE_CACHE_DIR")

@@ -38,7 +38,7 @@ JAMES_IDS = np.r_[0:17, 34:43, 48:68]
 
 def similarity(src: np.ndarray, dst: np.ndarray):
     """(s, R, t) least-squares similarity taking src (m, 3) onto dst (m, 3) (Umeyama 1991)."""
-    from toonface.coarse import estimate_similarity_weighted
+    from toonface.geom.align import estimate_similarity_weighted
 
     pose = estimate_similarity_weighted(src, dst)
     return pose.scale, pose.rotation, pose.translation
@@ -54,8 +54,8 @@ def render_detect(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, textu
                   label: str):
     """MediaPipe's detection (as ``make`` detects) on a lambert render of the textured mesh at
     ``yaw`` degrees, 768 px, on mid grey."""
-    from toonface.detect import detect_face
-    from toonface.render import orbit_view, render_meshes
+    from toonface.landmarks.detect import detect_face
+    from toonface.render.gl import orbit_view, render_meshes
     from toonface.types import LoadedImage
 
     view = orbit_view(vertices, yaw, 0.0, size=SIZE, margin=0.1)
@@ -65,7 +65,7 @@ def render_detect(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, textu
 
 def known_identities(model, response, seeds: int) -> None:
     import toonface
-    from toonface.coarse_morphable import fit_coarse_morphable
+    from toonface.fit.coarse_morphable import fit_coarse_morphable
 
     avatar = toonface.make_avatar(toonface.sample_portrait(768), template=f"ict:{ICT}", style="none")
     k = len(model.identity_basis)
@@ -95,7 +95,7 @@ def james_scan(model, response) -> None:
     from PIL import Image
     from scipy.spatial import cKDTree
 
-    from toonface.coarse_morphable import fit_coarse_morphable
+    from toonface.fit.coarse_morphable import fit_coarse_morphable
 
     mesh = trimesh.load(JAMES / "james.obj", process=False)
     flip = np.array([-1.0, -1.0, 1.0])   # the scan is upside down in our frame: turn it about z
@@ -158,8 +158,8 @@ def main() -> None:
     if not (ICT / "FaceXModel" / "generic_neutral_mesh.obj").is_file():
         print(f"skipped: no ICT-FaceKit at {ICT}")
         return
-    from toonface.detector_response import detector_response
-    from toonface.template_ict import load_ict_template
+    from toonface.templates.ict.mesh import load_ict_template
+    from toonface.templates.response import detector_response
 
     model = load_ict_template(ICT)
     response = detector_response(model)

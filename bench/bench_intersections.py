@@ -3,7 +3,7 @@
     PYTHONPATH=src python bench/bench_intersections.py          # sample + 3 evaldata faces
     PYTHONPATH=src python bench/bench_intersections.py --all    # every evaldata portrait
 
-Counts (edge, triangle) crossings found by ``toonface.intersections.self_intersections`` on
+Counts (edge, triangle) crossings found by ``toonface.geom.intersections.self_intersections`` on
 the sample portrait's avatar and on ../shared/evaldata faces when present, split into the
 visible surface and the mouth cavity + tongue behind the lips.  With ``--all`` it prints one
 line per portrait and a summary per pose: how many avatars are free of crossings, the median
@@ -44,8 +44,8 @@ def portraits(all_: bool) -> list[tuple[str, object, str]]:
 
 def count(avatar, model, poses) -> dict[str, tuple[int, int, int]]:
     """pose name -> (surface crossings, cavity/tongue crossings, folded visible triangles)."""
-    from toonface.intersections import _edges, self_intersections
-    from toonface.rig import flipped_triangles
+    from toonface.geom.intersections import _edges, self_intersections
+    from toonface.templates.builtin.rig import flipped_triangles
 
     cavity = np.zeros(len(avatar.vertices), bool)
     cavity[model.parts["mouth_bag"]] = True
@@ -65,11 +65,12 @@ def count(avatar, model, poses) -> dict[str, tuple[int, int, int]]:
 def main() -> None:
     import toonface
     from toonface.errors import ToonfaceError
+    from toonface.templates.builtin.mesh import builtin_template
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--all", action="store_true", help="every evaldata portrait (a few minutes)")
     args = ap.parse_args()
-    model = toonface.pipeline.get_template("builtin")
+    model = builtin_template()
     rows = []
     print(f"{'input':<58} " + " ".join(f"{n:>20}" for n in COMBOS))
     for label, src, style in portraits(args.all):

@@ -62,7 +62,7 @@ def main(argv=None) -> int:
     stages = [k for k in runs[0] if k != "total"] + ["total"]
     print(f"toonface {toonface.__version__} make on sample_portrait({args.size}) "
           f"({args.size}x{args.size}, {len(png) / 1024:.0f} KiB PNG), {args.repeats} runs after 1 warm-up")
-    from toonface.evaluate import _machine
+    from toonface.apps.evaluate import _machine
     print(f"machine: {_machine()}")
     print(f"{'stage':<10} {'median s':>9} {'min s':>8} {'max s':>8}")
     for st in stages:

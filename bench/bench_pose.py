@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import toonface
-    from toonface.evaluate import synthetic_expressions
+    from toonface.apps.evaluate import synthetic_expressions
 
     avatar = toonface.make_avatar(toonface.sample_portrait(args.size))
     n = len(avatar.vertices)
@@ -68,7 +68,7 @@ def main(argv=None) -> int:
         avatar.pose_batch(weights)
         batch_rates.append(len(weights) / (time.perf_counter() - t0))
     print(f"toonface {toonface.__version__} pose: {n} vertices, {k} shapes from {basis}")
-    from toonface.evaluate import _machine
+    from toonface.apps.evaluate import _machine
     print(f"machine: {_machine()}, numpy {np.__version__}")
     print(f"array weights: median {med:.0f} poses/s ({1000 / med:.2f} ms/pose) over {args.repeats} x {args.seconds:.1f} s "
           f"windows (min {min(rates):.0f}, max {max(rates):.0f})")

@@ -20,10 +20,10 @@ DEFAULT_ICT = REPO.parent / "shared" / "ict-facekit"
 
 
 def compare(ict_path: Path) -> list[tuple[str, float, float, float]]:
-    from toonface.coarse import estimate_similarity_weighted
-    from toonface.rig import template_expressions
-    from toonface.template_builtin import builtin_template
-    from toonface.template_ict import load_ict_template
+    from toonface.geom.align import estimate_similarity_weighted
+    from toonface.templates.builtin.mesh import builtin_template
+    from toonface.templates.builtin.rig import template_expressions
+    from toonface.templates.ict.mesh import load_ict_template
 
     ours = builtin_template()
     shapes = template_expressions(ours)

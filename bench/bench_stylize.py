@@ -23,8 +23,8 @@ def main() -> None:
     import cv2
 
     from toonface import sample_portrait
-    from toonface.detect import detect_faces
-    from toonface.stylize import stylize
+    from toonface.landmarks.detect import detect_faces
+    from toonface.stylize.styles import stylize
 
     image = sample_portrait(args.size)
     faces = detect_faces(image)

@@ -29,7 +29,7 @@ def _isolated_cache(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def builtin_model():
-    from toonface.template_builtin import builtin_template
+    from toonface.templates.builtin.mesh import builtin_template
 
     return builtin_template()
 

@@ -1,4 +1,4 @@
-"""toonface.import_gltf (glb -> Avatar) and toonface.animate (One Euro filter, weights files,
+"""toonface.avatar_import (glb -> Avatar) and toonface.apps.animate (One Euro filter, weights files,
 video / weights driven MP4s, the ``animate`` command)."""
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from toonface.animate import (  # noqa: E402
+from toonface.apps.animate import (  # noqa: E402
     HEAD_CHANNELS,
     OneEuroFilter,
     VideoDriver,
@@ -22,15 +22,15 @@ from toonface.animate import (  # noqa: E402
     read_weights,
     write_weights,
 )
+from toonface.avatar_import import load_glb  # noqa: E402
 from toonface.errors import InputNotFoundError, InvalidAvatarError, InvalidWeightsError, OutputError  # noqa: E402
-from toonface.import_gltf import load_glb  # noqa: E402
 
 EVALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "evaldata"
 CLIP = EVALDATA / "video_vtoonify" / "529_2.mp4"
 
 
 def _render_available() -> bool:
-    from toonface.render import RenderUnavailable, get_context
+    from toonface.render.gl import RenderUnavailable, get_context
 
     try:
         get_context()
@@ -46,7 +46,7 @@ needs_gl = pytest.mark.skipif(not _render_available(), reason="no OpenGL 3.3 con
 def made(tmp_path_factory):
     """(the avatar as made, the path of its saved glb) - built once for this module."""
     import toonface
-    from toonface.export_gltf import write_glb
+    from toonface.io.gltf_write import write_glb
 
     avatar = toonface.make_avatar(toonface.sample_portrait(512), options=toonface.Options(style="none"))
     path = tmp_path_factory.mktemp("animate") / "avatar.glb"
@@ -94,7 +94,7 @@ def test_load_glb_round_trip(made, loaded):
 
 
 def test_load_glb_errors(made, tmp_path):
-    from toonface.export_gltf import write_glb
+    from toonface.io.gltf_write import write_glb
 
     with pytest.raises(InputNotFoundError, match="nope.glb"):
         load_glb(tmp_path / "nope.glb")
@@ -271,7 +271,7 @@ def test_animate_errors(loaded, tmp_path):
 
 @needs_gl
 def test_cli_animate_weights(made, tmp_path, capsys):
-    from toonface.cli import main
+    from toonface.apps.cli import main
 
     w = tmp_path / "w.json"
     w.write_text(json.dumps({"fps": 12, "frames": [{"jawOpen": v, "headYaw": 20 * v} for v in (0, 0.5, 1)]}))

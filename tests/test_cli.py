@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from toonface.cli import main
+from toonface.apps.cli import main
 from toonface.errors import InputNotFoundError, InvalidImageError, NoFaceError, OutputError
 
 REPO = Path(__file__).resolve().parents[1]

@@ -14,8 +14,8 @@ needs_ict = pytest.mark.skipif(not (ICT / "FaceXModel" / "generic_neutral_mesh.o
 def test_triangulation_recovers_points_from_orbit_views():
     """Points seen through three orbit cameras (the calibration's) come back exactly; two views
     that differ only by an image shift cannot give depth, so a yaw spread is what makes it work."""
-    from toonface.detector_response import VIEWS, triangulate, view_camera
-    from toonface.render import orbit_view
+    from toonface.render.gl import orbit_view
+    from toonface.templates.response import VIEWS, triangulate, view_camera
 
     rng = np.random.default_rng(0)
     pts = rng.normal(scale=0.05, size=(40, 3))
@@ -35,8 +35,8 @@ def test_triangulation_recovers_points_from_orbit_views():
 def test_view_camera_matches_the_renderer_projection():
     """``view_camera`` maps model points to the pixels where render_meshes draws them (the
     clip -> pixel rule of the renderer: x right, y down)."""
-    from toonface.detector_response import view_camera
-    from toonface.render import orbit_view
+    from toonface.render.gl import orbit_view
+    from toonface.templates.response import view_camera
 
     pts = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.05]])
     view = orbit_view(pts, 20.0, 5.0, size=(640, 480))
@@ -54,9 +54,9 @@ def test_response_is_measured_once_cached_and_plausible(monkeypatch):
     the face, near but not on the geometric correspondence, they move with the identity modes
     about as much as the surface does, and a second load reads the same arrays from disk."""
     pytest.importorskip("mediapipe")
-    from toonface import detector_response as dr
-    from toonface.render import RenderUnavailable
-    from toonface.template_ict import load_ict_template
+    from toonface.render.gl import RenderUnavailable
+    from toonface.templates import response as dr
+    from toonface.templates.ict.mesh import load_ict_template
 
     model = load_ict_template(ICT)
     try:
@@ -89,15 +89,15 @@ def test_fit_falls_back_to_the_geometric_correspondence_without_a_response(monke
     """Where the response cannot be measured (no GL context), ``fit_face`` warns, names why, and
     fits through the registered canonical mesh; ``detector_response=False`` asks for that."""
     pytest.importorskip("mediapipe")
-    import toonface.detector_response as dr
+    import toonface.templates.ict.template as ict_template
+    from toonface.io.samples import sample_portrait
     from toonface.pipeline import Options, fit_face
-    from toonface.render import RenderUnavailable
-    from toonface.samples import sample_portrait
+    from toonface.render.gl import RenderUnavailable
 
     def unavailable(*args, **kwargs):
         raise RenderUnavailable("no EGL in this test")
 
-    monkeypatch.setattr(dr, "detector_response", unavailable)
+    monkeypatch.setattr(ict_template, "detector_response", unavailable)
     image = sample_portrait(512)
     fit = fit_face(image, Options(template=f"ict:{ICT}", style="none"))
     assert any("no EGL in this test" in w and "geometric" in w for w in fit.warnings), fit.warnings

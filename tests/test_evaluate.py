@@ -1,4 +1,4 @@
-"""toonface.evaluate: annotation readers, metrics, and the eval command on real caricatures."""
+"""toonface.apps.evaluate: annotation readers, metrics, and the eval command on real caricatures."""
 from __future__ import annotations
 
 import json
@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toonface import evaluate as ev
+from toonface.apps import evaluate as ev
 
 EVALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "evaldata"
 
@@ -175,11 +175,11 @@ def test_template_only_fit_recovers_expression():
     """Adjust Exp on a synthetic basis: a known weight is recovered from exact detections."""
     from dataclasses import replace
 
-    from toonface.coarse import project_orthographic
-    from toonface.pipeline import get_template
+    from toonface.fit.coarse import project_orthographic
+    from toonface.templates.registry import get_template
     from toonface.types import FaceObservation, Pose
 
-    model = get_template("builtin")
+    model = get_template("builtin").model
     n = len(model.vertices)
     rng = np.random.default_rng(0)
     basis = {"a": np.zeros((n, 3)), "b": np.zeros((n, 3))}
@@ -205,7 +205,7 @@ def test_template_only_fit_recovers_expression():
 def test_eval_cli_on_caricatures(tmp_path, capsys):
     """The issue's regression guard: the final mesh (fine) is no worse than the raw detector on the
     first 6 hand-labelled caricatures, and the CLI writes a complete report."""
-    from toonface.cli import main
+    from toonface.apps.cli import main
 
     out = tmp_path / "rep"
     rc = main(["eval", str(EVALDATA / "caricature_wu2018"), "-o", str(out), "--limit", "6", "--quiet",
@@ -233,7 +233,7 @@ def test_eval_cli_on_caricatures(tmp_path, capsys):
 
 
 def test_eval_help_has_example(capsys):
-    from toonface.cli import build_parser
+    from toonface.apps.cli import build_parser
 
     with pytest.raises(SystemExit):
         build_parser().parse_args(["eval", "--help"])

@@ -14,8 +14,8 @@ import trimesh
 
 from toonface.avatar import Avatar
 from toonface.errors import OutputError
-from toonface.export_gltf import read_glb_summary, vertex_normals, write_glb
-from toonface.export_obj import write_obj
+from toonface.io.gltf_write import read_glb_summary, vertex_normals, write_glb
+from toonface.io.obj_write import write_obj
 from toonface.types import Eyeball, Pose, Texture
 
 REPO = Path(__file__).resolve().parents[1]

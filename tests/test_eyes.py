@@ -2,8 +2,7 @@
 import numpy as np
 import pytest
 
-from toonface.eyes import EYEBALL_MAX_RADIUS, fit_eyeball_sphere
-
+from toonface.fit.eyes import EYEBALL_MAX_RADIUS, fit_eyeball_sphere
 
 
 def _opening(width, height, corner_depth, upper_back):

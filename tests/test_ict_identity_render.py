@@ -45,7 +45,7 @@ YAWS = (0.0, 20.0)
 def face_error(model, vertices: np.ndarray, truth: np.ndarray) -> float:
     """Mean face-region vertex distance (metres) after the least-squares similarity (Umeyama)
     onto the truth."""
-    from toonface.coarse import estimate_similarity_weighted
+    from toonface.geom.align import estimate_similarity_weighted
 
     face = model.parts["face"]
     aligned = estimate_similarity_weighted(vertices[face], truth[face]).to_camera(vertices[face])
@@ -54,7 +54,7 @@ def face_error(model, vertices: np.ndarray, truth: np.ndarray) -> float:
 
 def project(view: np.ndarray, points: np.ndarray, size=SIZE) -> np.ndarray:
     """(m, 2) image px of model points under a (4, 4) orthographic model -> clip matrix."""
-    from toonface.detector_response import view_camera
+    from toonface.templates.response import view_camera
 
     a, b = view_camera(view, size)
     return points @ a.T + b
@@ -65,11 +65,11 @@ def cases():
     """Per (seed, yaw): the truth, the render's detection and the identity-only fit."""
     pytest.importorskip("mediapipe")
     import toonface
-    from toonface.coarse_morphable import fit_coarse_morphable
-    from toonface.detect import detect_face, detect_faces
-    from toonface.detector_response import detector_response
-    from toonface.render import RenderUnavailable, orbit_view, render_meshes
-    from toonface.template_ict import load_ict_template
+    from toonface.fit.coarse_morphable import fit_coarse_morphable
+    from toonface.landmarks.detect import detect_face, detect_faces
+    from toonface.render.gl import RenderUnavailable, orbit_view, render_meshes
+    from toonface.templates.ict.mesh import load_ict_template
+    from toonface.templates.response import detector_response
     from toonface.types import LoadedImage
 
     model = load_ict_template(ICT)
@@ -102,7 +102,7 @@ def cases():
 def test_renders_are_detected_where_the_face_is(cases):
     """The render -> detect chain itself: one face, a usable size, and MediaPipe's eye points on
     ICT's eye correspondences (the eyes are the points the atlas does not mislead: ~1-2 mm)."""
-    from toonface import mediapipe_topology as mpt
+    from toonface.landmarks import topology as mpt
 
     model, out = cases
     eyes = np.unique(np.concatenate([np.ravel(mpt.LEFT_EYE), np.ravel(mpt.RIGHT_EYE)]))

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toonface import mediapipe_topology as mpt
+from toonface.landmarks import topology as mpt
 
 ICT = Path(__file__).resolve().parents[1].parent / "shared" / "ict-facekit"
 
@@ -23,12 +23,13 @@ pytestmark = pytest.mark.skipif(not (ICT / "FaceXModel" / "generic_neutral_mesh.
 @pytest.fixture(scope="module")
 def built():
     import toonface
-    from toonface.pipeline import Options, get_template, make_avatar
+    from toonface.pipeline import Options, make_avatar
+    from toonface.templates.registry import get_template
 
     opt = Options(template=f"ict:{ICT}")
     image = toonface.sample_portrait(768)
     avatar = make_avatar(image, options=opt)
-    return avatar, get_template(opt.template)
+    return avatar, get_template(opt.template).model
 
 
 def test_52_arkit_targets_on_the_head(built):

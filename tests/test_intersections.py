@@ -1,7 +1,7 @@
 """The self-intersection finder used to check expression combinations."""
 import numpy as np
 
-from toonface.intersections import self_intersections
+from toonface.geom.intersections import self_intersections
 
 
 def test_two_crossing_triangles_are_found_and_apart_ones_are_not():
@@ -16,7 +16,7 @@ def test_two_crossing_triangles_are_found_and_apart_ones_are_not():
 
 
 def test_a_closed_sphere_does_not_intersect_itself_and_a_dented_one_does():
-    from toonface.eyes import uv_sphere
+    from toonface.fit.eyes import uv_sphere
 
     pos, faces, _, _ = uv_sphere(12, 16)
     # weld the seam duplicates so neighbouring triangles share vertices
@@ -40,7 +40,7 @@ def _sheet(n, z, offset):
 
 
 def test_untangle_pulls_a_dent_back_through_the_other_sheet_and_keeps_the_rest():
-    from toonface.intersections import untangle
+    from toonface.geom.intersections import untangle
 
     top, f_top = _sheet(11, 0.1, 0)
     top[:, :2] += (0.033, 0.027)          # off the bottom grid, so crossings are not on its edges
@@ -59,8 +59,8 @@ def test_untangle_pulls_a_dent_back_through_the_other_sheet_and_keeps_the_rest()
 
 
 def test_patch_from_template_puts_the_clean_surface_back_where_it_crosses_only():
-    from toonface.intersections import patch_from_template
-    from toonface.laplacian import uniform_laplacian
+    from toonface.geom.intersections import patch_from_template
+    from toonface.geom.laplacian import uniform_laplacian
 
     top, f_top = _sheet(11, 0.1, 0)
     top[:, :2] += (0.033, 0.027)

@@ -1,4 +1,4 @@
-"""Tests for toonface.io_image: every input is generated in tmp_path with Pillow/numpy."""
+"""Tests for toonface.io.image: every input is generated in tmp_path with Pillow/numpy."""
 from __future__ import annotations
 
 import io
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from toonface import io_image
 from toonface.errors import InputNotFoundError, InvalidImageError, OutputError
-from toonface.io_image import load_image, save_png_atomic
+from toonface.io import image as io_image
+from toonface.io.image import load_image, save_png_atomic
 
 RNG = np.random.default_rng(1234)
 

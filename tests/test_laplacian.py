@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from toonface.laplacian import laplacian_deform, uniform_laplacian
+from toonface.geom.laplacian import laplacian_deform, uniform_laplacian
 
 
 def grid_mesh(n=12):

@@ -3,13 +3,13 @@ import json
 
 import numpy as np
 import pytest
+from conftest import EVALDATA, read_xy_txt, require
 
 import toonface
 from toonface.errors import NoFaceError
+from toonface.io.image import load_image
 from toonface.pipeline import Options, fit_face, landmarks68_px
-from toonface.io_image import load_image
-
-from conftest import EVALDATA, read_xy_txt, require
+from toonface.templates.builtin.mesh import builtin_template
 
 
 def nme(pred, gt):
@@ -35,7 +35,7 @@ def test_sample_avatar_lines_up_with_the_image(sample_avatar):
 
 def test_eyeballs_sit_behind_the_lids(sample_avatar):
     a = sample_avatar
-    model = toonface.pipeline.get_template("builtin")
+    model = builtin_template()
     for eye in a.eyeballs:
         loop = a.vertices[model.parts[f"{eye.side}_eye_opening"]]
         d = np.linalg.norm(loop - eye.center, axis=1)
@@ -101,7 +101,7 @@ def _caricatures(n):
 def test_fine_mesh_landmarks_not_worse_than_detector_on_caricatures():
     """The regression guard for the fine stage: the final mesh's 68 points are no farther from
     the hand labels than the raw detector's (same 68 definitions on the detections)."""
-    from toonface.pipeline import detector_landmarks68
+    from toonface.landmarks.ibug68 import detector_landmarks68
 
     det, fin = [], []
     for img_path, txt in _caricatures(10):
@@ -135,7 +135,7 @@ def _scale(path):
 
 
 def test_without_a_gl_context_the_other_outputs_are_still_written(sample_avatar, tmp_path, monkeypatch):
-    from toonface import render
+    from toonface.render import gl as render
 
     def no_gl():
         raise render.RenderUnavailable("cannot create an OpenGL 3.3 context (test)")

@@ -6,9 +6,9 @@ import os
 import numpy as np
 import pytest
 
-from toonface import render
 from toonface.avatar import Avatar
-from toonface.render import (
+from toonface.render import gl as render
+from toonface.render.gl import (
     RenderUnavailable,
     get_context,
     image_view,

@@ -6,16 +6,21 @@ import subprocess
 
 import numpy as np
 import pytest
+from conftest import EVALDATA, require
 from scipy.spatial.transform import Rotation
 
 import toonface
-from toonface import mediapipe_topology as mpt
-from toonface.deformation_transfer import transfer
-from toonface.expressions_builtin import (Context, _shape_specs, cavity_follows_lips, mirror_displacement,
-                                          right_name)
-from toonface.rig import template_expressions
-
-from conftest import EVALDATA, require
+from toonface.geom.deformation_transfer import transfer
+from toonface.landmarks import topology as mpt
+from toonface.templates.builtin.expressions import (
+    Context,
+    _shape_specs,
+    cavity_follows_lips,
+    mirror_displacement,
+    right_name,
+)
+from toonface.templates.builtin.mesh import builtin_template
+from toonface.templates.builtin.rig import template_expressions
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +72,7 @@ def test_shapes_are_local(shapes, ctx):
 
 def _lid_gap(avatar, side, vertices):
     """Largest distance from an upper-lid vertex to the lower-lid polyline, and the open height."""
-    model = toonface.pipeline.get_template("builtin")
+    model = builtin_template()
     c = Context(model)
     up, lo = c.lids(side)
     lower = vertices[lo]
@@ -93,7 +98,7 @@ def test_blink_closes_the_lid_in_front_of_the_eyeball(sample_avatar, side):
     open_gap, _ = _lid_gap(sample_avatar, side, sample_avatar.vertices)
     assert open_gap > 0.3 * height
     eye = next(e for e in sample_avatar.eyeballs if e.side == side)
-    model = toonface.pipeline.get_template("builtin")
+    model = builtin_template()
     lid = posed[model.parts[f"{side}_eye_opening"]]
     assert (np.linalg.norm(lid - eye.center, axis=1) > eye.radius).all()
 
@@ -103,10 +108,10 @@ def test_jaw_open_shows_the_mouth_interior(sample_avatar):
     the background."""
     import cv2
 
-    from toonface.render import RenderUnavailable, orbit_view, render_avatar
+    from toonface.render.gl import RenderUnavailable, orbit_view, render_avatar
 
     a = sample_avatar
-    model = toonface.pipeline.get_template("builtin")
+    model = builtin_template()
     size = (400, 400)
     view = orbit_view(a.vertices, 0, 0, size=size)
     try:
@@ -128,7 +133,7 @@ def test_jaw_open_shows_the_mouth_interior(sample_avatar):
 
 def _flipped(rest, posed, faces):
     """Triangles folded over from rest to posed (slivers ignored), as rig.unfold sees them."""
-    from toonface.rig import flipped_triangles
+    from toonface.templates.builtin.rig import flipped_triangles
 
     return flipped_triangles(rest, posed, faces)
 
@@ -148,7 +153,7 @@ def _lips_in_order(posed, up, lo):
 
 def test_combinations_stay_clean_on_the_sample(sample_avatar):
     """No triangle folds over in the common combinations, and the upper lip stays above."""
-    c = Context(toonface.pipeline.get_template("builtin"))
+    c = Context(builtin_template())
     up, lo = c.lips()
     a = sample_avatar
     for combo in COMBOS:
@@ -162,12 +167,12 @@ def test_combinations_on_caricatures_fold_at_most_a_few_corner_triangles():
     handful of tiny triangles, all at an eye or lip corner (measured after the per-shape
     unfolding: none on caricatures 3 and 12)."""
     root = require(EVALDATA / "caricature_wu2018" / "Caricature_w_landmark")
-    c = Context(toonface.pipeline.get_template("builtin"))
+    c = Context(builtin_template())
     up, lo = c.lips()
     for i in (3, 12):
         a = toonface.make_avatar(root / f"{i}.jpg", style="none")
         corner_pts = a.vertices[CORNERS]
-        cavity = np.isin(a.faces, toonface.pipeline.get_template("builtin").parts["mouth_bag"]).all(axis=1)
+        cavity = np.isin(a.faces, builtin_template().parts["mouth_bag"]).all(axis=1)
         for combo in COMBOS:
             posed = a.pose(combo).astype(float)
             bad = _flipped(a.vertices, posed, a.faces)
@@ -266,7 +271,8 @@ def test_gaze_turns_the_eyeballs(sample_avatar):
 
 def test_rigged_glb_is_valid_and_small(sample_avatar, tmp_path):
     from test_export import _validator_or_skip
-    from toonface.export_gltf import read_glb_summary
+
+    from toonface.io.gltf_write import read_glb_summary
 
     out = sample_avatar.save(tmp_path / "rigged", preview=False)
     glb = out / "avatar.glb"
@@ -289,8 +295,8 @@ def test_mediapipe_reads_our_shapes_on_the_same_side():
     """Render the avatar with one sided shape, run MediaPipe on the render: it scores that
     shape above its mirror twin, so our Left/Right agree with MediaPipe's (and ARKit's: the
     subject's side), which is what video driving relies on."""
-    from toonface.detect import detect_faces
-    from toonface.render import RenderUnavailable, orbit_view, render_avatar
+    from toonface.landmarks.detect import detect_faces
+    from toonface.render.gl import RenderUnavailable, orbit_view, render_avatar
     from toonface.types import LoadedImage
 
     a = toonface.make_avatar(toonface.sample_portrait(512), style="none")   # photo texture: easiest to read
@@ -311,7 +317,7 @@ def test_mediapipe_reads_our_shapes_on_the_same_side():
 
 def test_tongue_rests_hidden_and_comes_out_for_tongueOut(sample_avatar):
     a = sample_avatar
-    n_face = len(toonface.pipeline.get_template("builtin").vertices)
+    n_face = len(builtin_template().vertices)
     tongue = np.arange(n_face, len(a.vertices))
     assert len(tongue) > 50
     lips = a.vertices[mpt.INNER_LIPS]
@@ -322,13 +328,13 @@ def test_tongue_rests_hidden_and_comes_out_for_tongueOut(sample_avatar):
     jaw = a.pose({"jawOpen": 1.0}).astype(float)
     assert jaw[tongue, 1].mean() < a.vertices[tongue, 1].mean() - 0.1 * width  # the jaw carries it
     # its texture is the tongue colour, not skin or the dark cavity
-    from toonface.tongue import TONGUE_RGB
+    from toonface.templates.builtin.tongue import TONGUE_RGB
 
     h, w = a.texture.image.shape[:2]
     u, v = a.texture.uv[tongue[0]]
     assert tuple(a.texture.image[int(v * h), int(u * w)]) == TONGUE_RGB
     # seen from the front: hidden at rest, shown by tongueOut
-    from toonface.render import RenderUnavailable, orbit_view, render_avatar
+    from toonface.render.gl import RenderUnavailable, orbit_view, render_avatar
 
     view = orbit_view(a.vertices, 0, 0, size=(400, 400))
     try:
@@ -345,10 +351,10 @@ def test_tongue_rests_hidden_and_comes_out_for_tongueOut(sample_avatar):
 def test_rest_face_surface_does_not_pass_through_itself(sample_avatar):
     """After the smile is taken off and the lips closed, the visible surface crosses itself
     nowhere (the mouth is untangled); crossings inside the hidden cavity are not counted."""
-    from toonface.intersections import self_intersections
+    from toonface.geom.intersections import self_intersections
 
     a = sample_avatar
-    model = toonface.pipeline.get_template("builtin")
+    model = builtin_template()
     hidden = np.zeros(len(a.vertices), bool)
     hidden[model.parts["mouth_bag"]] = True
     hidden[len(model.vertices):] = True            # the tongue
@@ -359,9 +365,9 @@ def test_rest_face_surface_does_not_pass_through_itself(sample_avatar):
 def _crossings(avatar, weights):
     """(surface, cavity) crossing counts of a posed avatar: those touching the mouth cavity or
     the tongue (hidden behind the lips) apart from the visible surface's."""
-    from toonface.intersections import _edges, self_intersections
+    from toonface.geom.intersections import _edges, self_intersections
 
-    model = toonface.pipeline.get_template("builtin")
+    model = builtin_template()
     hidden = np.zeros(len(avatar.vertices), bool)
     hidden[model.parts["mouth_bag"]] = True
     hidden[len(model.vertices):] = True
@@ -374,10 +380,10 @@ def _crossings(avatar, weights):
 def test_tongue_stays_inside_the_mouth_cavity(sample_avatar):
     """The tongue is made from the cavity's floor and moves with it: it passes through nothing
     at rest, with the jaw open, or in the common combinations."""
-    from toonface.intersections import _edges, self_intersections
+    from toonface.geom.intersections import _edges, self_intersections
 
     a = sample_avatar
-    n_face = len(toonface.pipeline.get_template("builtin").vertices)
+    n_face = len(builtin_template().vertices)
     edges = _edges(np.asarray(a.faces))
     for w in ({}, {"jawOpen": 1.0}, *COMBOS):
         hits = self_intersections(a.pose(w), a.faces)
@@ -389,10 +395,10 @@ def test_no_shape_brings_the_lips_closer_than_at_rest(sample_avatar):
     """On closed rest lips any shape that lowers the upper contour below the lower one passes
     a lip through the other; every shape but the ones built to (mouthClose, the rolls) keeps
     or opens the gap, so every mix of them does too."""
-    from toonface.rig import LIP_ORDER_EXEMPT, lip_gap_change
+    from toonface.templates.builtin.rig import LIP_ORDER_EXEMPT, lip_gap_change
 
     a = sample_avatar
-    c = Context(toonface.pipeline.get_template("builtin"))
+    c = Context(builtin_template())
     up, lo = c.lips()
     up, lo = up[1:-1], lo[1:-1]
     rest = np.asarray(a.vertices, float)
@@ -454,11 +460,11 @@ def test_mending_clears_the_checked_mixes_and_keeps_the_smile(sample_avatar, mon
     in rig.CHECKED_COMBOS cross before and are free of crossings after, cavity included; the
     shapes change only near the mouth, and the smile's lip corners move as before (within
     0.3 mm), so the expression keeps its look."""
-    from toonface import rig
-    from toonface.intersections import self_intersections
-    from toonface.rig import CHECKED_COMBOS, untangle_shapes
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.builtin import rig
+    from toonface.templates.builtin.rig import CHECKED_COMBOS, untangle_shapes
 
-    model = toonface.pipeline.get_template("builtin")
+    model = builtin_template()
     n = len(model.vertices)
     monkeypatch.setattr(rig, "MEND_SHAPES", False)
     a = toonface.make_avatar(toonface.sample_portrait(512), style="none")

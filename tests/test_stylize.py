@@ -1,4 +1,4 @@
-"""Tests for toonface.stylize: spec parsing, the exaggeration warp, the toon look, ONNX models."""
+"""Tests for toonface.stylize.styles: spec parsing, the exaggeration warp, the toon look, ONNX models."""
 from __future__ import annotations
 
 import argparse
@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from toonface import mediapipe_topology as mpt
+from toonface.apps.stylize_cmd import add_stylize_command
 from toonface.errors import ModelFileError, ToonfaceError
-from toonface.stylize import (StyleResult, StyleSpec, add_stylize_command, exaggeration_warp,
-                              parse_style, stylize)
+from toonface.landmarks import topology as mpt
+from toonface.stylize.styles import StyleResult, StyleSpec, exaggeration_warp, parse_style, stylize
 
 EVALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "evaldata"
 VTOONIFY = EVALDATA / "toon_pairs_vtoonify"
@@ -22,8 +22,8 @@ VTOONIFY = EVALDATA / "toon_pairs_vtoonify"
 
 
 def _detect(pixels):
-    from toonface.detect import detect_faces
-    from toonface.io_image import load_image
+    from toonface.io.image import load_image
+    from toonface.landmarks.detect import detect_faces
 
     try:
         faces = detect_faces(load_image(pixels))
@@ -35,7 +35,7 @@ def _detect(pixels):
 @pytest.fixture(scope="module")
 def portrait():
     """(pixels, landmarks) of the bundled sample portrait at 512 px."""
-    from toonface.samples import sample_portrait
+    from toonface.io.samples import sample_portrait
 
     img = sample_portrait(512).pixels
     faces = _detect(img)
@@ -323,7 +323,7 @@ def test_onnx_missing_or_bad_model_names_the_path(tmp_path, ort):
 
 
 def test_onnx_without_onnxruntime_says_how_to_install(tmp_path, monkeypatch):
-    from toonface import stylize as st
+    from toonface.stylize import styles as st
 
     model = tmp_path / "m.onnx"
     model.write_bytes(b"x")
@@ -338,7 +338,7 @@ def test_onnx_without_onnxruntime_says_how_to_install(tmp_path, monkeypatch):
 
 
 def test_stylize_command_writes_a_png(tmp_path, portrait):
-    from toonface.io_image import load_image, save_png_atomic
+    from toonface.io.image import load_image, save_png_atomic
 
     img, _ = portrait
     src = save_png_atomic(tmp_path / "in.png", img)
@@ -362,7 +362,7 @@ def test_vtoonify_photos_keep_identity_and_look_cartoon():
     and far fewer colours cover the face."""
     if not VTOONIFY.is_dir():
         pytest.skip(f"{VTOONIFY} is absent (the ../shared evaluation data is not on this machine)")
-    from toonface.io_image import load_image
+    from toonface.io.image import load_image
 
     photos = sorted(VTOONIFY.glob("*_input.jpg"))
     if not photos:
@@ -393,8 +393,8 @@ def test_stylized_photo_is_at_least_as_well_aligned_in_3d():
     if not root.exists():
         pytest.skip(f"{root} is absent (the ../shared evaluation data is not on this machine)")
     import toonface
-    from toonface.detect import detect_faces
-    from toonface.io_image import load_image
+    from toonface.io.image import load_image
+    from toonface.landmarks.detect import detect_faces
 
     photo_err, toon_err = [], []
     for pts in sorted(root.glob("*.pts"))[:4]:

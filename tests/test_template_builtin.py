@@ -1,9 +1,10 @@
 """The built-in template made from MediaPipe's canonical mesh."""
 import numpy as np
 
-from toonface import mediapipe_topology as mpt
-from toonface.template_builtin import builtin_template, read_canonical_mesh
-from toonface.assets import FACE_LANDMARKER, load_model
+from toonface.io.assets import FACE_LANDMARKER, load_model
+from toonface.landmarks import topology as mpt
+from toonface.landmarks.canonical_mesh import read_canonical_mesh
+from toonface.templates.builtin.mesh import builtin_template
 
 
 def test_canonical_mesh_layout():
@@ -42,7 +43,7 @@ def test_subdivided_keeps_landmarks_and_opens_eyes_and_mouth(builtin_model):
 def test_subdivision_is_smooth(builtin_model):
     """New vertices leave the flat (midpoint) subdivision by a small fraction of the local edge
     length: the surface bulges smoothly between the landmarks and has no spikes."""
-    from toonface.template_builtin import open_eyes_and_mouth, subdivide_keep_vertices
+    from toonface.templates.builtin.mesh import open_eyes_and_mouth, subdivide_keep_vertices
 
     m = builtin_model
     v0, uv0, f0 = read_canonical_mesh(load_model(FACE_LANDMARKER).data)

@@ -23,13 +23,13 @@ needs_ict = pytest.mark.skipif(not (ICT / "FaceXModel" / "generic_neutral_mesh.o
 
 @pytest.fixture(scope="module")
 def ict():
-    from toonface.template_ict import load_ict_template
+    from toonface.templates.ict.mesh import load_ict_template
 
     return load_ict_template(ICT)
 
 
 def test_bogus_dir_names_path_and_missing(tmp_path):
-    from toonface.template_ict import load_ict_template
+    from toonface.templates.ict.mesh import load_ict_template
 
     (tmp_path / "FaceXModel").mkdir()
     (tmp_path / "FaceXModel" / "readme.txt").write_text("not ICT")
@@ -42,14 +42,14 @@ def test_bogus_dir_names_path_and_missing(tmp_path):
 
 
 def test_get_template_ict_prefix_errors(tmp_path):
-    from toonface.pipeline import get_template
+    from toonface.templates.registry import get_template
 
     with pytest.raises(TemplateError, match=str(tmp_path)):
         get_template(f"ict:{tmp_path}")
 
 
 def test_split_uv_seams_keeps_first_ids():
-    from toonface.template_ict import split_uv_seams
+    from toonface.templates.ict.mesh import split_uv_seams
 
     tri_v = np.array([[0, 1, 2], [0, 2, 3]])
     tri_t = np.array([[0, 1, 2], [4, 2, 3]])  # vertex 0 has two uvs: a seam
@@ -84,14 +84,14 @@ def test_model_counts_and_invariants(ict):
     assert ict.parts["face"].size >= 9409 and ict.parts["teeth"].size >= 4412
     assert (ict.uv >= 0).all() and (ict.uv <= 1).all()
     # MediaPipe's eye corners landed on ICT's (registration sanity), within 3 mm
-    from toonface.template_ict import ICT_LANDMARKS68
+    from toonface.templates.ict.mesh import ICT_LANDMARKS68
     for mp, ib in ((33, 36), (263, 45), (61, 48), (291, 54)):
         assert np.linalg.norm(ict.vertices[lv[mp]] - ict.vertices[ICT_LANDMARKS68[ib]]) < 3e-3
 
 
 @needs_ict
 def test_cache_hit_is_fast(ict):
-    from toonface import template_ict
+    from toonface.templates.ict import mesh as template_ict
 
     template_ict._LOADED.clear()
     t0 = time.perf_counter()
@@ -105,7 +105,7 @@ def test_cache_hit_is_fast(ict):
 
 
 def _synthetic_observation(model, vertices, pose):
-    from toonface.coarse import camera_to_image
+    from toonface.fit.coarse import camera_to_image
     from toonface.types import FaceObservation
 
     pts = model.landmarks478.evaluate(vertices, model.faces)
@@ -116,7 +116,7 @@ def _synthetic_observation(model, vertices, pose):
 def test_identity_only_fit_recovers_identity(ict):
     from scipy.spatial.transform import Rotation
 
-    from toonface.coarse_morphable import fit_coarse_morphable
+    from toonface.fit.coarse_morphable import fit_coarse_morphable
     from toonface.types import Pose
 
     rng = np.random.default_rng(0)
@@ -143,9 +143,9 @@ def test_identity_only_fit_recovers_identity(ict):
 
 @needs_ict
 def test_fine_head_no_seams_and_rigid_eyeballs(ict):
-    from toonface.coarse_morphable import fit_coarse_morphable
-    from toonface.coarse import project_orthographic
-    from toonface.fine_head import fit_fine_head
+    from toonface.fit.coarse import project_orthographic
+    from toonface.fit.coarse_morphable import fit_coarse_morphable
+    from toonface.fit.fine_head import fit_fine_head
     from toonface.types import Pose
 
     pose = Pose(np.eye(3), 3000.0, np.array([500.0, -500.0, 0.0]))
@@ -175,7 +175,7 @@ def _labels(i: int, scale: float) -> np.ndarray:
 @pytest.mark.skipif(not EVAL.is_dir(), reason=f"evaluation data not found at {EVAL}")
 def test_ict_fine_68_not_worse_than_builtin():
     pytest.importorskip("mediapipe")
-    from toonface.io_image import load_image
+    from toonface.io.image import load_image
     from toonface.pipeline import Options, fit_face, landmarks68_px
 
     errs = {"builtin": [], "ict": []}

@@ -1,7 +1,7 @@
 """Breadth-first background diffusion (paper Sec. 3.2.3) and projected UVs (Eq. 12)."""
 import numpy as np
 
-from toonface.texture import bfs_diffuse, project_uv
+from toonface.fit.texture import bfs_diffuse, project_uv
 from toonface.types import Pose
 
 

@@ -31,7 +31,7 @@ def _jump(out: np.ndarray, disc: np.ndarray) -> float:
 
 
 def test_image_layer_meets_the_base_without_a_seam():
-    from toonface.texture_ict import _fill_holes, blend_into_base
+    from toonface.templates.ict.texture import _fill_holes, blend_into_base
 
     base, image, inside = _scene()
     disc = _fill_holes(inside)
@@ -47,7 +47,7 @@ def test_image_layer_meets_the_base_without_a_seam():
 
 
 def test_holes_take_the_colour_around_them_not_the_base():
-    from toonface.texture_ict import blend_into_base
+    from toonface.templates.ict.texture import blend_into_base
 
     base, image, inside = _scene()
     out = blend_into_base(base, image, inside, reach=12).astype(float)
@@ -57,7 +57,7 @@ def test_holes_take_the_colour_around_them_not_the_base():
 
 
 def test_dark_irises_are_lifted_and_coloured_ones_kept():
-    from toonface.texture_ict import IRIS_MIN_LIGHTNESS, iris_colour
+    from toonface.templates.ict.texture import IRIS_MIN_LIGHTNESS, iris_colour
 
     def lightness(rgb):
         return cv2.cvtColor(np.asarray(rgb, np.float32).reshape(1, 1, 3) / 255.0, cv2.COLOR_RGB2LAB)[0, 0, 0]

@@ -7,12 +7,11 @@
 The pipeline follows "Generating Animatable 3D Cartoon Faces from Single Portraits"
 (Pan, Yang, Mu, Lai, 2023); see docs/ARCHITECTURE.md for where each stage lives.
 """
-__version__ = "0.1.0"
-
-from .avatar import Avatar  # noqa: E402
-from .errors import ToonfaceError  # noqa: E402
-from .io_image import load_image  # noqa: E402
-from .pipeline import Options, make_avatar  # noqa: E402
-from .samples import sample_portrait  # noqa: E402
+from toonface.avatar import Avatar
+from toonface.errors import ToonfaceError
+from toonface.io.image import load_image
+from toonface.io.samples import sample_portrait
+from toonface.pipeline import Options, make_avatar
+from toonface.version import __version__
 
 __all__ = ["Avatar", "Options", "ToonfaceError", "load_image", "make_avatar", "sample_portrait", "__version__"]

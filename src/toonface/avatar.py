@@ -9,8 +9,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .fsutil import atomic_output_dir
-from .types import Eyeball, Pose, Texture
+from toonface.io.files import atomic_output_dir
+from toonface.io.gltf_write import write_glb
+from toonface.io.obj_write import write_obj
+from toonface.render.gl import RenderUnavailable, make_preview
+from toonface.types import Eyeball, Pose, Texture
 
 
 @dataclass
@@ -47,8 +50,6 @@ class Avatar:
         Everything is written into a temporary sibling directory first and renamed into place,
         so ``outdir`` is either the complete result or untouched.
         """
-        from .export_gltf import write_glb
-        from .export_obj import write_obj
 
         outdir = Path(outdir)
         with atomic_output_dir(outdir, overwrite) as tmp:
@@ -56,8 +57,6 @@ class Avatar:
             write_obj(self, tmp / "avatar.obj")
             report = dict(self.report)
             if preview:
-                from .render import RenderUnavailable, make_preview
-
                 try:
                     img = make_preview(self)
                     from PIL import Image

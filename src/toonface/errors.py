@@ -73,3 +73,8 @@ EXIT_CODES = {
     InvalidAvatarError.exit_code: "avatar file (.glb) not usable",
     InvalidWeightsError.exit_code: "weights file (CSV / JSON) not usable",
 }
+
+
+def exit_codes_text() -> str:
+    """The exit-code table for a command's ``--help`` epilog."""
+    return "exit codes:\n" + "\n".join(f"  {k:<3} {v}" for k, v in sorted(EXIT_CODES.items()))

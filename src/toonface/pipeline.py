@@ -1,31 +1,32 @@
 """The whole pipeline as one call: image in, :class:`Avatar` out (paper Fig. 2).
 
-    load -> detect -> coarse (3.1) -> eye refinement (3.2.1) -> fine (3.2.2) -> texture (3.2.3)
-         -> eyeballs (4.3) -> Avatar
+    load -> detect -> stylize -> template -> coarse (3.1) -> eye refinement (3.2.1) -> fine (3.2.2)
+         -> texture (3.2.3) -> rig (3.3) -> eyes and parts (4.3) -> Avatar
 
-Each stage is a plain function in its own module; this file only sequences them, times them
-and collects warnings.
+Each stage is a plain function or a method of the template (templates/base.py: one interface for
+every template); this file only sequences them, times them and collects warnings, and never asks
+which template it holds.
 """
 from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
-from functools import lru_cache
+from dataclasses import dataclass, field, replace
 from typing import Callable, Iterator
 
 import numpy as np
 
-from . import mediapipe_topology as mpt
-from .assets import FACE_LANDMARKER, SELFIE_SEGMENTER, load_model
-from .avatar import Avatar
-from .coarse import fit_coarse, project_orthographic
-from .detect import detect_face
-from .eyes import build_eyeball, refine_eye_landmarks
-from .fine import fit_fine
-from .io_image import load_image
-from .texture import build_texture
-from .types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage, Texture
+from toonface.avatar import Avatar
+from toonface.fit.coarse import project_orthographic
+from toonface.fit.eyes import refine_eye_landmarks
+from toonface.io.assets import FACE_LANDMARKER, SELFIE_SEGMENTER, load_model
+from toonface.io.image import load_image
+from toonface.landmarks.detect import detect_face
+from toonface.stylize.styles import stylize
+from toonface.templates.base import RigOutput, Template
+from toonface.templates.registry import get_template
+from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage
+from toonface.version import __version__
 
 ProgressFn = Callable[[str, int, int], None]
 STAGES = ("load", "detect", "stylize", "template", "coarse", "fine", "texture", "rig", "eyes")
@@ -66,23 +67,10 @@ class Timer:
         finally:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
 
-
-def get_template(name: str) -> FaceModel:
-    """A FaceModel by name: ``builtin`` (MediaPipe canonical mesh) or ``ict:PATH`` (an
-    ICT-FaceKit checkout, see template_ict.py)."""
-    from .errors import TemplateError
-
-    if name == "builtin":
-        from .template_builtin import builtin_template
-
-        return builtin_template()
-    # --- ICT-FaceKit template (template_ict.py) ---
-    if name.startswith("ict:"):
-        from .template_ict import load_ict_template
-
-        return load_ict_template(name[4:])
-    # --- end ICT-FaceKit ---
-    raise TemplateError(f"{name}: unknown template (available: builtin, ict:PATH)")
+    def note(self, text: str) -> None:
+        """Progress inside a stage (long one-off work), through the same callback."""
+        if self.progress:
+            self.progress(text, 0, 0)
 
 
 def mesh_landmarks(model: FaceModel, fine: FineFit, coarse: CoarseFit, obs: FaceObservation) -> tuple[np.ndarray, np.ndarray]:
@@ -97,20 +85,6 @@ def mesh_landmarks(model: FaceModel, fine: FineFit, coarse: CoarseFit, obs: Face
     return lm68, lm478
 
 
-def build_eyeballs(model: FaceModel, vertices: np.ndarray, coarse: CoarseFit, image: np.ndarray,
-                   obs: FaceObservation, lm2d: np.ndarray):
-    """Both eyeballs behind the fitted eye openings, textured from the detected irises."""
-    eyes = []
-    for side, opening, contour, centre, ring in (
-        ("right", "right_eye_opening", mpt.RIGHT_EYE, mpt.RIGHT_IRIS_CENTER, mpt.RIGHT_IRIS),
-        ("left", "left_eye_opening", mpt.LEFT_EYE, mpt.LEFT_IRIS_CENTER, mpt.LEFT_IRIS),
-    ):
-        width = float(np.linalg.norm(vertices[contour[0]] - vertices[contour[8]]))
-        eyes.append(build_eyeball(side, vertices[model.parts[opening]], width, coarse.pose, image,
-                                  obs.landmarks[centre, :2], obs.landmarks[ring, :2], lm2d[contour]))
-    return tuple(eyes)
-
-
 @dataclass(frozen=True)
 class FitResult:
     """The geometric stages' outputs for one image (what ``toonface eval`` compares)."""
@@ -121,6 +95,7 @@ class FitResult:
     fine: FineFit
     warnings: tuple[str, ...]
     pixels: np.ndarray | None = None     # the image fitted: the stylized one when a style is used
+    template: Template | None = None     # the template that fitted it (its texture and rig stages follow)
 
 
 def landmarks68_px(model: FaceModel, vertices: np.ndarray, pose) -> np.ndarray:
@@ -128,51 +103,8 @@ def landmarks68_px(model: FaceModel, vertices: np.ndarray, pose) -> np.ndarray:
     return project_orthographic(pose, model.landmarks68.evaluate(vertices, model.faces))
 
 
-def detector_landmarks68(landmarks2d: np.ndarray, mixes: list | None = None) -> np.ndarray:
-    """The raw-detector baseline: the iBUG-68 definitions (data/ibug68_mediapipe.json mixes, or
-    ``mixes``) evaluated directly on detected MediaPipe points.  (478, >=2) -> (68, 2)."""
-    pts = np.asarray(landmarks2d, float)[:, :2]
-    return ibug68_mixing_matrix(mixes, len(pts)) @ pts
-
-
-@lru_cache(maxsize=1)
-def _packaged_mixes() -> tuple:
-    import json
-    from importlib import resources
-
-    table = json.loads(resources.files("toonface").joinpath("data/ibug68_mediapipe.json").read_text())
-    return tuple(tuple((int(i), float(w)) for i, w in mix) for mix in table["points"])
-
-
-def ibug68_mixing_matrix(mixes: list | None = None, n_points: int = 478) -> np.ndarray:
-    """(68, n_points) weights: each iBUG-68 point as a normalised mix of MediaPipe landmarks."""
-    entries = _packaged_mixes() if mixes is None else mixes
-    mix = np.zeros((len(entries), n_points))
-    for k, row in enumerate(entries):
-        for idx, w in row:
-            mix[k, int(idx)] += float(w)
-    return mix / mix.sum(axis=1, keepdims=True)
-
-
-def _response_for(model: FaceModel, timer: Timer):
-    """The model's DetectorResponse (measured once per template and cached; progress reported
-    through the timer's callback) and warnings; None and a warning where it cannot be measured."""
-    from .detector_response import detector_response
-    from .render import RenderUnavailable
-
-    def progress(done: int, total: int) -> None:
-        if timer.progress and (done == 1 or done % 20 == 0 or done == total):
-            timer.progress(f"coarse: measuring MediaPipe's response to the template (once) {done}/{total}", 0, 0)
-
-    try:
-        return detector_response(model, progress), []
-    except (RenderUnavailable, RuntimeError) as exc:
-        return None, [f"MediaPipe's response to the template could not be measured ({exc}); "
-                      "the fit uses the geometric landmark correspondence"]
-
-
 def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | None = None) -> FitResult:
-    """detect -> coarse -> eye refinement -> fine on a loaded image."""
+    """detect -> stylize -> coarse -> eye refinement -> fine on a loaded image."""
     opt = options or Options()
     timer = timer or Timer()
     warnings = list(image.warnings)
@@ -183,39 +115,25 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
     pixels = image.pixels
     with timer.stage("stylize"):
         if opt.style != "none":
-            from dataclasses import replace
-
-            from .stylize import stylize
-
             styled = stylize(image.pixels, obs.landmarks, opt.style, exaggerate=opt.exaggerate)
             pixels = styled.image
             warnings += list(styled.notes)
             if styled.landmarks is not None:
                 obs = replace(obs, landmarks=styled.landmarks)
     with timer.stage("template"):
-        model = get_template(opt.template)
+        template = get_template(opt.template)
     with timer.stage("coarse"):
-        if model.identity_basis is not None:  # --- morphable model (coarse_morphable.py) ---
-            from .coarse_morphable import fit_coarse_morphable
-
-            response, notes = _response_for(model, timer) if opt.detector_response else (None, [])
-            warnings += notes
-            coarse = fit_coarse_morphable(model, obs, response=response)
-        else:
-            coarse = fit_coarse(model, obs)
+        result = template.fit_coarse(obs, detector_response=opt.detector_response, note=timer.note)
+        coarse = result.fit
+        warnings += list(result.warnings)
     with timer.stage("fine"):
         targets = obs.landmarks[:, :2]
         snapped = np.zeros(0, np.int64)
         if opt.eye_refine:
             targets, snapped, notes = refine_eye_landmarks(pixels, targets)
             warnings += notes
-        if model.weld is not None or model.identity_basis is not None:  # --- full head (fine_head.py) ---
-            from .fine_head import fit_fine_head
-
-            fine = fit_fine_head(model, coarse, targets, snapped)
-        else:
-            fine = fit_fine(model, coarse, targets, snapped)
-    return FitResult(model, obs, coarse, fine, tuple(warnings), pixels)
+        fine = template.fit_fine(coarse, targets, snapped)
+    return FitResult(template.model, obs, coarse, fine, tuple(warnings), pixels, template)
 
 
 def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer | None = None) -> Avatar:
@@ -223,50 +141,23 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
     opt = options or Options()
     timer = timer or Timer()
     fit = fit_face(image, opt, timer)
-    model, obs, coarse, fine = fit.model, fit.observation, fit.coarse, fit.fine
+    template, model, obs, coarse, fine = fit.template, fit.model, fit.observation, fit.coarse, fit.fine
     warnings = list(fit.warnings)
     pixels = fit.pixels if fit.pixels is not None else image.pixels
     with timer.stage("texture"):
-        if model.identity_basis is not None:  # --- ICT: texture in ICT's UV atlas (texture_ict.py) ---
-            from .texture_ict import build_texture_ict, drawn_faces
-
-            texture = build_texture_ict(model, coarse.pose, fine.vertices, pixels, obs)
-            avatar_faces = drawn_faces(model)
-        else:
-            texture = build_texture(model, coarse.pose, fine.vertices, pixels, obs)
-            avatar_faces = model.faces
+        texture = template.build_texture(coarse.pose, fine.vertices, pixels, obs)
     lm68, lm478 = mesh_landmarks(model, fine, coarse, obs)
-    neutral, expressions, removed = fine.vertices, {}, {}
     with timer.stage("rig"):
-        if opt.rig and model.identity_basis is None:
-            from .rig import rig_face
-
-            rigged = rig_face(model, fine.vertices, obs.blendshapes, keep_expression=opt.keep_expression)
-            neutral, expressions, removed = rigged.neutral, rigged.expressions, rigged.removed
-        elif opt.rig:  # --- ICT: its own shapes by deformation transfer (rig_ict.py) ---
-            from .rig_ict import rig_ict
-
-            rigged = rig_ict(model, fine.vertices, obs.blendshapes, keep_expression=opt.keep_expression,
-                             expression_coefficients=coarse.expression_coefficients)
-            neutral, expressions, removed = rigged.neutral, rigged.expressions, rigged.removed
-    with timer.stage("eyes"):
-        if model.identity_basis is not None:  # --- ICT: the eyeballs are part of the head mesh ---
-            eyeballs = ()
+        if opt.rig:
+            rig = template.rig(fine.vertices, obs, coarse, opt.keep_expression)
         else:
-            eyeballs = build_eyeballs(model, neutral, coarse, pixels, obs, lm478)
-            if expressions:
-                from .rig import rig_eyeballs
-                from .tongue import append_tongue, build_tongue, paint_tongue
-
-                eyeballs = rig_eyeballs(eyeballs)
-                tex_image = texture.image.copy()
-                tongue_uv = paint_tongue(tex_image)
-                neutral, avatar_faces, uv, expressions = append_tongue(
-                    neutral, avatar_faces, texture.uv, expressions, build_tongue(model, neutral, expressions), tongue_uv)
-                texture = Texture(uv=uv, image=tex_image)
+            rig = RigOutput(fine.vertices, {}, {})
+    with timer.stage("eyes"):
+        parts = template.finish(rig, texture, coarse, pixels, obs, lm478)
+    removed = rig.removed
     inv = 1.0 / image.scale
     report = {
-        "toonface_version": _version(),
+        "toonface_version": __version__,
         "input": {"source": image.source, "original_size": list(image.original_size),
                   "working_size": list(image.size), "scale": image.scale},
         "template": {"name": model.name, "version": model.version, "vertices": int(len(model.vertices)),
@@ -279,23 +170,19 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
                 "eye_landmarks_snapped": int(len(fine.eye_snapped))},
         "expression_scores": {k: round(v, 4) for k, v in obs.blendshapes.items()},
         "style": {"name": opt.style, "exaggerate": opt.exaggerate if opt.style == "toon" else None},
-        "rig": {"morph_targets": len(expressions), "expression_removed": {k: round(v, 4) for k, v in removed.items()},
-                "kept_expression": bool(opt.keep_expression)},
+        "rig": {"morph_targets": len(parts.expressions),
+                "expression_removed": {k: round(v, 4) for k, v in removed.items()},
+                "kept_expression": bool(opt.keep_expression), "corrections": list(rig.corrections)},
         "models": [load_model(FACE_LANDMARKER, opt.landmarker_model).describe()]
         + ([load_model(SELFIE_SEGMENTER, opt.segmenter_model).describe()] if opt.person_mask else []),
         "timings_s": timer.timings,
         "warnings": warnings,
         "landmark_units": "pixels of the original input image (x right, y down)",
     }
-    return Avatar(name="toonface_head", vertices=neutral, faces=avatar_faces, texture=texture,
-                  eyeballs=eyeballs, camera=coarse.pose, input_image=pixels,
-                  landmarks68=lm68 * inv, landmarks478=lm478 * inv, expressions=expressions, report=report)
-
-
-def _version() -> str:
-    from . import __version__
-
-    return __version__
+    return Avatar(name="toonface_head", vertices=parts.vertices, faces=parts.faces, texture=parts.texture,
+                  eyeballs=parts.eyeballs, camera=coarse.pose, input_image=pixels,
+                  landmarks68=lm68 * inv, landmarks478=lm478 * inv, expressions=dict(parts.expressions),
+                  report=report)
 
 
 def make_avatar(image, *, options: Options | None = None, progress: ProgressFn | None = None, **kwargs) -> Avatar:

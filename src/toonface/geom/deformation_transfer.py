@@ -1,0 +1,127 @@
+"""Deformation transfer (Sumner and Popovic 2004; paper Sec. 3.3, Eq. 14-16).
+
+Moves the template's expression shapes ``S_i`` (deformations of the template neutral ``S_0``)
+onto a new neutral face ``S_0'`` with the same topology, by copying per-triangle deformation
+gradients.  Both neutrals are first aligned by a similarity, so the transfer commutes with any
+rigid motion and uniform scaling of ``S_0'``.  The normal equations are factored once per face
+and all shapes' right-hand sides are back-substituted together.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from toonface.geom.align import estimate_similarity_weighted
+
+# V4 = V1 + (V2 - V1) x (V3 - V1) / sqrt(|(V2 - V1) x (V3 - V1)|)   (Eq. 14)
+REGULARISATION = 1e-8   # weight tying vertices to the target neutral (removes the translation null space)
+
+
+def fourth_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Paper Eq. 14: per-triangle fourth vertex ``v1 + n / sqrt(|n|)`` with ``n = e1 x e2``,
+    which makes the triangle's frame invertible and scales its normal direction like its edges.
+    (f, 3) result."""
+    v1, v2, v3 = (vertices[faces[:, k]] for k in range(3))
+    n = np.cross(v2 - v1, v3 - v1)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return v1 + n / np.sqrt(np.maximum(length, 1e-30))
+
+
+def frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(f, 3, 3) matrices ``[v2 - v1, v3 - v1, v4 - v1]`` (columns) of each triangle."""
+    v1 = vertices[faces[:, 0]]
+    v4 = fourth_vertices(vertices, faces)
+    return np.stack([vertices[faces[:, 1]] - v1, vertices[faces[:, 2]] - v1, v4 - v1], axis=2)
+
+
+def deformation_gradients(rest: np.ndarray, deformed: np.ndarray, faces: np.ndarray,
+                          rest_inverse: np.ndarray | None = None) -> np.ndarray:
+    """Paper Eq. 15: source gradients ``Q_j = V~_j V_j^-1`` from rest to deformed, (f, 3, 3).
+    ``rest_inverse`` may pass precomputed ``V_j^-1``."""
+    inv = np.linalg.inv(frames(rest, faces)) if rest_inverse is None else rest_inverse
+    return frames(deformed, faces) @ inv
+
+
+@dataclass(frozen=True)
+class TransferSystem:
+    """The factored least-squares system of Eq. 16 for one target neutral.
+
+    Unknowns are the target's vertices and one fourth vertex per triangle.  Each triangle's
+    target gradient ``T_j = X_j C V'_j^-1`` is linear in them (``C`` maps the four corners to
+    edge vectors), so ``sum_j ||T_j - Q_j||_F^2`` is ``||A x - b||^2`` with one ``A`` for x, y, z.
+    """
+
+    matrix: sp.csr_matrix          # A: (3f, n + f)
+    lu: object                     # factorisation of the Schur complement on the n vertices
+    coupling: sp.csr_matrix        # N_v4: (n, f) block of A^T A + eps I
+    inv_diag4: np.ndarray          # (f,) inverse of the (diagonal) N_44 block
+    n_vertices: int
+    target_rest: np.ndarray        # (n + f, 3) target neutral with its fourth vertices (aligned frame)
+    faces: np.ndarray
+    align: tuple                   # (rotation, scale, translation) target -> source frame
+
+    def solve(self, gradients: np.ndarray) -> np.ndarray:
+        """(k, f, 3, 3) source gradients -> (k, n, 3) target vertices (aligned frame)."""
+        k, f = gradients.shape[:2]
+        # rows of A are (triangle j, column c); b for coordinate d is Q_j[d, c]
+        b = gradients.transpose(1, 3, 0, 2).reshape(3 * f, k * 3)      # [(j, c), (shape, d)]
+        rhs = self.matrix.T @ b + REGULARISATION * np.tile(self.target_rest, (1, k))
+        n = self.n_vertices
+        reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
+        x = self.lu.solve(np.asarray(reduced))
+        return x.reshape(n, k, 3).transpose(1, 0, 2)
+
+
+def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutral: np.ndarray) -> TransferSystem:
+    """Factor Eq. 16 for ``target_neutral`` (n, 3) after aligning it to ``source_neutral``."""
+    pose = estimate_similarity_weighted(target_neutral, source_neutral)
+    aligned = pose.to_camera(target_neutral)
+    n, f = len(aligned), len(faces)
+    inv = np.linalg.inv(frames(aligned, faces))                        # (f, 3, 3)
+    c = np.array([[-1.0, -1.0, -1.0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])  # corners -> edges
+    m = c @ inv                                                         # (f, 4, 3): T_j = X_j M_j
+    corners = np.column_stack([faces, n + np.arange(f)])                # (f, 4) unknown ids
+    rows = (3 * np.arange(f)[:, None, None] + np.arange(3)[None, None, :]).repeat(4, axis=1)
+    cols = np.broadcast_to(corners[:, :, None], (f, 4, 3))
+    a = sp.csr_matrix((m.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * f, n + f))
+    normal = (a.T @ a + REGULARISATION * sp.identity(n + f)).tocsr()
+    # each fourth vertex belongs to one triangle only, so N_44 is diagonal and can be eliminated
+    # exactly (Schur complement): the factorised system is n x n instead of (n + f) x (n + f)
+    n_vv, n_v4 = normal[:n, :n], normal[:n, n:]
+    inv4 = 1.0 / normal[n:, n:].diagonal()
+    schur = (n_vv - n_v4 @ sp.diags(inv4) @ n_v4.T).tocsc()
+    lu = spla.splu(schur, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    rest = np.vstack([aligned, fourth_vertices(aligned, faces)])
+    return TransferSystem(a, lu, n_v4.tocsr(), inv4, n, rest, faces, (pose.rotation, pose.scale, pose.translation))
+
+
+def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutral: np.ndarray,
+             faces: np.ndarray, system: TransferSystem | None = None) -> np.ndarray:
+    """Deformation transfer of (k, n, 3) source shapes (absolute positions) onto
+    ``target_neutral``; returns (k, n, 3) target displacements from ``target_neutral``."""
+    system = system or transfer_system(target_neutral, faces, source_neutral)
+    inv = np.linalg.inv(frames(source_neutral, faces))
+    q = np.broadcast_to(np.eye(3), (len(source_shapes), len(faces), 3, 3)).copy()
+    for k, shape in enumerate(source_shapes):
+        # triangles the shape does not move keep the identity gradient
+        moved = np.any(shape != source_neutral, axis=1)
+        tri = np.flatnonzero(moved[faces].any(axis=1))
+        if len(tri):
+            q[k, tri] = frames(shape, faces[tri]) @ inv[tri]
+    solved = system.solve(q)                                            # aligned frame
+    rot, scale, trans = system.align
+    back = ((solved - trans) @ rot) / scale                             # to the target's frame
+    # the solve fixes each shape up to a translation: anchor it where the source does not move
+    # (zero displacement there on average), or by the source's mean motion for a global shape
+    disp = back - target_neutral[None]
+    src_disp = source_shapes - source_neutral[None]
+    for k in range(len(disp)):
+        still = ~np.any(src_disp[k] != 0, axis=1)
+        if still.sum() >= 3:
+            disp[k] -= disp[k][still].mean(axis=0)
+        else:
+            disp[k] += (src_disp[k].mean(axis=0) @ rot) / scale - disp[k].mean(axis=0)
+    return disp

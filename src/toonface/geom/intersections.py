@@ -1,0 +1,253 @@
+"""Self-intersection of a triangle mesh: which edges pass through which triangles.
+
+Two triangles that do not share a vertex intersect (in the generic, non-coplanar case) exactly
+when an edge of one crosses the other, so testing every edge against the nearby triangles
+finds every crossing.  Candidates come from a uniform grid with cells two median edges wide (a box touches every
+cell it overlaps); the segment test is
+Moller-Trumbore, vectorised over all candidate pairs.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from toonface.geom.laplacian import adjacency, solve_with_fixed
+
+
+def _cells(lo: np.ndarray, hi: np.ndarray, size: float, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(owner index, cell key) for every grid cell each box [lo, hi] (k, 3) touches."""
+    a = np.floor((lo - origin) / size).astype(np.int64)
+    b = np.floor((hi - origin) / size).astype(np.int64)
+    ext = b - a + 1                                    # cells along x, y, z per box
+    count = ext.prod(axis=1)
+    owners = np.repeat(np.arange(len(a)), count)
+    k = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    sy, sz = ext[owners, 1], ext[owners, 2]
+    cell = a[owners] + np.column_stack([k // (sy * sz), (k // sz) % sy, k % sz])
+    return owners, (cell[:, 0] * 1_000_003 + cell[:, 1]) * 1_000_033 + cell[:, 2]
+
+
+def _pairs(edge_cells: tuple[np.ndarray, np.ndarray], tri_cells: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """(m, 2) (edge, triangle) pairs that share a grid cell (a pair sharing several cells
+    repeats; the caller de-duplicates the few hits)."""
+    e_own, e_key = edge_cells
+    t_own, t_key = tri_cells
+    order = np.argsort(t_key, kind="stable")
+    t_key, t_own = t_key[order], t_own[order]
+    start = np.searchsorted(t_key, e_key, side="left")
+    stop = np.searchsorted(t_key, e_key, side="right")
+    count = stop - start
+    if count.sum() == 0:
+        return np.zeros((0, 2), np.int64)
+    edge = np.repeat(e_own, count)
+    offset = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    tri = t_own[np.repeat(start, count) + offset]
+    return np.column_stack([edge, tri])      # may repeat a pair that shares several cells
+
+
+def _segment_hits(p0: np.ndarray, p1: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray,
+                  eps: float = 1e-12) -> np.ndarray:
+    """(m,) bool: segment p0-p1 crosses triangle abc strictly inside (Moller-Trumbore)."""
+    d = p1 - p0
+    e1, e2 = b - a, c - a
+    h = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, h)
+    ok = np.abs(det) > eps
+    inv = np.divide(1.0, det, out=np.zeros_like(det), where=ok)
+    s = p0 - a
+    u = inv * np.einsum("ij,ij->i", s, h)
+    q = np.cross(s, e1)
+    v = inv * np.einsum("ij,ij->i", d, q)
+    t = inv * np.einsum("ij,ij->i", e2, q)
+    margin = 1e-9
+    return ok & (u > margin) & (v > margin) & (u + v < 1 - margin) & (t > margin) & (t < 1 - margin)
+
+
+def _edges(faces: np.ndarray) -> np.ndarray:
+    """(m, 2) unique sorted vertex pairs of the triangles, in lexicographic order."""
+    pairs = np.sort(np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1).astype(np.int64)
+    if len(pairs) == 0:
+        return pairs.reshape(0, 2)
+    n = int(pairs.max()) + 1
+    key = np.unique(pairs[:, 0] * n + pairs[:, 1])
+    return np.column_stack([key // n, key % n])
+
+
+def _crossings(v: np.ndarray, edges: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(k, 2) (edge row, face row) crossings among ``edges`` (m, 2) and triangles ``f``."""
+    lengths = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
+    # cells one and a half typical edges wide: few candidates per cell; long edges span more
+    size = max(1.5 * float(np.median(lengths)), 1e-9)
+    origin = v.min(axis=0)
+    ev = v[edges]
+    tv = v[f]
+    emin, emax, tmin, tmax = ev.min(axis=1), ev.max(axis=1), tv.min(axis=1), tv.max(axis=1)
+    pairs = _pairs(_cells(emin, emax, size, origin), _cells(tmin, tmax, size, origin))
+    if len(pairs) == 0:
+        return pairs
+    e, t = pairs[:, 0], pairs[:, 1]
+    # most candidates are an edge and a triangle that share a vertex (neighbours): drop those
+    # first, then the pairs whose boxes do not overlap, one axis at a time, then the exact test
+    a, b = edges[e, 0], edges[e, 1]
+    apart = np.ones(len(e), bool)
+    for k in range(3):
+        c = f[t, k]
+        apart &= (a != c) & (b != c)
+    e, t = e[apart], t[apart]
+    for ax in range(3):
+        keep = (emin[e, ax] <= tmax[t, ax]) & (emax[e, ax] >= tmin[t, ax])
+        e, t = e[keep], t[keep]
+    hit = _segment_hits(v[edges[e, 0]], v[edges[e, 1]], v[f[t, 0]], v[f[t, 1]], v[f[t, 2]])
+    key = np.unique(e[hit] * len(f) + t[hit])
+    return np.column_stack([key // len(f), key % len(f)])
+
+
+def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(k, 2) array of (edge index, triangle index) where a mesh edge passes through a
+    triangle it does not touch.  Edges are the unique sorted vertex pairs of ``faces``, in the
+    order ``np.unique`` gives them."""
+    f = np.asarray(faces, dtype=np.int64)
+    return _crossings(np.asarray(vertices, dtype=np.float64), _edges(f), f)
+
+
+def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, rounds: int = 12,
+             step: float = 0.8, hidden: np.ndarray | None = None,
+             behind: np.ndarray | None = None, patience: int | None = None) -> tuple[np.ndarray, int]:
+    """Smooth a mesh where it passes through itself: the vertices of every crossing edge and
+    triangle (those ``movable``, (n,) bool) move ``step`` of the way to their neighbours' mean,
+    round after round, until nothing crosses.  The triangles near the movable vertices are
+    searched (movable or not); after each round only the edges and triangles that moved are
+    searched again, against what lies near them (``_crossings_after_move``).
+    ``hidden`` (n,) bool: where a crossing involves a hidden vertex (the mouth cavity), only its
+    hidden vertices move, so the visible surface keeps its shape and the hidden one gives way.
+    ``behind`` (n,) bool: a vertex outside it moves towards its neighbours outside it only (the
+    lips are never pulled into the cavity behind them).  ``patience``: stop once the number of
+    crossings has not reached a new low for that many rounds.
+    Returns the vertices and the number of crossings left among the triangles searched."""
+    import scipy.sparse as sp
+
+    v = np.asarray(vertices, dtype=np.float64).copy()
+    f = np.asarray(faces, dtype=np.int64)
+    if not movable.any():
+        return v, 0
+    # every triangle near the movable vertices, movable or not (a movable surface can cross a
+    # fixed one)
+    edge_len = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
+    pad = 4.0 * edge_len
+    local = f[faces_near(v, f, movable, pad)]
+    adj = adjacency(len(v), f)
+    if behind is not None:
+        # a vertex in front is smoothed among its neighbours in front only
+        coo = adj.tocoo()
+        keep = behind[coo.row] | ~behind[coo.col]
+        adj = sp.csr_matrix((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=adj.shape)
+    deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+    local_edges = _edges(local)
+    hits = _crossings(v, local_edges, local)
+    pair = np.concatenate([local_edges[hits[:, 0]], local[hits[:, 1]]], axis=1)   # (h, 5) vertices
+    fewest, since = len(pair), 0
+    for _ in range(rounds):
+        if len(pair) == 0:
+            break
+        if len(pair) < fewest:
+            fewest, since = len(pair), 0
+        elif patience is not None and since >= patience:
+            break
+        since += 1
+        if hidden is None:
+            involved = np.unique(pair)
+        else:
+            inner = hidden[pair].any(axis=1)
+            hid_rows = pair[inner]
+            involved = np.unique(np.concatenate([pair[~inner].ravel(), hid_rows[hidden[hid_rows]]]))
+        involved = involved[movable[involved]]
+        if len(involved) == 0:
+            break
+        mean = (adj[involved] @ v) / deg[involved, None]
+        v[involved] += step * (mean - v[involved])
+        pair = _crossings_after_move(v, local, local_edges, pair, involved, pad)
+    return v, len(pair)
+
+
+def _crossings_after_move(v: np.ndarray, faces: np.ndarray, edges: np.ndarray, before: np.ndarray,
+                          moved_ids: np.ndarray, pad: float) -> np.ndarray:
+    """The crossings among ``faces`` (and their ``edges``) once the vertices ``moved_ids`` have
+    moved, as (h, 5) vertex rows (edge, triangle): those of ``before`` that touch nothing that
+    moved (unchanged), and every crossing of a moved edge or triangle, searched among the
+    triangles and edges within ``pad`` of the moved vertices."""
+    moved = np.zeros(len(v), bool)
+    moved[moved_ids] = True
+    kept = before[~moved[before].any(axis=1)]
+    lo, hi = v[moved_ids].min(axis=0) - pad, v[moved_ids].max(axis=0) + pad
+    tv, ev = v[faces], v[edges]
+    near_f = np.all((tv.min(axis=1) <= hi) & (tv.max(axis=1) >= lo), axis=1)
+    near_e = np.all((ev.min(axis=1) <= hi) & (ev.max(axis=1) >= lo), axis=1)
+    f_near, e_near = faces[near_f], edges[near_e]
+    f_moved, e_moved = f_near[moved[f_near].any(axis=1)], e_near[moved[e_near].any(axis=1)]
+    found = [kept]
+    for e_set, f_set in ((e_moved, f_near), (e_near, f_moved)):
+        if len(e_set) and len(f_set):
+            h = _crossings(v, e_set, f_set)
+            found.append(np.concatenate([e_set[h[:, 0]], f_set[h[:, 1]]], axis=1))
+    rows = np.concatenate(found, axis=0)
+    return np.unique(rows, axis=0) if len(rows) else rows.reshape(0, 5)
+
+
+def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray, bilaplacian,
+                        rounds: int = 4, rings: int = 3, free: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    """Replace the parts of a mesh that pass through themselves by the template's own surface
+    there, bent to fit what surrounds them.
+
+    Where ``vertices`` cross (self_intersections), the crossing vertices and ``rings`` rings
+    around them take the template's positions plus the smoothest displacement field (the
+    bi-Laplacian ``bilaplacian``, (n, n), minimised) that meets the mesh's displacement from the
+    template outside that region.  The template (same topology, same frame) is free of
+    crossings, so its local shape undoes folds that neighbour-averaging cannot (a fitted lip
+    corner folded over the other lip).  The region grows by two rings each round that still
+    finds crossings; the result is the round with the fewest crossings (the input itself when
+    no round had fewer).  ``free`` (n,) bool: vertices always solved for, never held (hidden
+    parts not in ``faces`` that hang off the region).  Returns the vertices and the crossings
+    left."""
+
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    t = np.asarray(template, dtype=np.float64)
+    edges = _edges(f)
+    hits = _crossings(v, edges, f)
+    if len(hits) == 0:
+        return v, 0
+    adj = adjacency(len(v), f)
+    region = np.zeros(len(v), bool)
+    if free is not None:
+        region |= free
+    held = ~region.copy()                # what the crossing search is about (not the free parts)
+    pad = 4.0 * float(np.median(np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)))
+    e_cur, f_cur = edges, f
+    best, best_hits = v, len(hits)
+    for r in range(rounds):
+        region[e_cur[hits[:, 0]].ravel()] = True
+        region[f_cur[hits[:, 1]].ravel()] = True
+        for _ in range(rings + 2 * r):
+            region |= (adj @ region.astype(float)) > 0
+        fixed = np.flatnonzero(~region)
+        disp = solve_with_fixed(bilaplacian, fixed, (v - t)[fixed])
+        v = t + disp
+        # only the region moved: search the triangles near it
+        f_cur = f[faces_near(v, f, region & held, pad)]
+        e_cur = _edges(f_cur)
+        hits = _crossings(v, e_cur, f_cur)
+        if len(hits) < best_hits:
+            best, best_hits = v, len(hits)
+        if len(hits) == 0:
+            break
+    return best, best_hits
+
+
+def faces_near(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, pad: float) -> np.ndarray:
+    """Row indices of the triangles that could meet what ``moved`` ((n,) bool) covers: those
+    inside the moved vertices' bounding box grown by ``pad`` (a moving surface can pass
+    through a still one, so still triangles near the motion count too)."""
+    if not moved.any():
+        return np.zeros(0, np.int64)
+    lo, hi = vertices[moved].min(axis=0) - pad, vertices[moved].max(axis=0) + pad
+    tv = vertices[faces]
+    return np.flatnonzero(np.all((tv.min(axis=1) <= hi) & (tv.max(axis=1) >= lo), axis=1))

@@ -1,0 +1,371 @@
+"""Write an :class:`~toonface.avatar.Avatar` as binary glTF 2.0 (``.glb``).
+
+Layout of the file::
+
+    scene 0
+      node "toonface_head"
+        node "face"       mesh: POSITION, NORMAL, TEXCOORD_0, indices, PBR material with the
+                          face texture; one morph target per expression (POSITION + NORMAL
+                          deltas, sparse where that is smaller), names in extras.targetNames
+        node "eye_left"   translation = eyeball centre, mesh vertices relative to it
+        node "eye_right"  (so rotating the node turns the eye about its centre); its
+                          eyeLook* morph targets turn it too, under the same ARKit names
+
+Everything lives in the single binary chunk (textures as PNG), every bufferView starts on a
+4-byte boundary and the file is written atomically (temporary sibling, then ``os.replace``).
+"""
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import pygltflib as gl
+
+from toonface.errors import OutputError
+from toonface.geom.mesh import vertex_normals  # noqa: F401  (export_obj and tests use it from here)
+from toonface.version import __version__
+
+FACE_ROUGHNESS = 0.8
+EYE_ROUGHNESS = 0.3  # eyes are wet: a little glossier than skin
+_NORMAL_DELTA_EPS = 1e-6  # normal-delta components below this count as zero (float noise)
+
+
+# -- geometry helpers (also used by export_obj) -----------------------------------------------
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` via a temporary file in the same directory and ``os.replace``.
+
+    Raises :class:`OutputError` naming ``path`` when it cannot be written; no partial file
+    (neither ``path`` nor the temporary) is left behind.
+    """
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    tmp_name = None
+    try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp_name, path)
+    except OSError as exc:
+        if tmp_name is not None:
+            try:
+                os.unlink(tmp_name)
+            except OSError:
+                pass
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from exc
+    return path
+
+
+_PNG_MEMO: dict[bytes, bytes] = {}
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    """PNG encoding of an (h, w), (h, w, 3) or (h, w, 4) uint8 image.  The last encoding is
+    remembered by the pixels' digest: ``Avatar.save`` writes the same texture into the glb and
+    beside the obj, and a 4096 x 2048 atlas takes most of a second to encode."""
+    import hashlib
+
+    from PIL import Image
+
+    arr = np.asarray(image)
+    if arr.dtype != np.uint8:
+        arr = np.clip(arr, 0, 255).astype(np.uint8)
+    arr = np.ascontiguousarray(arr)
+    key = hashlib.sha1(arr.tobytes()).digest() + repr(arr.shape).encode()
+    hit = _PNG_MEMO.get(key)
+    if hit is not None:
+        return hit
+    buf = io.BytesIO()
+    Image.fromarray(arr).save(buf, format="PNG")
+    _PNG_MEMO.clear()
+    _PNG_MEMO[key] = buf.getvalue()
+    return _PNG_MEMO[key]
+
+
+def toonface_version() -> str:
+    """The package version written into every file's ``asset.generator``."""
+    return __version__
+
+
+# -- binary buffer + accessors ------------------------------------------------------------------
+class _Builder:
+    """Accumulates the binary chunk and the glTF objects that point into it."""
+
+    def __init__(self) -> None:
+        self.gltf = gl.GLTF2(asset=gl.Asset(version="2.0", generator=f"toonface {toonface_version()}"))
+        self.blob = bytearray()
+
+    def view(self, data: bytes, target: int | None = None) -> int:
+        """Append ``data`` on a 4-byte boundary as a new bufferView; returns its index."""
+        self.blob += b"\x00" * (-len(self.blob) % 4)
+        self.gltf.bufferViews.append(
+            gl.BufferView(buffer=0, byteOffset=len(self.blob), byteLength=len(data), target=target)
+        )
+        self.blob += data
+        return len(self.gltf.bufferViews) - 1
+
+    def accessor(self, array: np.ndarray, *, target: int | None = gl.ARRAY_BUFFER, bounds: bool = False) -> int:
+        """Dense accessor for a (count, k) float32 / (count,) uint array; returns its index."""
+        arr = np.ascontiguousarray(array)
+        acc = gl.Accessor(
+            bufferView=self.view(arr.tobytes(), target),
+            componentType=_component_type(arr.dtype),
+            count=int(arr.shape[0]),
+            type=_accessor_type(arr),
+            min=None,
+            max=None,
+        )
+        if bounds:
+            acc.min, acc.max = _bounds(arr)
+        self.gltf.accessors.append(acc)
+        return len(self.gltf.accessors) - 1
+
+    def sparse_accessor(self, values: np.ndarray, rows: np.ndarray, *, bounds: bool = False) -> int:
+        """Sparse (zero-initialised) accessor equal to ``values`` (n, 3) float32.
+
+        rows : (k,) strictly increasing indices of the rows that are stored (k >= 1).
+        """
+        index_dtype = np.uint8 if values.shape[0] <= 256 else np.uint16 if values.shape[0] <= 65536 else np.uint32
+        idx = np.ascontiguousarray(rows, dtype=index_dtype)
+        vals = np.ascontiguousarray(values[rows], dtype=np.float32)
+        sparse = gl.Sparse(
+            count=int(idx.shape[0]),
+            indices=gl.AccessorSparseIndices(
+                bufferView=self.view(idx.tobytes()), componentType=_component_type(idx.dtype)
+            ),
+            values=gl.AccessorSparseValues(bufferView=self.view(vals.tobytes())),
+        )
+        # no bufferView (the base is all zeros), so no byteOffset either (the validator insists)
+        acc = gl.Accessor(
+            byteOffset=None,
+            componentType=gl.FLOAT,
+            count=int(values.shape[0]),
+            type=gl.VEC3,
+            sparse=sparse,
+            min=None,
+            max=None,
+        )
+        if bounds:
+            acc.min, acc.max = _bounds(values)
+        self.gltf.accessors.append(acc)
+        return len(self.gltf.accessors) - 1
+
+    def delta_accessor(self, delta: np.ndarray, nonzero: np.ndarray, *, bounds: bool) -> int:
+        """Morph-target accessor for ``delta`` (n, 3) float32: sparse when that is smaller.
+
+        nonzero : (n,) bool, the rows to store in the sparse form.
+        """
+        n = delta.shape[0]
+        rows = np.flatnonzero(nonzero)
+        if rows.size == 0:
+            rows = np.zeros(1, dtype=np.int64)  # glTF requires sparse.count >= 1
+        index_size = 1 if n <= 256 else 2 if n <= 65536 else 4
+        sparse_size = _pad4(rows.size * index_size) + rows.size * 12
+        if sparse_size < n * 12:
+            return self.sparse_accessor(delta, rows, bounds=bounds)
+        return self.accessor(delta, bounds=bounds)
+
+    def texture(self, image: np.ndarray, name: str) -> int:
+        """Embed ``image`` (h, w, c) uint8 as PNG; returns the glTF texture index."""
+        g = self.gltf
+        g.images.append(gl.Image(bufferView=self.view(png_bytes(image)), mimeType="image/png", name=name))
+        if not g.samplers:
+            g.samplers.append(
+                gl.Sampler(
+                    magFilter=gl.LINEAR,
+                    minFilter=gl.LINEAR_MIPMAP_LINEAR,
+                    wrapS=gl.CLAMP_TO_EDGE,
+                    wrapT=gl.CLAMP_TO_EDGE,
+                )
+            )
+        g.textures.append(gl.Texture(sampler=0, source=len(g.images) - 1, name=name))
+        return len(g.textures) - 1
+
+    def material(self, image: np.ndarray, name: str, roughness: float) -> int:
+        """PBR material (metallic 0) whose base colour is ``image``; returns its index."""
+        tex = self.texture(image, name)
+        self.gltf.materials.append(
+            gl.Material(
+                name=name,
+                pbrMetallicRoughness=gl.PbrMetallicRoughness(
+                    baseColorTexture=gl.TextureInfo(index=tex),
+                    metallicFactor=0.0,
+                    roughnessFactor=float(roughness),
+                ),
+                doubleSided=False,
+            )
+        )
+        return len(self.gltf.materials) - 1
+
+    def to_glb(self) -> bytes:
+        """The finished file's bytes."""
+        self.blob += b"\x00" * (-len(self.blob) % 4)
+        self.gltf.buffers = [gl.Buffer(byteLength=len(self.blob))]
+        self.gltf.set_binary_blob(bytes(self.blob))
+        return b"".join(self.gltf.save_to_bytes())
+
+
+def _pad4(nbytes: int) -> int:
+    return nbytes + (-nbytes % 4)
+
+
+def _component_type(dtype: np.dtype) -> int:
+    return {
+        np.dtype(np.float32): gl.FLOAT,
+        np.dtype(np.uint8): gl.UNSIGNED_BYTE,
+        np.dtype(np.uint16): gl.UNSIGNED_SHORT,
+        np.dtype(np.uint32): gl.UNSIGNED_INT,
+    }[np.dtype(dtype)]
+
+
+def _accessor_type(arr: np.ndarray) -> str:
+    return gl.SCALAR if arr.ndim == 1 else {2: gl.VEC2, 3: gl.VEC3, 4: gl.VEC4}[arr.shape[1]]
+
+
+def _bounds(arr: np.ndarray) -> tuple[list[float], list[float]]:
+    """Per-component (min, max) of a (count, k) float32 array, as the exact float32 values."""
+    a = np.asarray(arr, dtype=np.float32)
+    return a.min(axis=0).astype(float).tolist(), a.max(axis=0).astype(float).tolist()
+
+
+# -- meshes ------------------------------------------------------------------------------------
+def _indices(faces: np.ndarray, num_vertices: int) -> np.ndarray:
+    """(3f,) uint16 when every index fits below the primitive-restart value 65535, else uint32."""
+    dtype = np.uint16 if num_vertices <= 65535 else np.uint32
+    return np.asarray(faces).reshape(-1).astype(dtype)
+
+
+def _add_primitive(
+    b: _Builder, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, material: int
+) -> tuple[gl.Primitive, np.ndarray]:
+    """Primitive with POSITION / NORMAL / TEXCOORD_0 / indices.
+
+    vertices (n, 3), faces (f, 3), uv (n, 2) top-left origin.  Returns the primitive and its
+    (n, 3) float64 normals.
+    """
+    pos = np.asarray(vertices, dtype=np.float32)
+    normals = vertex_normals(vertices, faces)
+    attributes = gl.Attributes(
+        POSITION=b.accessor(pos, bounds=True),
+        NORMAL=b.accessor(normals.astype(np.float32)),
+        TEXCOORD_0=b.accessor(np.asarray(uv, dtype=np.float32)),
+    )
+    indices = b.accessor(_indices(faces, pos.shape[0]), target=gl.ELEMENT_ARRAY_BUFFER)
+    return gl.Primitive(attributes=attributes, indices=indices, material=material, mode=gl.TRIANGLES), normals
+
+
+def _add_morph_targets(
+    b: _Builder,
+    prim: gl.Primitive,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    normals: np.ndarray,
+    expressions: Mapping[str, np.ndarray],
+) -> list[str]:
+    """One target per expression (dict order) with POSITION and NORMAL deltas.
+
+    vertices (n, 3) neutral; normals (n, 3) its vertex normals; expressions name -> (n, 3).
+    Returns the target names.
+    """
+    base = np.asarray(vertices, dtype=np.float64)
+    for name, disp in expressions.items():
+        disp = np.asarray(disp, dtype=np.float64)
+        if disp.shape != base.shape:
+            raise ValueError(f"expression {name!r}: displacement shape {disp.shape} != vertices {base.shape}")
+        dpos = disp.astype(np.float32)
+        dnrm = (vertex_normals(base + disp, faces) - normals).astype(np.float32)
+        dnrm[np.abs(dnrm) < _NORMAL_DELTA_EPS] = 0.0
+        prim.targets.append(
+            gl.Attributes(
+                POSITION=b.delta_accessor(dpos, np.any(dpos != 0, axis=1), bounds=True),
+                NORMAL=b.delta_accessor(dnrm, np.any(dnrm != 0, axis=1), bounds=False),
+            )
+        )
+    names = list(expressions)
+    prim.extras = {"targetNames": names}
+    return names
+
+
+def _add_mesh(b: _Builder, name: str, primitive: gl.Primitive, target_names: Sequence[str] = ()) -> int:
+    mesh = gl.Mesh(name=name, primitives=[primitive])
+    if target_names:
+        mesh.weights = [0.0] * len(target_names)
+        mesh.extras = {"targetNames": list(target_names)}
+    else:
+        mesh.weights = None
+    b.gltf.meshes.append(mesh)
+    return len(b.gltf.meshes) - 1
+
+
+def _add_node(b: _Builder, **kwargs: Any) -> int:
+    b.gltf.nodes.append(gl.Node(**kwargs))
+    return len(b.gltf.nodes) - 1
+
+
+def _face_node(b: _Builder, avatar: Any) -> int:
+    """The face: mesh, texture material and morph targets."""
+    material = b.material(avatar.texture.image, "face", FACE_ROUGHNESS)
+    prim, normals = _add_primitive(b, avatar.vertices, avatar.faces, avatar.texture.uv, material)
+    names: list[str] = []
+    if avatar.expressions:
+        names = _add_morph_targets(b, prim, avatar.vertices, avatar.faces, normals, avatar.expressions)
+    return _add_node(b, name="face", mesh=_add_mesh(b, "face", prim, names))
+
+
+def _eye_node(b: _Builder, eye: Any) -> int:
+    """An eyeball node translated to its centre, mesh vertices relative to the centre."""
+    name = f"eye_{eye.side}"
+    center = np.asarray(eye.center, dtype=np.float64).reshape(3)
+    material = b.material(eye.texture, name, EYE_ROUGHNESS)
+    local = np.asarray(eye.vertices, dtype=np.float64) - center
+    prim, normals = _add_primitive(b, local, eye.faces, eye.uv, material)
+    names: list[str] = []
+    shapes = getattr(eye, "expressions", None) or {}
+    if shapes:  # eyeLook* turns: morph targets, played by three.js, Blender and Unity alike
+        names = _add_morph_targets(b, prim, local, eye.faces, normals, shapes)
+    return _add_node(b, name=name, mesh=_add_mesh(b, name, prim, names), translation=center.astype(float).tolist())
+
+
+def build_glb(avatar: Any) -> bytes:
+    """The ``.glb`` bytes for ``avatar`` (see the module docstring for the layout)."""
+    b = _Builder()
+    root = _add_node(b, name="toonface_head", children=[])
+    children = [_face_node(b, avatar)] + [_eye_node(b, eye) for eye in avatar.eyeballs]
+    b.gltf.nodes[root].children = children
+    b.gltf.scenes = [gl.Scene(name="toonface", nodes=[root])]
+    b.gltf.scene = 0
+    return b.to_glb()
+
+
+def write_glb(avatar: Any, path: str | os.PathLike) -> Path:
+    """Write ``avatar`` as binary glTF 2.0 to ``path`` atomically; returns the path.
+
+    Raises :class:`~toonface.errors.OutputError` naming ``path`` when it cannot be written.
+    """
+    return atomic_write_bytes(path, build_glb(avatar))
+
+
+# -- reading back (tests, reports) -------------------------------------------------------------
+def read_glb_summary(path: str | os.PathLike) -> dict[str, Any]:
+    """Facts about a ``.glb`` written by :func:`write_glb`.
+
+    Returns {"generator", "nodes": [names], "children": [names of the root's children],
+    "target_names": face mesh extras.targetNames, "vertex_count": face POSITION count,
+    "eye_translations": {node name: [x, y, z]}}.
+    """
+    g = gl.GLTF2().load_binary(str(path))
+    nodes = g.nodes
+    root = nodes[g.scenes[g.scene or 0].nodes[0]]
+    face = next(n for n in nodes if n.name == "face")
+    mesh = g.meshes[face.mesh]
+    return {
+        "generator": g.asset.generator,
+        "nodes": [n.name for n in nodes],
+        "children": [nodes[i].name for i in (root.children or [])],
+        "target_names": list((mesh.extras or {}).get("targetNames", [])),
+        "vertex_count": int(g.accessors[mesh.primitives[0].attributes.POSITION].count),
+        "eye_translations": {n.name: list(n.translation) for n in nodes if (n.name or "").startswith("eye_")},
+    }

@@ -1,0 +1,728 @@
+"""Stylization: photo -> cartoon image, with the landmarks carried through (paper Sec. 3, stage 0).
+
+The paper turns the photo into a cartoon with a StyleGAN "layer swapping" (Toonify) model.  No
+package registry ships such weights and we run on a CPU, so three styles are offered:
+
+``toon`` (default for photos)
+    A classical CPU stylizer in two parts.
+
+    1. *Geometric exaggeration*, driven by the detected landmarks: each eye is magnified about its
+       centre (contour points move out by ``1 + 0.35 * exaggerate``), the nose shrinks towards
+       its centre and the chin and jaw are pulled up and in towards the face centre.  The warp is
+       a smooth forward displacement field ``D`` (sums of Gaussian radial fields, attenuated to
+       exactly zero on a ring outside the face oval so the background does not move).  The
+       landmarks move by ``D`` exactly; the image is resampled with the inverse map, found by a
+       fixed-point iteration ``x <- y - D(x)`` on a coarse grid and upsampled.  Detectors lose
+       accuracy on cartoons, so the cartoon's landmarks are the warped photo landmarks.
+    2. *Cartoon look*: bilateral smoothing, extra skin smoothing inside the face oval (eyes,
+       brows and lips excluded), a palette of a few colours from k-means in CIELAB (samples
+       weighted towards the face) applied through an RGB lookup table, dark outlines from a
+       difference of Gaussians of the smoothed lightness (small specks removed, weaker edges
+       suppressed on skin), inked upper eyelids and flat irises with a catch light.
+
+``onnx:PATH[,size=N|WxH,order=rgb|bgr,range=-1..1|0..1|0..255,layout=nchw|nhwc]``
+    A user-supplied image-to-image ONNX model (an AnimeGANv2 or Toonify export, say) run with
+    onnxruntime on the CPU.  The image is resized to the model size (default: the model's static
+    input size, else 512), converted, run, and the output resized back.  Such models keep the
+    geometry, so the landmarks are carried through unchanged.
+
+``none``
+    The input already is a cartoon: passthrough.
+"""
+from __future__ import annotations
+
+import os
+import re
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from toonface.errors import ModelFileError, ToonfaceError
+from toonface.landmarks import topology as mpt
+
+STYLES = ("toon", "none", "onnx:PATH")
+EYE_GAIN = 0.35      # eye contour scale is 1 + EYE_GAIN * exaggerate
+NOSE_GAIN = 0.22     # nose scale about its centre is about 1 - NOSE_GAIN * exaggerate
+CHIN_GAIN = 0.10     # chin moves this fraction of its distance to the face centre, times exaggerate
+
+# MediaPipe ids used by the warp
+_NOSE_PTS = np.array([4, 1, 2, 5, 195, 98, 327, 129, 358, 48, 278, 64, 294])
+_NOSE_WING = (129, 358)
+_NOSE_BRIDGE = 6
+
+
+# =========================================================================== results and specs
+
+
+@dataclass(frozen=True)
+class StyleResult:
+    """What :func:`stylize` returns.
+
+    image : (h, w, 3) uint8 RGB, same size as the input.
+    landmarks : (478, 3) float, image frame, the landmarks carried through to ``image`` (warped
+        with the image for ``toon``); None when no landmarks were given.
+    style : the style that ran (``"toon"``, ``"none"`` or ``"onnx:PATH"``).
+    notes : human readable notes (warp skipped, model size used, ...).
+    timings : seconds per internal stage (``warp``, ``smooth``, ``palette``, ``outline``, ...).
+    """
+
+    image: np.ndarray
+    landmarks: np.ndarray | None
+    style: str
+    notes: tuple[str, ...] = ()
+    timings: dict = field(default_factory=dict, compare=False)
+
+
+@dataclass(frozen=True)
+class StyleSpec:
+    """A parsed ``--style`` value.
+
+    kind : ``"toon"``, ``"none"`` or ``"onnx"``.
+    path : the ONNX model file (``onnx`` only).
+    size : (w, h) the model input size, or None for "the model's static size, else 512".
+    order : ``"rgb"`` or ``"bgr"`` channel order the model expects.
+    value_range : ``"-1..1"``, ``"0..1"`` or ``"0..255"``.
+    layout : ``"nchw"`` or ``"nhwc"``.
+    text : the spec as written.
+    """
+
+    kind: str
+    path: str | None = None
+    size: tuple[int, int] | None = None
+    order: str = "rgb"
+    value_range: str = "-1..1"
+    layout: str = "nchw"
+    text: str = ""
+
+    def __str__(self) -> str:
+        return self.text or self.kind
+
+
+_RANGES = {"-1..1": (-1.0, 1.0), "0..1": (0.0, 1.0), "0..255": (0.0, 255.0)}
+_ONNX_KEYS = ("size", "order", "range", "layout")
+
+
+def parse_style(spec: str | StyleSpec) -> StyleSpec:
+    """Parse ``'toon'``, ``'none'`` or ``'onnx:PATH[,size=512,order=rgb,range=-1..1,layout=nchw]'``.
+
+    Options follow the path, comma separated; a path may itself contain commas as long as no
+    comma is followed by one of the option names.  Raises :class:`ToonfaceError` (also a
+    ``ValueError``) naming the spec when it is not understood.
+    """
+    if isinstance(spec, StyleSpec):
+        return spec
+    if not isinstance(spec, str):
+        raise StyleSpecError(f"style {spec!r}: expected a string such as 'toon', 'none' or 'onnx:model.onnx'")
+    text = spec.strip()
+    low = text.lower()
+    if low in ("toon", "none"):
+        return StyleSpec(kind=low, text=low)
+    if not low.startswith("onnx:"):
+        raise StyleSpecError(f"style {spec!r}: unknown style (choose toon, none or onnx:PATH"
+                             "[,size=512,order=rgb|bgr,range=-1..1|0..1|0..255,layout=nchw|nhwc])")
+    rest = text[5:]
+    parts = rest.split(",")
+    opts: dict[str, str] = {}
+    while len(parts) > 1 and re.match(r"^\s*(%s)\s*=" % "|".join(_ONNX_KEYS), parts[-1], re.I):
+        key, _, value = parts.pop().partition("=")
+        key = key.strip().lower()
+        if key in opts:
+            raise StyleSpecError(f"style {spec!r}: option {key!r} given twice")
+        opts[key] = value.strip().lower()
+    path = ",".join(parts).strip()
+    if not path:
+        raise StyleSpecError(f"style {spec!r}: no model path after 'onnx:'")
+    size = None
+    if "size" in opts:
+        m = re.fullmatch(r"(\d+)(?:x(\d+))?", opts["size"])
+        if not m:
+            raise StyleSpecError(f"style {spec!r}: size must be N or WxH in pixels, got {opts['size']!r}")
+        w = int(m.group(1))
+        h = int(m.group(2)) if m.group(2) else w
+        if not (8 <= w <= 4096 and 8 <= h <= 4096):
+            raise StyleSpecError(f"style {spec!r}: size {w}x{h} outside 8..4096")
+        size = (w, h)
+    order = opts.get("order", "rgb")
+    if order not in ("rgb", "bgr"):
+        raise StyleSpecError(f"style {spec!r}: order must be rgb or bgr, got {order!r}")
+    vrange = opts.get("range", "-1..1")
+    if vrange not in _RANGES:
+        raise StyleSpecError(f"style {spec!r}: range must be one of {', '.join(_RANGES)}, got {vrange!r}")
+    layout = opts.get("layout", "nchw")
+    if layout not in ("nchw", "nhwc"):
+        raise StyleSpecError(f"style {spec!r}: layout must be nchw or nhwc, got {layout!r}")
+    return StyleSpec(kind="onnx", path=path, size=size, order=order, value_range=vrange, layout=layout, text=text)
+
+
+class StyleSpecError(ToonfaceError, ValueError):
+    """A ``--style`` value that cannot be parsed (exit code 2, like other bad command lines)."""
+
+    exit_code = 2
+
+
+# =========================================================================== entry point
+
+
+def stylize(pixels, landmarks: np.ndarray | None = None, spec: str | StyleSpec = "toon",
+            exaggerate: float = 0.5) -> StyleResult:
+    """Stylize one image.
+
+    Parameters
+    ----------
+    pixels : (h, w, 3) uint8 RGB (a :class:`~toonface.types.LoadedImage` is accepted too).
+    landmarks : (478, 3) float image-frame landmarks of the face (from the photo), or None.
+        With ``toon`` they drive the exaggeration warp and are returned warped.
+    spec : ``'toon'``, ``'none'``, ``'onnx:PATH[,...]'`` or a :class:`StyleSpec`.
+    exaggerate : 0..1, strength of the geometric exaggeration (``toon`` only; 0 = none).
+
+    Returns
+    -------
+    StyleResult with the image (same size as the input) and the landmarks that belong to it.
+    """
+    img = getattr(pixels, "pixels", pixels)
+    img = np.asarray(img)
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"stylize: expected (h, w, 3) uint8 RGB pixels, got {img.shape} {img.dtype}")
+    s = parse_style(spec)
+    lms = None if landmarks is None else np.asarray(landmarks, dtype=np.float64)
+    if lms is not None and (lms.ndim != 2 or lms.shape[1] not in (2, 3) or lms.shape[0] < 468):
+        raise ValueError(f"stylize: landmarks must be (478, 3) (or (468+, 2|3)), got {lms.shape}")
+    if not (0.0 <= float(exaggerate) <= 1.0):
+        raise ValueError(f"stylize: exaggerate must be in 0..1, got {exaggerate}")
+    if s.kind == "none":
+        return StyleResult(img.copy(), None if lms is None else lms.copy(), "none", ("style none: input used as is",))
+    if s.kind == "onnx":
+        out, notes = _stylize_onnx(img, s)
+        if lms is not None:
+            notes = notes + ("landmarks carried through unchanged (the model is assumed to keep the geometry)",)
+        return StyleResult(out, None if lms is None else lms.copy(), f"onnx:{s.path}", notes)
+    return _stylize_toon(img, lms, float(exaggerate))
+
+
+# =========================================================================== exaggeration warp
+
+
+def _smoothstep(x, e0, e1):
+    t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+@dataclass(frozen=True)
+class _RadialField:
+    """d(x) = gain * w(rho(x)) * (x - centre); rho = elliptical distance in the field's frame,
+    w = exp(-rho^2 / (2 sigma^2)) shifted to reach 0 at rho = 3 sigma."""
+
+    centre: np.ndarray      # (2,)
+    centre_z: float
+    axes: np.ndarray        # (2, 2) rows: unit axes u, v
+    radii: np.ndarray       # (2,) unit-rho semi-axes along u, v (px)
+    gain: float
+    sigma: float
+
+    def weight(self, p):
+        q = (p - self.centre) @ self.axes.T / self.radii
+        r2 = np.einsum("...i,...i->...", q, q) / (2.0 * self.sigma ** 2)
+        cut = np.exp(-4.5)
+        return np.maximum(np.exp(-np.minimum(r2, 50.0)) - cut, 0.0) / (1.0 - cut)
+
+    def __call__(self, p):
+        return (self.gain * self.weight(p))[..., None] * (p - self.centre)
+
+
+@dataclass(frozen=True)
+class _ChinField:
+    """Pulls the lower face towards ``centre``: d(x) = -gain * s(t) * (x - centre), where t is the
+    position along the face's downward axis (0 at the centre, 1 at the chin)."""
+
+    centre: np.ndarray
+    down: np.ndarray
+    length: float
+    gain: float
+
+    def weight(self, p):
+        t = (p - self.centre) @ self.down / self.length
+        return _smoothstep(t, 0.25, 1.0)
+
+    def __call__(self, p):
+        return (-self.gain * self.weight(p))[..., None] * (p - self.centre)
+
+
+@dataclass(frozen=True)
+class FaceWarp:
+    """The exaggeration as a forward displacement field ``x -> x + D(x)`` on image pixels.
+
+    ``D`` is the sum of the fields times an attenuation that is 1 inside the face oval's fitted
+    ellipse (normalised radius <= ``inner``) and 0 beyond ``outer``, so the background is fixed.
+    """
+
+    fields: tuple
+    ellipse_centre: np.ndarray
+    ellipse_axes: np.ndarray      # (2, 2) rows: unit axes
+    ellipse_radii: np.ndarray     # (2,) semi-axes, px
+    inner: float = 1.05
+    outer: float = 1.4
+
+    def attenuation(self, p):
+        q = (p - self.ellipse_centre) @ self.ellipse_axes.T / self.ellipse_radii
+        r = np.sqrt(np.einsum("...i,...i->...", q, q))
+        return 1.0 - _smoothstep(r, self.inner, self.outer)
+
+    def displacement(self, p: np.ndarray) -> np.ndarray:
+        """(..., 2) float: D at the points ``p`` (..., 2), pixels."""
+        p = np.asarray(p, dtype=np.float64)
+        d = np.zeros_like(p)
+        for f in self.fields:
+            d += f(p)
+        return d * self.attenuation(p)[..., None]
+
+    def forward(self, landmarks: np.ndarray) -> np.ndarray:
+        """Landmarks (n, 2|3) moved by the warp.  z follows the eye and nose scalings (depth
+        about each feature's centre scales as its width does); the chin pull leaves z alone."""
+        lm = np.asarray(landmarks, dtype=np.float64)
+        out = lm.copy()
+        xy = lm[:, :2]
+        att = self.attenuation(xy)
+        out[:, :2] = xy + self.displacement(xy)
+        if lm.shape[1] > 2:
+            dz = np.zeros(len(lm))
+            for f in self.fields:
+                if isinstance(f, _RadialField):
+                    dz += f.gain * f.weight(xy) * (lm[:, 2] - f.centre_z)
+            out[:, 2] = lm[:, 2] + att * dz
+        return out
+
+    def inverse(self, y: np.ndarray, iterations: int = 30) -> np.ndarray:
+        """Points x with x + D(x) = y (fixed-point iteration; D is a contraction here)."""
+        y = np.asarray(y, dtype=np.float64)
+        x = y.copy()
+        for _ in range(iterations):
+            x_new = y - self.displacement(x)
+            if np.max(np.abs(x_new - x)) < 1e-3:
+                x = x_new
+                break
+            x = x_new
+        return x
+
+    def backward_maps(self, size: tuple[int, int], step: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """(map_x, map_y) float32 (h, w) for cv2.remap: the source pixel of each output pixel.
+
+        The inverse is solved on a grid of cell centres every ``step`` pixels (inside the
+        attenuation ring's bounding box only) and upsampled bilinearly."""
+        w, h = size
+        nx, ny = -(-w // step), -(-h // step)
+        gx = (np.arange(nx) + 0.5) * step - 0.5
+        gy = (np.arange(ny) + 0.5) * step - 0.5
+        disp = np.zeros((ny, nx, 2), np.float32)
+        # bounding box of the ring where D can be non-zero (rotated ellipse, radius outer)
+        ext = np.sqrt(((self.ellipse_axes * self.ellipse_radii[:, None]) ** 2).sum(0)) * self.outer + 2 * step
+        x0, x1 = self.ellipse_centre[0] - ext[0], self.ellipse_centre[0] + ext[0]
+        y0, y1 = self.ellipse_centre[1] - ext[1], self.ellipse_centre[1] + ext[1]
+        ix = np.nonzero((gx >= x0) & (gx <= x1))[0]
+        iy = np.nonzero((gy >= y0) & (gy <= y1))[0]
+        if len(ix) and len(iy):
+            yy, xx = np.meshgrid(gy[iy], gx[ix], indexing="ij")
+            tgt = np.stack([xx, yy], -1)
+            src = self.inverse(tgt)
+            disp[iy[0]:iy[-1] + 1, ix[0]:ix[-1] + 1] = (src - tgt).astype(np.float32)
+        up = cv2.resize(disp, (nx * step, ny * step), interpolation=cv2.INTER_LINEAR)[:h, :w]
+        base_x = np.arange(w, dtype=np.float32)[None, :]
+        base_y = np.arange(h, dtype=np.float32)[:, None]
+        return up[..., 0] + base_x, up[..., 1] + base_y
+
+    def apply(self, image: np.ndarray, step: int = 8) -> np.ndarray:
+        """The warped image (same size), bilinear, borders replicated."""
+        h, w = image.shape[:2]
+        mx, my = self.backward_maps((w, h), step)
+        return cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _frame(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    u = b - a
+    u = u / max(np.linalg.norm(u), 1e-9)
+    return np.array([u, [-u[1], u[0]]])
+
+
+def exaggeration_warp(landmarks: np.ndarray, exaggerate: float = 0.5) -> FaceWarp | None:
+    """The landmark-driven cartoon exaggeration warp, or None when ``exaggerate`` is 0.
+
+    Larger eyes (contours scaled about each eye centre by about ``1 + 0.35 * exaggerate``),
+    a smaller nose, the chin and jaw pulled up towards the face centre.
+    """
+    e = float(exaggerate)
+    if e <= 0.0:
+        return None
+    lm = np.asarray(landmarks, dtype=np.float64)
+    xy = lm[:, :2]
+    z = lm[:, 2] if lm.shape[1] > 2 else np.zeros(len(lm))
+    fields = []
+    sigma_eye = 1.5
+    w1 = np.exp(-1.0 / (2 * sigma_eye ** 2))
+    w1 = (w1 - np.exp(-4.5)) / (1 - np.exp(-4.5))
+    for contour, outer, inner in ((mpt.RIGHT_EYE, mpt.RIGHT_EYE_OUTER, mpt.RIGHT_EYE_INNER),
+                                  (mpt.LEFT_EYE, mpt.LEFT_EYE_OUTER, mpt.LEFT_EYE_INNER)):
+        pts = xy[contour]
+        c = pts.mean(0)
+        axes = _frame(xy[outer], xy[inner])
+        q = (pts - c) @ axes.T
+        half_w = max(0.5 * np.linalg.norm(xy[inner] - xy[outer]), 1.0)
+        half_h = max(np.abs(q[:, 1]).max(), 0.5)
+        radii = np.array([1.1 * half_w, max(1.3 * half_h, 0.75 * half_w)])
+        # the corners sit at rho ~ 0.9: scale there is 1 + gain * w(0.9) ~ 1 + EYE_GAIN * e
+        fields.append(_RadialField(c, float(z[contour].mean()), axes, radii, EYE_GAIN * e / w1, sigma_eye))
+    # nose: shrink about its centre
+    npts = xy[_NOSE_PTS]
+    nc = npts.mean(0)
+    eye_mid = 0.5 * (xy[mpt.RIGHT_EYE].mean(0) + xy[mpt.LEFT_EYE].mean(0))
+    down = xy[mpt.CHIN] - eye_mid
+    face_len = max(np.linalg.norm(down), 1.0)
+    down = down / face_len
+    across = np.array([down[1], -down[0]])
+    axes = np.array([across, down])
+    half_nw = max(0.5 * abs((xy[_NOSE_WING[1]] - xy[_NOSE_WING[0]]) @ across), 1.0)
+    half_nh = max(0.5 * abs((xy[mpt.NOSE_TIP] - xy[_NOSE_BRIDGE]) @ down), 1.0)
+    fields.append(_RadialField(nc, float(z[_NOSE_PTS].mean()), axes, np.array([1.2 * half_nw, 1.1 * half_nh]),
+                               -NOSE_GAIN * e, 1.0))
+    # chin and jaw: pulled up/in towards the nose tip
+    centre = xy[mpt.NOSE_TIP]
+    length = max((xy[mpt.CHIN] - centre) @ down, 1.0)
+    fields.append(_ChinField(centre, down, float(length), CHIN_GAIN * e))
+    # attenuation ellipse around the face oval
+    oval = xy[mpt.FACE_OVAL].astype(np.float32)
+    (cx, cy), (da, db), ang = cv2.fitEllipse(oval)
+    t = np.deg2rad(ang)
+    eaxes = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])
+    return FaceWarp(tuple(fields), np.array([cx, cy]), eaxes, np.array([max(da, 2.0) / 2, max(db, 2.0) / 2]))
+
+
+# =========================================================================== cartoon look
+
+
+def _poly(mask, pts, scale, value=255):
+    cv2.fillPoly(mask, [np.round(pts * scale * 8).astype(np.int32)], value, lineType=cv2.LINE_AA, shift=3)
+
+
+def _face_masks(lms: np.ndarray, shape: tuple[int, int], scale: float):
+    """(skin, face) float32 masks at working scale: face = inside the oval; skin = face minus the
+    eyes, brows and lips (dilated), feathered."""
+    h, w = shape
+    face = np.zeros((h, w), np.uint8)
+    _poly(face, lms[mpt.FACE_OVAL, :2], scale)
+    feats = np.zeros((h, w), np.uint8)
+    eye_w = np.linalg.norm(lms[mpt.RIGHT_EYE_OUTER, :2] - lms[mpt.RIGHT_EYE_INNER, :2]) * scale
+    for grp in (mpt.RIGHT_EYE, mpt.LEFT_EYE, mpt.OUTER_LIPS):
+        _poly(feats, lms[grp, :2], scale)
+    for grp in (mpt.RIGHT_BROW, mpt.LEFT_BROW):
+        _poly(feats, cv2.convexHull(lms[grp, :2].astype(np.float32))[:, 0, :], scale)
+    k = max(3, int(round(eye_w * 0.35)) | 1)
+    feats = cv2.dilate(feats, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    k2 = max(3, int(round(eye_w * 0.25)) | 1)
+    face_in = cv2.erode(face, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k2, k2)))
+    skin = cv2.subtract(face_in, feats)
+    sig = max(1.0, eye_w * 0.12)
+    skin = cv2.GaussianBlur(skin, (0, 0), sig).astype(np.float32) / 255.0
+    return skin, face.astype(np.float32) / 255.0
+
+
+def _kmeans(x: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> np.ndarray:
+    """Deterministic k-means (k-means++ seeding) on (n, d) float32; returns (k, d) centres."""
+    rng = np.random.default_rng(seed)
+    n = len(x)
+    k = min(k, n)
+    centres = [x[rng.integers(n)]]
+    d2 = ((x - centres[0]) ** 2).sum(1)
+    for _ in range(1, k):
+        if d2.sum() <= 0:
+            break
+        prob = d2.astype(np.float64)
+        centres.append(x[rng.choice(n, p=prob / prob.sum())])
+        d2 = np.minimum(d2, ((x - centres[-1]) ** 2).sum(1))
+    c = np.array(centres, np.float32)
+    for _ in range(iters):
+        lab = _nearest(x, c)
+        cnt = np.bincount(lab, minlength=len(c)).astype(np.float32)
+        sums = np.stack([np.bincount(lab, weights=x[:, d], minlength=len(c)) for d in range(x.shape[1])], 1)
+        new = np.where(cnt[:, None] > 0, sums / np.maximum(cnt, 1)[:, None], c).astype(np.float32)
+        if np.allclose(new, c, atol=0.05):
+            c = new
+            break
+        c = new
+    return c
+
+
+def _nearest(x: np.ndarray, c: np.ndarray) -> np.ndarray:
+    d = (x * x).sum(1)[:, None] - 2.0 * x @ c.T + (c * c).sum(1)[None, :]
+    return np.argmin(d, 1)
+
+
+_LAB_WEIGHT = np.array([1.0, 1.4, 1.4], np.float32)   # chroma counts more than lightness
+
+
+def _rgb_grid_lab() -> np.ndarray:
+    """(32768, 3) weighted Lab of the 32^3 RGB grid (cell centres), index r<<10 | g<<5 | b."""
+    return _grid_lab_cached()
+
+
+@lru_cache(maxsize=1)
+def _grid_lab_cached() -> np.ndarray:
+    v = (np.arange(32, dtype=np.float32) * 8 + 4) / 255.0
+    r, g, b = np.meshgrid(v, v, v, indexing="ij")
+    rgb = np.stack([r, g, b], -1).reshape(1, -1, 3)
+    lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2LAB).reshape(-1, 3)
+    return lab * _LAB_WEIGHT
+
+
+def _palette(smooth: np.ndarray, face: np.ndarray | None, k: int) -> np.ndarray:
+    """(k, 3) uint8 RGB palette from k-means in weighted CIELAB; face pixels are oversampled."""
+    h, w = smooth.shape[:2]
+    stride = max(1, int(np.sqrt(h * w / 5000)))
+    sub = smooth[::stride, ::stride].reshape(-1, 3)
+    samples = [sub]
+    if face is not None:
+        fm = face[::max(1, stride // 2), ::max(1, stride // 2)] > 0.5
+        fs = smooth[::max(1, stride // 2), ::max(1, stride // 2)][fm]
+        if len(fs):
+            samples.append(fs[:: max(1, len(fs) // 5000)])
+    s = np.concatenate(samples).astype(np.float32)[None] / 255.0
+    lab = cv2.cvtColor(s, cv2.COLOR_RGB2LAB)[0] * _LAB_WEIGHT
+    c = _kmeans(lab, k)
+    c_lab = c / _LAB_WEIGHT
+    # a touch more colour and contrast, as cartoons have
+    c_lab[:, 1:] *= 1.12
+    c_lab[:, 0] = np.clip(50.0 + (c_lab[:, 0] - 50.0) * 1.06, 0, 100)
+    rgb = cv2.cvtColor(c_lab[None].astype(np.float32), cv2.COLOR_LAB2RGB)[0]
+    return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8), c
+
+
+def _apply_palette(img: np.ndarray, centres_wlab: np.ndarray, palette: np.ndarray) -> np.ndarray:
+    """Map every pixel to its nearest palette colour through a 32^3 RGB lookup table."""
+    grid = _rgb_grid_lab()
+    lut = palette[_nearest(grid, centres_wlab)]                     # (32768, 3)
+    idx = (img[..., 0].astype(np.uint16) >> 3) << 10
+    idx |= (img[..., 1].astype(np.uint16) >> 3) << 5
+    idx |= img[..., 2].astype(np.uint16) >> 3
+    return np.take(lut, idx, axis=0)
+
+
+def _outline_strength(gray: np.ndarray, skin: np.ndarray | None, scale_px: float) -> np.ndarray:
+    """(h, w) float32 in [0, 1]: ink coverage from a difference of Gaussians of lightness."""
+    g = gray.astype(np.float32)
+    s1 = max(0.8, scale_px)
+    d = cv2.GaussianBlur(g, (0, 0), s1) - cv2.GaussianBlur(g, (0, 0), 1.6 * s1)
+    # dark side of edges only: d < 0 where a pixel is darker than its surroundings
+    thr = np.full(g.shape, 3.2, np.float32)
+    if skin is not None:
+        thr += 7.0 * skin                       # only strong edges on skin (no speckle)
+    ink = np.clip((-d - thr) / 3.0, 0.0, 1.0)
+    # remove specks: keep connected components of some size
+    binary = (ink > 0.25).astype(np.uint8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    if n > 1:
+        min_area = max(6, int(0.6 * (scale_px * 6) ** 2 / 4))
+        keep = np.zeros(n, np.float32)
+        keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_area
+        ink *= keep[lab]
+    return ink
+
+
+def _ink_features(lms: np.ndarray, shape: tuple[int, int], scale: float) -> np.ndarray:
+    """Landmark-drawn ink (float32 0..1 at full size): upper eyelids and the mouth line."""
+    h, w = shape
+    m = np.zeros((h, w), np.uint8)
+    eye_w = np.linalg.norm(lms[mpt.RIGHT_EYE_OUTER, :2] - lms[mpt.RIGHT_EYE_INNER, :2])
+    th = max(1, int(round(eye_w * 0.09)))
+    for upper in (mpt.RIGHT_EYE_UPPER, mpt.LEFT_EYE_UPPER):
+        p = np.round(lms[upper, :2] * 8).astype(np.int32)
+        cv2.polylines(m, [p], False, 255, th, cv2.LINE_AA, shift=3)
+    # mouth: where the lips meet (upper edge of the inner lip loop)
+    inner = mpt.INNER_LIPS
+    upper_inner = np.concatenate([inner[10:], inner[:1]])   # 308 .. 78 along the top
+    p = np.round(lms[upper_inner, :2] * 8).astype(np.int32)
+    cv2.polylines(m, [p], False, 255, max(1, th // 2 + 1), cv2.LINE_AA, shift=3)
+    return m.astype(np.float32) / 255.0
+
+
+def _paint_eyes(img: np.ndarray, lms: np.ndarray) -> None:
+    """Flat cartoon irises with a pupil and a catch light, clipped to each eye opening (in place)."""
+    h, w = img.shape[:2]
+    if lms.shape[0] < 478:
+        return
+    for contour, centre, ring in ((mpt.RIGHT_EYE, mpt.RIGHT_IRIS_CENTER, mpt.RIGHT_IRIS),
+                                  (mpt.LEFT_EYE, mpt.LEFT_IRIS_CENTER, mpt.LEFT_IRIS)):
+        c = lms[centre, :2]
+        r = float(np.linalg.norm(lms[ring, :2] - c, axis=1).mean())
+        if r < 2.0:
+            continue
+        x0, y0 = np.floor(c - 2 * r).astype(int)
+        x1, y1 = np.ceil(c + 2 * r).astype(int)
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        patch = img[y0:y1, x0:x1]
+        off = np.array([x0, y0], np.float64)
+        eye = np.zeros(patch.shape[:2], np.uint8)
+        cv2.fillPoly(eye, [np.round((lms[contour, :2] - off) * 8).astype(np.int32)], 255, cv2.LINE_AA, 3)
+        iris = np.zeros_like(eye)
+        cc = tuple(np.round((c - off) * 8).astype(int))
+        cv2.circle(iris, cc, int(round(r * 8)), 255, -1, cv2.LINE_AA, 3)
+        pupil = np.zeros_like(eye)
+        cv2.circle(pupil, cc, int(round(r * 0.45 * 8)), 255, -1, cv2.LINE_AA, 3)
+        glint = np.zeros_like(eye)
+        gc = tuple(np.round((c - off + np.array([0.35 * r, -0.4 * r])) * 8).astype(int))
+        cv2.circle(glint, gc, int(round(max(1.0, r * 0.28) * 8)), 255, -1, cv2.LINE_AA, 3)
+        e = eye.astype(np.float32) / 255
+        a_iris = (iris.astype(np.float32) / 255 * e)[..., None]
+        a_pupil = (pupil.astype(np.float32) / 255 * e)[..., None]
+        a_glint = (glint.astype(np.float32) / 255 * e)[..., None]
+        p = patch.astype(np.float32)
+        inside = iris > 127
+        base = np.median(p[inside & (eye > 127)], axis=0) if np.any(inside & (eye > 127)) else np.array([70, 50, 40.0])
+        iris_col = np.clip(base * 0.8, 0, 255)
+        # eye white: brighten the sclera a little
+        a_white = (e * (1 - iris.astype(np.float32) / 255))[..., None]
+        p = p * (1 - 0.5 * a_white) + 0.5 * a_white * np.maximum(p, 235.0)
+        p = p * (1 - a_iris) + iris_col * a_iris
+        p = p * (1 - a_pupil) + np.array([18.0, 14.0, 14.0]) * a_pupil
+        p = p * (1 - a_glint) + 255.0 * a_glint
+        patch[:] = np.clip(p + 0.5, 0, 255).astype(np.uint8)
+
+
+def _stylize_toon(img: np.ndarray, lms: np.ndarray | None, exaggerate: float) -> StyleResult:
+    timings: dict[str, float] = {}
+    notes: list[str] = []
+    t0 = time.perf_counter()
+    h, w = img.shape[:2]
+    out_lms = None
+    warped = img
+    if lms is None:
+        notes.append("no landmarks: exaggeration warp and feature inking skipped")
+    else:
+        warp = exaggeration_warp(lms, exaggerate)
+        if warp is None:
+            out_lms = lms.copy()
+        else:
+            warped = warp.apply(img)
+            out_lms = warp.forward(lms)
+    timings["warp"] = time.perf_counter() - t0
+
+    # working scale for smoothing, palette and outlines: longest side about 512 px
+    t0 = time.perf_counter()
+    scale = min(1.0, 512.0 / max(h, w))
+    sw, sh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
+    small = cv2.resize(warped, (sw, sh), interpolation=cv2.INTER_AREA) if scale < 1 else warped.copy()
+    sm = cv2.bilateralFilter(small, 7, 40, 4)
+    sm = cv2.bilateralFilter(sm, 7, 32, 4)
+    sm = cv2.bilateralFilter(sm, 9, 26, 6)
+    skin = face = None
+    if out_lms is not None:
+        skin, face = _face_masks(out_lms, (sh, sw), scale)
+        skin_sm = cv2.bilateralFilter(sm, 11, 20, 8)
+        skin_sm = cv2.GaussianBlur(skin_sm, (0, 0), 3.0)
+        sm = cv2.blendLinear(sm, skin_sm, 1.0 - skin, skin)
+    timings["smooth"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    palette, centres = _palette(sm, face, 12)
+    flat = cv2.medianBlur(_apply_palette(sm, centres, palette), 5)
+    timings["palette"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    gray = cv2.cvtColor(sm, cv2.COLOR_RGB2GRAY)
+    ink = _outline_strength(gray, skin, 1.0)
+    if scale < 1:
+        flat = cv2.resize(flat, (w, h), interpolation=cv2.INTER_LINEAR)
+        ink = cv2.resize(ink, (w, h), interpolation=cv2.INTER_LINEAR)
+        ink = np.clip((ink - 0.2) * 1.6, 0, 1)  # crisp edges on the upsampled lines
+    if out_lms is not None:
+        ink = np.maximum(ink, _ink_features(out_lms, (h, w), 1.0))
+        _paint_eyes(flat, out_lms)
+    line = cv2.convertScaleAbs(flat, alpha=0.22, beta=8.0)
+    a = (0.92 * ink).astype(np.float32)
+    result = cv2.blendLinear(flat, line, 1.0 - a, a)
+    timings["outline"] = time.perf_counter() - t0
+    return StyleResult(result, out_lms, "toon", tuple(notes), timings)
+
+
+# =========================================================================== ONNX models
+
+
+def _import_onnxruntime():
+    try:
+        import onnxruntime as ort
+    except ImportError as exc:
+        raise ModelFileError("style onnx:...: onnxruntime is not installed (pip install onnxruntime)") from exc
+    return ort
+
+
+@lru_cache(maxsize=2)
+def _session(path: str, mtime: float):
+    ort = _import_onnxruntime()
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3
+    try:
+        return ort.InferenceSession(path, sess_options=opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:
+        raise ModelFileError(f"{path}: onnxruntime could not load it as an ONNX model ({exc})") from exc
+
+
+def _stylize_onnx(img: np.ndarray, s: StyleSpec) -> tuple[np.ndarray, tuple[str, ...]]:
+    path = os.path.abspath(os.path.expanduser(s.path))
+    if not os.path.isfile(path):
+        raise ModelFileError(f"{s.path}: ONNX model file not found")
+    try:
+        mtime = os.path.getmtime(path)
+    except OSError as exc:
+        raise ModelFileError(f"{s.path}: cannot read the ONNX model ({exc})") from exc
+    sess = _session(path, mtime)
+    inputs = sess.get_inputs()
+    if len(inputs) != 1:
+        raise ModelFileError(f"{s.path}: expected a model with one image input, it has {len(inputs)}")
+    inp = inputs[0]
+    shape = list(inp.shape)
+    if len(shape) != 4:
+        raise ModelFileError(f"{s.path}: expected a 4-D image input ({s.layout.upper()}), got shape {shape}")
+    hdim, wdim = (shape[2], shape[3]) if s.layout == "nchw" else (shape[1], shape[2])
+    notes = []
+    if s.size is not None:
+        mw, mh = s.size
+    elif isinstance(hdim, int) and isinstance(wdim, int) and hdim > 0 and wdim > 0:
+        mw, mh = wdim, hdim
+    else:
+        mw = mh = 512
+    notes.append(f"onnx model {os.path.basename(path)} run at {mw}x{mh}, {s.order}, range {s.value_range}, {s.layout}")
+    h, w = img.shape[:2]
+    x = cv2.resize(img, (mw, mh), interpolation=cv2.INTER_AREA if mw * mh < w * h else cv2.INTER_CUBIC)
+    if s.order == "bgr":
+        x = x[..., ::-1]
+    lo, hi = _RANGES[s.value_range]
+    x = x.astype(np.float32) * ((hi - lo) / 255.0) + lo
+    x = x.transpose(2, 0, 1)[None] if s.layout == "nchw" else x[None]
+    dtype = np.float16 if "float16" in str(inp.type) else np.float32
+    try:
+        y = sess.run(None, {inp.name: np.ascontiguousarray(x, dtype=dtype)})[0]
+    except Exception as exc:
+        raise ModelFileError(f"{s.path}: the model failed on a 1x{mh}x{mw}x3 image ({exc})") from exc
+    y = np.asarray(y, dtype=np.float32)
+    if y.ndim == 4:
+        y = y[0]
+    if y.ndim != 3:
+        raise ModelFileError(f"{s.path}: expected an image output, got shape {list(np.shape(y))}")
+    if s.layout == "nchw" and y.shape[0] in (1, 3) and y.shape[-1] not in (1, 3):
+        y = y.transpose(1, 2, 0)
+    elif s.layout == "nhwc" and y.shape[-1] not in (1, 3) and y.shape[0] in (1, 3):
+        y = y.transpose(1, 2, 0)
+    elif s.layout == "nchw" and y.shape[0] in (1, 3):
+        y = y.transpose(1, 2, 0)
+    if y.shape[-1] == 1:
+        y = np.repeat(y, 3, axis=-1)
+    if y.shape[-1] != 3:
+        raise ModelFileError(f"{s.path}: expected a 3-channel image output, got shape {list(y.shape)}")
+    y = (y - lo) * (255.0 / (hi - lo))
+    y = np.clip(y + 0.5, 0, 255).astype(np.uint8)
+    if s.order == "bgr":
+        y = y[..., ::-1]
+    if y.shape[:2] != (h, w):
+        y = cv2.resize(np.ascontiguousarray(y), (w, h), interpolation=cv2.INTER_CUBIC)
+    return np.ascontiguousarray(y), tuple(notes)

@@ -1,0 +1,338 @@
+"""The rig stage for the ICT-FaceKit template (paper Sec. 3.3 on a full head).
+
+ICT ships 53 sculpted shapes (``model.ict_expressions``; ``model.expressions`` holds them under
+ARKit's names, with ``browInnerUp`` and ``cheekPuff`` merged from their halves).  They are moved
+onto the user's head as follows, always on the *welded* topology (``weld[faces]``, so a UV seam
+can never open; every seam copy takes its representative's displacement, ``D[weld]``):
+* **skin** (face, head and neck, eye and mouth sockets: the connected surface the fine stage
+  deforms, :func:`toonface.fit.fine_head.head_system`): deformation transfer (paper Eq. 14-16,
+  :mod:`toonface.geom.deformation_transfer`; one factorisation, all shapes solved together).  The
+  transfer is restricted to the part of the skin any ICT shape moves (more than
+  ``SUPPORT_M``) grown by ``MARGIN_RINGS`` vertex rings; the back of the head and the lower neck
+  keep zero displacement.  Each transferred shape is then faded to zero outside its own support
+  grown by :data:`toonface.templates.builtin.rig.LOCAL_RINGS` rings, as the built-in rig does (the least-squares
+  solve spreads sub-millimetre drift otherwise).
+* **parts lying on the skin** (lashes, lacrimal fluid, eye blend and occlusion meshes): the
+  displacement of their nearest skin vertices (the same inverse-distance mix of 4 the fine stage
+  carries them with), so they follow the user's lids.
+* **rigid inner parts** (teeth, gums and tongue): ICT's own displacement of those vertices,
+  carried through the similarity that maps ICT's neutral part onto the user's (the fine stage
+  placed it by one).  For a rigid motion of ICT's part this is exactly that motion conjugated
+  into the user's frame, so the lower teeth and tongue turn with ``jawOpen`` rigidly and the
+  upper teeth stay; the gums keep ICT's non-rigid split (upper still, lower with the jaw).
+* **eyeballs**: no facial shape moves them (nor does any of ICT's); ``eyeLook*`` turn them
+  about their centre (least-squares sphere through the sclera) as the built-in rig does
+  (:data:`toonface.templates.builtin.rig.GAZE_DEG`), while the transferred ICT shape moves the lids with the gaze.
+* **tongueOut**: ICT has no tongue shape, so a procedural one: the tongue (the gums-and-tongue
+  vertices ICT's ``jawOpen`` moves, minus the lower gums' outer rim region that stays attached
+  to the teeth) slides forward ``TONGUE_OUT_M`` out of the mouth, fading to zero at its root,
+  plus ``0.25 * jawOpen`` so the mouth opens for it.
+
+Neutralisation (``keep_expression=False``): the morphable coarse fit already explains the
+detected expression with ICT's own shapes, ``coarse = S0 + A_id alpha + A_exp beta``.  The rest
+head is the fitted head minus ``A_exp beta`` for the shapes :data:`toonface.templates.builtin.rig.NEUTRALISED`
+names (not gaze, squint, wide or cheek squint: see there), which removes exactly what the coarse
+stage added, and keeps the fine stage's per-vertex detail.  (:func:`toonface.templates.builtin.rig.estimate_expression`
+compares landmarks with the template's *mean* face, which for a morphable template also holds the
+identity difference, so it is not used here.)  The shapes are then transferred once, onto that
+rest head.
+"""
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Mapping
+
+import numpy as np
+
+from toonface.fit.fine_head import head_system
+from toonface.geom.align import estimate_similarity_weighted
+from toonface.geom.deformation_transfer import transfer, transfer_system
+from toonface.geom.laplacian import adjacency, uniform_laplacian
+from toonface.landmarks import topology as mpt
+from toonface.templates.builtin.rig import LOCAL_RINGS, NEUTRALISED, RigResult, gaze_shapes
+from toonface.types import FaceModel
+
+NOISE_M = 1e-6           # ICT displacements below a micrometre are treated as none
+SUPPORT_M = 1e-4          # a vertex an ICT shape moves by more than 0.1 mm is in its support
+DROP_M = 5e-5            # transferred displacements under 0.05 mm are set to zero
+MARGIN_RINGS = 4          # rings of skin around the union of the supports that are transferred too
+NEUTRALISE_MIN = 0.02     # coarse expression weights below this are left in the face
+TONGUE_OUT_M = 0.025      # how far the procedural tongueOut pushes the tongue tip forward
+TONGUE_OUT_JAW = 0.25     # jawOpen mixed into tongueOut
+INNER_GROUPS = (("teeth_upper",), ("teeth_lower",), ("gums_tongue",))
+EYEBALLS = (("left", "eyeball_left", "sclera_left"), ("right", "eyeball_right", "sclera_right"))
+
+
+class _IctRigSystem:
+    """Per-model precomputation (topology only): the transferred skin region, its faces,
+    adjacency, the parts' vertex sets."""
+
+    def __init__(self, model: FaceModel):
+        n = len(model.vertices)
+        weld = model.weld if model.weld is not None else np.arange(n)
+        self.weld = weld
+        head = head_system(model)
+        self.head = head
+        skin = head.skin                                   # welded ids
+        in_skin = np.zeros(n, bool)
+        in_skin[skin] = True
+        wf = weld[model.faces]
+        ok = (wf[:, 0] != wf[:, 1]) & (wf[:, 1] != wf[:, 2]) & (wf[:, 0] != wf[:, 2])
+        wf = wf[ok]
+        skin_faces = wf[np.all(in_skin[wf], axis=1)]
+        adj = adjacency(n, skin_faces)
+        self.adj = adj
+        self.skin_faces = skin_faces
+        # the union of what ICT's shapes move, grown by a margin
+        moved = np.zeros(n, bool)
+        for d in model.expressions.values():
+            moved |= np.einsum("ij,ij->i", d, d) > SUPPORT_M ** 2
+        region = moved & in_skin
+        for _ in range(MARGIN_RINGS):
+            region |= (adj @ region.astype(np.float64) > 0) & in_skin
+        tri = skin_faces[np.all(region[skin_faces], axis=1)]
+        used = np.unique(tri)
+        self.region = used                                 # welded ids transferred
+        local = np.full(n, -1, np.int64)
+        local[used] = np.arange(len(used))
+        self.region_faces = local[tri]
+        src = model.vertices[used]
+        # drop triangles with (numerically) no area: their frames are singular
+        e1 = src[self.region_faces[:, 1]] - src[self.region_faces[:, 0]]
+        e2 = src[self.region_faces[:, 2]] - src[self.region_faces[:, 0]]
+        area = np.linalg.norm(np.cross(e1, e2), axis=1)
+        self.region_faces = self.region_faces[area > 1e-14]
+        self.inner = []
+        for names in INNER_GROUPS:
+            names = [p for p in names if p in model.parts]
+            if names:
+                self.inner.append(np.unique(weld[np.concatenate([model.parts[p] for p in names])]))
+        self.eyes = []
+        for side, ball, sclera in EYEBALLS:
+            if ball in model.parts:
+                members = np.unique(weld[model.parts[ball]])
+                sc = np.unique(weld[model.parts.get(sclera, model.parts[ball])])
+                self.eyes.append((side, members, sc))
+        self.tongue = _tongue_vertices(model, weld)
+
+
+_SYSTEMS: dict[int, tuple[FaceModel, _IctRigSystem]] = {}
+
+
+def rig_system(model: FaceModel) -> _IctRigSystem:
+    hit = _SYSTEMS.get(id(model))
+    if hit is None or hit[0] is not model:
+        _SYSTEMS.clear()
+        hit = (model, _IctRigSystem(model))
+        _SYSTEMS[id(model)] = hit
+    return hit[1]
+
+
+def _tongue_vertices(model: FaceModel, weld: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(ids, weights): the tongue's welded vertices and a weight rising from 0 at its root to 1
+    at its tip.  The tongue is the part of ``gums_tongue`` that jawOpen moves and that lies
+    inside the lower dental arch (further from the teeth than the gums are)."""
+    if "gums_tongue" not in model.parts or "jawOpen" not in model.expressions:
+        return np.zeros(0, np.int64), np.zeros(0)
+    from scipy.spatial import cKDTree
+
+    gt = np.unique(weld[model.parts["gums_tongue"]])
+    v = model.vertices
+    moved = np.linalg.norm(model.expressions["jawOpen"][gt], axis=1) > 1e-3
+    cand = gt[moved]
+    if "teeth_lower" in model.parts and len(cand):
+        teeth = v[np.unique(weld[model.parts["teeth_lower"]])]
+        dist, _ = cKDTree(teeth).query(v[cand])
+        cand = cand[dist > 0.004]   # the lower gums hug the teeth; the tongue sits inside the arch
+    if not len(cand):
+        return cand, np.zeros(0)
+    z = v[cand, 2]
+    lo, hi = np.percentile(z, 5), z.max()
+    w = np.clip((z - lo) / max(hi - lo, 1e-9), 0.0, 1.0) ** 1.5
+    return cand, w
+
+
+def sphere_centre(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares sphere: centre (3,) and radius."""
+    a = np.column_stack([2 * points, np.ones(len(points))])
+    b = np.einsum("ij,ij->i", points, points)
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    c = sol[:3]
+    return c, float(np.sqrt(max(sol[3] + c @ c, 0.0)))
+
+
+def neutralise(model: FaceModel, fitted: np.ndarray, coefficients: Mapping[str, float] | None
+               ) -> tuple[np.ndarray, dict[str, float]]:
+    """The fitted head minus ICT's shapes times the coarse fit's weights (those in NEUTRALISED)."""
+    rest = np.array(fitted, dtype=np.float64, copy=True)
+    removed: dict[str, float] = {}
+    for name, w in (coefficients or {}).items():
+        if name in NEUTRALISED and name in model.expressions and w >= NEUTRALISE_MIN:
+            rest -= float(w) * model.expressions[name]
+            removed[name] = float(w)
+    return rest, removed
+
+
+LID_REGION_M = 0.02       # the blink correction is spread over skin within this of the lid line
+
+
+def lid_pairs(model: FaceModel, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Welded (upper, lower) lid-margin vertex pairs of one eye (MediaPipe's 7 inner contour
+    pairs through the dense correspondence: upper ``k`` faces lower ``8 - k``) and its 2 corners."""
+    upper_ids = mpt.LEFT_EYE_UPPER if side == "Left" else mpt.RIGHT_EYE_UPPER
+    lower_ids = mpt.LEFT_EYE_LOWER if side == "Left" else mpt.RIGHT_EYE_LOWER
+    lv = model.landmark_vertices
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    upper = weld[lv[upper_ids[1:-1]]]
+    lower = weld[lv[lower_ids[7:0:-1]]]
+    corners = weld[lv[[lower_ids[0], lower_ids[-1]]]]
+    return upper, lower, corners
+
+
+def close_lids(model: FaceModel, sysm: "_IctRigSystem", rest: np.ndarray, shape: np.ndarray,
+               side: str) -> np.ndarray:
+    """Transferred gradients close a lid only as far as ICT's lid travels; on a taller eye a gap
+    stays.  Move the upper lid margin to where ICT's closed lid sits relative to the lower lid
+    (ICT's closed-state offset added to the user's blinked lower lid), the lower lid and the
+    corners fixed, the correction spread biharmonically over the skin near the lid."""
+    import scipy.sparse.linalg as spla
+
+    upper, lower, corners = lid_pairs(model, side)
+    if np.any(upper < 0) or np.any(lower < 0):
+        return shape
+    ict = model.vertices + model.expressions[f"eyeBlink{side}"]
+    target = rest[lower] + shape[lower] + (ict[upper] - ict[lower])
+    corr = target - (rest[upper] + shape[upper])
+    handles = np.concatenate([upper, lower, corners])
+    values = np.vstack([corr, np.zeros((len(lower) + len(corners), 3))])
+    # region: skin within LID_REGION_M of the lid line (on the rest head)
+    skin = sysm.head.skin
+    line = rest[np.concatenate([upper, lower])]
+    d = np.min(np.linalg.norm(rest[skin][:, None] - line[None], axis=2), axis=1)
+    region = skin[d < LID_REGION_M]
+    n = len(rest)
+    local = np.full(n, -1, np.int64)
+    local[region] = np.arange(len(region))
+    tri = sysm.skin_faces[np.all(local[sysm.skin_faces] >= 0, axis=1)]
+    lap = uniform_laplacian(len(region), local[tri])
+    q = (lap.T @ lap).tocsr()
+    # the region's rim stays put as well
+    inside = np.zeros(n, bool)
+    inside[region] = True
+    rim = region[np.asarray(sysm.adj[region] @ (~inside).astype(float)).ravel() > 0]
+    fixed_ids = np.concatenate([handles, rim[~np.isin(rim, handles)]])
+    fixed_vals = np.vstack([values, np.zeros((len(fixed_ids) - len(handles), 3))])
+    fl = local[fixed_ids]
+    keep = fl >= 0
+    fl, fixed_vals = fl[keep], fixed_vals[keep]
+    free = np.setdiff1d(np.arange(len(region)), fl)
+    x = np.zeros((len(region), 3))
+    x[fl] = fixed_vals
+    rhs = -(q[free][:, fl] @ fixed_vals)
+    x[free] = spla.spsolve(q[free][:, free].tocsc(), rhs).reshape(len(free), 3)
+    out = shape.copy()
+    out[region] += x
+    return out
+
+
+def _locality(sysm: _IctRigSystem, template_shape: np.ndarray) -> np.ndarray:
+    """rig.locality_mask on the welded skin, with a magnitude threshold for the support."""
+    support = np.einsum("ij,ij->i", template_shape, template_shape) > (0.1 * SUPPORT_M) ** 2
+    if not support.any():
+        return np.zeros(len(support))
+    reached = support.copy()
+    weight = support.astype(float)
+    full, fade = LOCAL_RINGS
+    for ring in range(1, full + fade + 1):
+        grown = reached | (sysm.adj @ reached.astype(float) > 0)
+        new = grown & ~reached
+        weight[new] = 1.0 if ring <= full else 1.0 - (ring - full) / (fade + 1)
+        reached = grown
+    return weight
+
+
+def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, float],
+            keep_expression: bool = False,
+            expression_coefficients: Mapping[str, float] | None = None) -> RigResult:
+    """ICT's shapes on the user's head: the 52 ARKit shapes (ARKit order) and the rest head.
+
+    model : the ICT FaceModel; fitted_vertices (n, 3): the fine stage's head (model frame).
+    scores : MediaPipe's blendshape scores (used only where ``expression_coefficients`` is None,
+        as the weights to remove).
+    keep_expression : keep the photographed expression in the rest head.
+    expression_coefficients : the morphable coarse fit's ``beta`` (ARKit name -> weight).
+    """
+    sysm = rig_system(model)
+    weld = sysm.weld
+    fitted = np.asarray(fitted_vertices, dtype=np.float64)
+    removed: dict[str, float] = {}
+    if keep_expression:
+        rest = fitted.copy()
+    else:
+        coeffs = expression_coefficients if expression_coefficients is not None else scores
+        rest, removed = neutralise(model, fitted, coeffs)
+    rest = rest[weld]
+    names = [n for n in mpt.ARKIT_NAMES if n in model.expressions]
+    n = len(rest)
+    out = {name: np.zeros((n, 3)) for name in mpt.ARKIT_NAMES}
+
+    # -- skin: deformation transfer on the region --------------------------------------
+    reg, faces = sysm.region, sysm.region_faces
+    src0 = model.vertices[reg]
+    # displacements under a micrometre are ICT's export noise: zero them, so the transfer's
+    # translation anchor (the vertices a shape leaves still) is well defined
+    shapes = np.stack([model.expressions[nm][reg] for nm in names])
+    shapes[np.einsum("kij,kij->ki", shapes, shapes) < NOISE_M ** 2] = 0.0
+    source = src0[None] + shapes
+    system = transfer_system(rest[reg], faces, src0)
+    disp = transfer(src0, source, rest[reg], faces, system)
+    for nm, d in zip(names, disp):
+        full = np.zeros((n, 3))
+        full[reg] = d
+        out[nm] = full * _locality(sysm, model.expressions[nm])[:, None]
+
+    # -- blinks: the lids meet on this face ------------------------------------------------
+    for side in ("Left", "Right"):
+        name = f"eyeBlink{side}"
+        if name in names:
+            out[name] = close_lids(model, sysm, rest, out[name], side)
+
+    # -- parts on the skin: nearest skin vertices ----------------------------------------
+    head = sysm.head
+    for nm in names:
+        d = out[nm]
+        d[head.attached] = np.einsum("kj,kjd->kd", head.att_w, d[head.skin][head.att_nn])
+
+    # -- rigid inner parts: ICT's own motion conjugated by the part's similarity ---------
+    for members in sysm.inner:
+        sim = estimate_similarity_weighted(model.vertices[members], rest[members])
+        a = sim.scale * sim.rotation
+        for nm in names:
+            out[nm][members] = model.expressions[nm][members] @ a.T
+
+    # -- eyeballs: gaze only ---------------------------------------------------------------
+    for side, members, sclera in sysm.eyes:
+        for nm in names:
+            out[nm][members] = 0.0
+        centre, radius = sphere_centre(rest[sclera])
+        eye = SimpleNamespace(side=side, vertices=rest[members], center=centre)
+        for nm, d in gaze_shapes(eye).items():
+            out[nm][members] = d
+
+    # -- tongueOut (procedural; ICT has none) ---------------------------------------------
+    if "tongueOut" not in model.expressions:
+        ids, w = sysm.tongue
+        tongue = TONGUE_OUT_JAW * out["jawOpen"].copy()
+        if len(ids):
+            sim = estimate_similarity_weighted(model.vertices[ids], rest[ids]) if len(ids) >= 4 else None
+            scale = sim.scale if sim is not None else 1.0
+            forward = np.array([0.0, -0.15, 1.0])
+            forward /= np.linalg.norm(forward)
+            tongue[ids] += (scale * TONGUE_OUT_M) * w[:, None] * forward
+        out["tongueOut"] = tongue
+
+    for nm in mpt.ARKIT_NAMES:   # sub-DROP_M residue is invisible; dropping it keeps the glb's sparse targets small
+        d = out[nm]
+        d[np.einsum("ij,ij->i", d, d) < DROP_M ** 2] = 0.0
+    expressions = {nm: out[nm][weld] for nm in mpt.ARKIT_NAMES}
+    return RigResult(rest[weld], expressions, removed)

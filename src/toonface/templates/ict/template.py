@@ -1,0 +1,66 @@
+"""The ICT-FaceKit template (``--template ict:PATH``): a full head with eyes, teeth and ICT's
+own sculpted shapes, fitted as a morphable model on MediaPipe's measured response."""
+from __future__ import annotations
+
+import numpy as np
+
+from toonface.fit.coarse_morphable import fit_coarse_morphable
+from toonface.fit.fine_head import fit_fine_head
+from toonface.render.gl import RenderUnavailable
+from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
+from toonface.templates.ict.mesh import load_ict_template
+from toonface.templates.ict.rig import rig_ict
+from toonface.templates.ict.texture import build_texture_ict, drawn_faces
+from toonface.templates.response import detector_response
+from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, Pose
+
+
+class IctTemplate:
+    """``--template ict:PATH`` (PATH: the user's ICT-FaceKit checkout)."""
+
+    def __init__(self, model: FaceModel):
+        self._model = model
+
+    @classmethod
+    def load(cls, argument: str) -> "IctTemplate":
+        return cls(load_ict_template(argument))
+
+    @property
+    def model(self) -> FaceModel:
+        return self._model
+
+    def measured_response(self, note: NoteFn | None):
+        """MediaPipe's response to the identity modes (measured once and cached) and warnings;
+        None and a warning where it cannot be measured (no GL context)."""
+        def progress(done: int, total: int) -> None:
+            if note and (done == 1 or done % 20 == 0 or done == total):
+                note(f"coarse: measuring MediaPipe's response to the template (once) {done}/{total}")
+
+        try:
+            return detector_response(self._model, progress), ()
+        except (RenderUnavailable, RuntimeError) as exc:
+            return None, (f"MediaPipe's response to the template could not be measured ({exc}); "
+                          "the fit uses the geometric landmark correspondence",)
+
+    def fit_coarse(self, obs: FaceObservation, *, detector_response: bool = True,
+                   note: NoteFn | None = None) -> CoarseResult:
+        response, warnings = self.measured_response(note) if detector_response else (None, ())
+        return CoarseResult(fit_coarse_morphable(self._model, obs, response=response), warnings)
+
+    def fit_fine(self, coarse: CoarseFit, targets2d: np.ndarray, eye_snapped: np.ndarray) -> FineFit:
+        return fit_fine_head(self._model, coarse, targets2d, eye_snapped)
+
+    def build_texture(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
+                      obs: FaceObservation) -> TextureResult:
+        return TextureResult(build_texture_ict(self._model, pose, vertices, image, obs), drawn_faces(self._model))
+
+    def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
+            keep_expression: bool) -> RigOutput:
+        rigged = rig_ict(self._model, vertices, obs.blendshapes, keep_expression=keep_expression,
+                         expression_coefficients=coarse.expression_coefficients)
+        return RigOutput(rigged.neutral, rigged.expressions, rigged.removed)
+
+    def finish(self, rig: RigOutput, texture: TextureResult, coarse: CoarseFit, image: np.ndarray,
+               obs: FaceObservation, landmarks2d: np.ndarray) -> AvatarParts:
+        """ICT's eyeballs, teeth and tongue are part of its head mesh: nothing to add."""
+        return AvatarParts(rig.neutral, texture.faces, texture.texture, dict(rig.expressions), ())
