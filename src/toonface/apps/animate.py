@@ -35,7 +35,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -43,7 +42,9 @@ from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from toonface.apps.progress import Progress
 from toonface.avatar_import import load_glb
 from toonface.errors import (
     InputNotFoundError,
@@ -54,7 +55,7 @@ from toonface.errors import (
     exit_codes_text,
 )
 from toonface.io.assets import FACE_LANDMARKER, load_model
-from toonface.io.gltf_write import atomic_write_bytes
+from toonface.io.files import atomic_write_bytes, commit_file, discard_file, temporary_sibling
 from toonface.landmarks.detect import mp_image, native_stderr_silenced, quiet_native_logs
 from toonface.landmarks.topology import ARKIT_NAMES
 from toonface.render.gl import orbit_view, render_avatar
@@ -142,12 +143,7 @@ class OneEuroFilter:
 # --------------------------------------------------------------------------- head rotation
 def euler_to_matrix(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
     """(3, 3) ``Ry(yaw) @ Rx(pitch) @ Rz(roll)`` (degrees, right-handed about the model axes)."""
-    y, p, r = np.radians([yaw_deg, pitch_deg, roll_deg])
-    cy, sy, cp, sp, cr, sr = np.cos(y), np.sin(y), np.cos(p), np.sin(p), np.cos(r), np.sin(r)
-    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    rx = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
-    rz = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1]])
-    return ry @ rx @ rz
+    return Rotation.from_euler("YXZ", [yaw_deg, pitch_deg, roll_deg], degrees=True).as_matrix()
 
 
 def matrix_to_euler(rotation: np.ndarray) -> np.ndarray:
@@ -155,14 +151,9 @@ def matrix_to_euler(rotation: np.ndarray) -> np.ndarray:
     the matrix is first projected onto the nearest rotation)."""
     m = np.asarray(rotation, dtype=np.float64)[:3, :3]
     u, _, vt = np.linalg.svd(m)
-    r = u @ vt
-    if np.linalg.det(r) < 0:
+    if np.linalg.det(u @ vt) < 0:
         u[:, -1] *= -1
-        r = u @ vt
-    pitch = math.asin(float(np.clip(-r[1, 2], -1.0, 1.0)))
-    yaw = math.atan2(r[0, 2], r[2, 2])
-    roll = math.atan2(r[1, 0], r[1, 1])
-    return np.degrees([yaw, pitch, roll])
+    return Rotation.from_matrix(u @ vt).as_euler("YXZ", degrees=True)
 
 
 # --------------------------------------------------------------------------- weights files
@@ -603,14 +594,7 @@ class _Writer:
         import cv2
 
         self.out_path = out_path
-        parent = out_path.parent if str(out_path.parent) else Path(".")
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{out_path.stem}.", suffix=".tmp.mp4", dir=parent)
-            os.close(fd)
-        except OSError as exc:
-            raise OutputError(f"{out_path}: cannot write ({exc.strerror or exc})") from exc
-        self.tmp = Path(tmp)
+        self.tmp = temporary_sibling(out_path, suffix=".tmp.mp4", create_parent=True)
         self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), size)
         if not self.writer.isOpened():
             self.abort()
@@ -628,10 +612,7 @@ class _Writer:
         try:
             if self.tmp.stat().st_size == 0:
                 raise OutputError(f"{self.out_path}: the video encoder wrote nothing")
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(self.tmp, 0o666 & ~umask)
-            os.replace(self.tmp, self.out_path)
+            commit_file(self.tmp, self.out_path)
         except OSError as exc:
             self.abort()
             raise OutputError(f"{self.out_path}: cannot write ({exc.strerror or exc})") from exc
@@ -644,10 +625,7 @@ class _Writer:
             self.writer.release()
         except Exception:
             pass
-        try:
-            self.tmp.unlink()
-        except OSError:
-            pass
+        discard_file(self.tmp)
 
 
 def animate(avatar, source, out_path: str | os.PathLike, *, side_by_side: bool = False, size: int = 512,
@@ -789,40 +767,6 @@ higher --beta = less lag on fast movements.
 """
 
 
-class ProgressBar:
-    """``animate [#####.....] 12/300  24.1 fps  ETA 12s`` on one stderr line."""
-
-    def __init__(self, enabled: bool, stream=None, width: int = 28):
-        self.enabled = enabled
-        self.stream = stream or sys.stderr
-        self.width = width
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self._last = 0.0
-
-    def __call__(self, done: int, total: int, fps: float) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        final = bool(total) and done >= total
-        if not final and now - self._last < (0.1 if self.tty else 2.0):
-            return
-        self._last = now
-        if total:
-            filled = int(self.width * min(done, total) / total)
-            bar = "#" * filled + "." * (self.width - filled)
-            eta = max(total - done, 0) / fps if fps > 0 else 0.0
-            text = f"animate [{bar}] {done}/{total}  {fps:5.1f} fps  ETA {eta:4.0f}s"
-        else:
-            text = f"animate {done} frames  {fps:5.1f} fps"
-        self.stream.write(("\r" + text) if self.tty else (text + "\n"))
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled and self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
 def cmd_animate(args) -> int:
     parser = args._parser
     if args.size < 16 or args.size > 4096:
@@ -845,10 +789,11 @@ def cmd_animate(args) -> int:
         else:
             source = WeightsPlayer.from_file(args.weights, avatar.expression_names, args.fps,
                                              max_frames=args.max_frames)
-        bar = ProgressBar(not args.quiet and (sys.stderr.isatty() or args.progress))
+        bar = Progress.for_command(args.quiet, args.progress)
         try:
             summary = animate(avatar, source, args.output, side_by_side=args.side_by_side, size=args.size,
-                              fps=args.fps, max_frames=args.max_frames, progress=bar,
+                              fps=args.fps, max_frames=args.max_frames,
+                              progress=lambda done, total, fps: bar.count("animate", done, total, fps),
                               dump_weights=args.dump_weights)
         finally:
             bar.close()

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from toonface.apps.animate import add_animate_command
 from toonface.apps.evaluate import add_eval_command
+from toonface.apps.progress import Progress
 from toonface.apps.stylize_cmd import add_stylize_command
 from toonface.errors import OutputError, ToonfaceError, exit_codes_text
 from toonface.io.samples import sample_portrait
@@ -38,23 +39,6 @@ environment:
 """
 
 
-class Progress:
-    """Stage progress on stderr, only when stderr is a terminal (or forced) and not quiet."""
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled
-        self.t0 = time.perf_counter()
-
-    def __call__(self, stage: str, index: int, total: int) -> None:
-        if self.enabled:
-            label = f"[{index}/{total}]" if index else "[+]"
-            print(f"{label} {stage:<9} {time.perf_counter() - self.t0:6.2f}s", file=sys.stderr, flush=True)
-
-    def note(self, text: str) -> None:
-        if self.enabled:
-            print(text, file=sys.stderr, flush=True)
-
-
 def _check_outdir(outdir: Path, force: bool) -> None:
     """Refuse to replace a folder that is not an earlier toonface result unless --force."""
     if outdir.exists() and not outdir.is_dir():
@@ -69,7 +53,7 @@ def cmd_make(args: argparse.Namespace) -> int:
         raise SystemExit("toonface make: error: give an IMAGE or --sample")
     outdir = Path(args.output)
     _check_outdir(outdir, args.force)
-    progress = Progress(not args.quiet and (sys.stderr.isatty() or args.progress))
+    progress = Progress.for_command(args.quiet, args.progress)
 
     parse_style(args.style)  # a bad --style fails before any work
     if not 0.0 <= args.exaggerate <= 1.0:

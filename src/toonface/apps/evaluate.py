@@ -33,7 +33,6 @@ import math
 import os
 import re
 import statistics
-import sys
 import tempfile
 import time
 from dataclasses import dataclass, replace
@@ -42,6 +41,7 @@ from typing import Sequence
 
 import numpy as np
 
+from toonface.apps.progress import Progress
 from toonface.errors import InputNotFoundError, OutputError, ToonfaceError
 from toonface.fit.coarse import fit_pose
 from toonface.io.files import atomic_output_dir
@@ -842,9 +842,9 @@ failure = no face found, pipeline error, or total NME > 10 %.
 
 def cmd_eval(args: argparse.Namespace) -> int:
     variants = args.variant or list(VARIANTS)
-    show = not args.quiet and (sys.stderr.isatty() or args.progress)
-    progress = (lambda text: print(text, file=sys.stderr, flush=True)) if show else None
-    report = run_eval(args.data_dir, variants, args.template, args.limit, args.max_side, progress)
+    shown = Progress.for_command(args.quiet, args.progress)
+    report = run_eval(args.data_dir, variants, args.template, args.limit, args.max_side,
+                      shown.note if shown.enabled else None)
     if not report["images"]:
         raise InputNotFoundError(f"{args.data_dir}: no images with a 68-point annotation found")
     write_report(report, args.output, args.force)

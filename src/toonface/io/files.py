@@ -21,6 +21,66 @@ def cache_dir() -> Path:
     return Path(base) / "toonface"
 
 
+TEMP_NAME_CHARS = 40    # of the destination's name in a temporary sibling's (names stay < 255 bytes)
+
+
+def temporary_sibling(path: str | os.PathLike, suffix: str = ".tmp", create_parent: bool = False) -> Path:
+    """A new empty file beside ``path`` (hidden, named after it) to write into before
+    :func:`commit_file`; ``create_parent`` makes the folder first.  OutputError names ``path``
+    when its folder cannot take it."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        if create_parent:
+            parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:TEMP_NAME_CHARS]}.", suffix=suffix, dir=parent)
+        os.close(fd)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from exc
+    return Path(tmp)
+
+
+def commit_file(tmp: Path, path: str | os.PathLike) -> Path:
+    """Give ``tmp`` the user's usual permissions and rename it onto ``path`` in one step."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)
+    return Path(path)
+
+
+def discard_file(tmp: Path) -> None:
+    """Remove a temporary sibling (gone already is fine)."""
+    try:
+        Path(tmp).unlink()
+    except OSError:
+        pass
+
+
+@contextmanager
+def atomic_file(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]:
+    """Yield a temporary sibling of ``path`` to write; on success it replaces ``path`` in one
+    rename, on any error it is removed, so ``path`` is either complete or untouched.  Raises
+    :class:`OutputError` naming ``path`` (never the temporary) when it cannot be written."""
+    tmp = temporary_sibling(path, suffix)
+    try:
+        yield tmp
+        commit_file(tmp, path)
+    except OSError as exc:
+        discard_file(tmp)
+        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from exc
+    except BaseException:
+        discard_file(tmp)
+        raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_file`)."""
+    with atomic_file(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
 def _apply_umask(folder: Path) -> None:
     """mkdtemp makes 0700 folders and 0600 files; give them the user's usual permissions."""
     umask = os.umask(0)
@@ -41,7 +101,7 @@ def atomic_output_dir(outdir: str | os.PathLike, overwrite: bool = True) -> Iter
     parent = outdir.parent if str(outdir.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.tmp-", dir=parent))
+        tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name[:TEMP_NAME_CHARS]}.tmp-", dir=parent))
     except OSError as exc:
         raise OutputError(f"{outdir}: cannot create the output directory ({exc.strerror or exc})") from exc
     try:
@@ -50,7 +110,7 @@ def atomic_output_dir(outdir: str | os.PathLike, overwrite: bool = True) -> Iter
         if outdir.exists():
             if not overwrite:
                 raise OutputError(f"{outdir}: already exists (pass overwrite=True / --force)")
-            old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old-", dir=parent))
+            old = Path(tempfile.mkdtemp(prefix=f".{outdir.name[:TEMP_NAME_CHARS]}.old-", dir=parent))
             os.replace(outdir, old / "x")
             os.replace(tmp, outdir)
             shutil.rmtree(old, ignore_errors=True)
@@ -79,8 +139,7 @@ def save_npz_cache(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     """Write a cache file atomically; a read-only cache only costs a rebuild next time."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    except OSError:
+        with atomic_file(path, suffix=".npz") as tmp:
+            np.savez(tmp, **arrays)
+    except (OSError, OutputError):
         pass

@@ -18,15 +18,14 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 import pygltflib as gl
 
-from toonface.errors import OutputError
 from toonface.geom.mesh import vertex_normals  # noqa: F401  (export_obj and tests use it from here)
+from toonface.io.files import atomic_write_bytes
 from toonface.version import __version__
 
 FACE_ROUGHNESS = 0.8
@@ -35,30 +34,6 @@ _NORMAL_DELTA_EPS = 1e-6  # normal-delta components below this count as zero (fl
 
 
 # -- geometry helpers (also used by export_obj) -----------------------------------------------
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temporary file in the same directory and ``os.replace``.
-
-    Raises :class:`OutputError` naming ``path`` when it cannot be written; no partial file
-    (neither ``path`` nor the temporary) is left behind.
-    """
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    tmp_name = None
-    try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp_name, path)
-    except OSError as exc:
-        if tmp_name is not None:
-            try:
-                os.unlink(tmp_name)
-            except OSError:
-                pass
-        raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from exc
-    return path
-
-
 _PNG_MEMO: dict[bytes, bytes] = {}
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 import threading
 import warnings
 import zlib
@@ -21,7 +20,8 @@ from typing import Union
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
-from toonface.errors import InputNotFoundError, InvalidImageError, OutputError
+from toonface.errors import InputNotFoundError, InvalidImageError
+from toonface.io.files import atomic_write_bytes
 from toonface.types import LoadedImage
 
 __all__ = ["load_image", "save_png_atomic", "MAX_PIXELS", "MIN_SIDE"]
@@ -79,34 +79,17 @@ def load_image(src: ImageSource, *, max_side: int = 2048) -> LoadedImage:
 def save_png_atomic(path: Union[str, os.PathLike], rgb: np.ndarray) -> Path:
     """Write ``rgb`` ((h, w, 3) or (h, w) or (h, w, 4) ``uint8``) to ``path`` as a PNG atomically.
 
-    The image is written to a temporary file in the destination directory and moved into
-    place with :func:`os.replace`, so readers never see a half-written file.  Raises
-    :class:`OutputError` naming ``path`` when it cannot be written.
+    Encoded in memory, then written with :func:`toonface.io.files.atomic_write_bytes`, so readers
+    never see a half-written file.  Raises :class:`OutputError` naming ``path`` when it cannot
+    be written.
     """
     dest = Path(path)
     arr = np.asarray(rgb)
     if arr.dtype != np.uint8 or not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] in (3, 4))):
         raise ValueError(f"{dest}: expected (h, w[, 3|4]) uint8 pixels, got {arr.shape} {arr.dtype}")
-    directory = dest.parent if str(dest.parent) else Path(".")
-    tmp_name = None
-    try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=directory)
-        with os.fdopen(fd, "wb") as fh:
-            Image.fromarray(np.ascontiguousarray(arr)).save(fh, format="PNG")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp_name, 0o644)
-        os.replace(tmp_name, dest)
-        tmp_name = None
-    except OSError as exc:
-        raise OutputError(f"{dest}: cannot write PNG ({exc.strerror or exc})") from exc
-    finally:
-        if tmp_name is not None:
-            try:
-                os.unlink(tmp_name)
-            except OSError:
-                pass
-    return dest
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(arr)).save(buf, format="PNG")
+    return atomic_write_bytes(dest, buf.getvalue())
 
 
 # --------------------------------------------------------------------------- decoding

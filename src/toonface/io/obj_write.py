@@ -21,7 +21,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from toonface.io.gltf_write import atomic_write_bytes, png_bytes, toonface_version, vertex_normals
+from toonface.io.files import atomic_write_bytes
+from toonface.io.gltf_write import png_bytes, toonface_version, vertex_normals
 
 
 def _rows(prefix: str, array: np.ndarray, fmt: str) -> str:

@@ -426,30 +426,14 @@ def _face_masks(lms: np.ndarray, shape: tuple[int, int], scale: float):
     return skin, face.astype(np.float32) / 255.0
 
 
-def _kmeans(x: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> np.ndarray:
-    """Deterministic k-means (k-means++ seeding) on (n, d) float32; returns (k, d) centres."""
-    rng = np.random.default_rng(seed)
-    n = len(x)
-    k = min(k, n)
-    centres = [x[rng.integers(n)]]
-    d2 = ((x - centres[0]) ** 2).sum(1)
-    for _ in range(1, k):
-        if d2.sum() <= 0:
-            break
-        prob = d2.astype(np.float64)
-        centres.append(x[rng.choice(n, p=prob / prob.sum())])
-        d2 = np.minimum(d2, ((x - centres[-1]) ** 2).sum(1))
-    c = np.array(centres, np.float32)
-    for _ in range(iters):
-        lab = _nearest(x, c)
-        cnt = np.bincount(lab, minlength=len(c)).astype(np.float32)
-        sums = np.stack([np.bincount(lab, weights=x[:, d], minlength=len(c)) for d in range(x.shape[1])], 1)
-        new = np.where(cnt[:, None] > 0, sums / np.maximum(cnt, 1)[:, None], c).astype(np.float32)
-        if np.allclose(new, c, atol=0.05):
-            c = new
-            break
-        c = new
-    return c
+def kmeans_centres(x: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> np.ndarray:
+    """k-means centres (k-means++ seeding, OpenCV's ``cv2.kmeans``; seeded, so the same pixels
+    give the same palette) of (n, d) float32 points; returns (min(k, n), d) float32."""
+    k = min(k, len(x))
+    cv2.setRNGSeed(seed)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, iters, 0.05)
+    _, _, centres = cv2.kmeans(np.ascontiguousarray(x, np.float32), k, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
+    return centres
 
 
 def _nearest(x: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -487,7 +471,7 @@ def _palette(smooth: np.ndarray, face: np.ndarray | None, k: int) -> np.ndarray:
             samples.append(fs[:: max(1, len(fs) // 5000)])
     s = np.concatenate(samples).astype(np.float32)[None] / 255.0
     lab = cv2.cvtColor(s, cv2.COLOR_RGB2LAB)[0] * _LAB_WEIGHT
-    c = _kmeans(lab, k)
+    c = kmeans_centres(lab, k)
     c_lab = c / _LAB_WEIGHT
     # a touch more colour and contrast, as cartoons have
     c_lab[:, 1:] *= 1.12
