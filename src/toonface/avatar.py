@@ -13,7 +13,7 @@ from toonface.io.files import atomic_output_dir
 from toonface.io.gltf_write import write_glb
 from toonface.io.obj_write import write_obj
 from toonface.render.gl import RenderUnavailable, make_preview
-from toonface.types import Eyeball, Pose, Texture
+from toonface.types import Eyeball, Pose, Skeleton, Skin, Texture
 
 
 @dataclass
@@ -30,6 +30,8 @@ class Avatar:
     landmarks68 : (68, 2) float, the final mesh's iBUG-68 points in input-image pixels.
     landmarks478 : (478, 2) float, the final mesh's MediaPipe points in input-image pixels.
     report : JSON-serialisable facts (timings, warnings, versions) written to report.json.
+    skeleton, skin : a joint hierarchy and the mesh's skinning to it (full-avatar templates),
+        or None (a face that is posed by morph targets alone).
     """
 
     name: str
@@ -43,6 +45,8 @@ class Avatar:
     landmarks478: np.ndarray
     expressions: Mapping[str, np.ndarray] = field(default_factory=dict)
     report: dict[str, Any] = field(default_factory=dict)
+    skeleton: Skeleton | None = None
+    skin: Skin | None = None
 
     def save(self, outdir: str | os.PathLike, *, preview: bool = True, overwrite: bool = True) -> Path:
         """Write avatar.glb, avatar.obj (+ .mtl, texture PNG), preview.png and report.json.

@@ -222,3 +222,36 @@ class Texture:
 
     uv: np.ndarray
     image: np.ndarray
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """A joint hierarchy at rest, model frame (metres, +y up, looking along +z).
+
+    names : joint names, parents before children (Ready Player Me / Mixamo names without a
+        prefix: Hips, Spine, ..., Head, LeftEye, RightEye, LeftArm, ...).
+    parents : (j,) int, index of each joint's parent, -1 for the root.
+    positions : (j, 3) float, each joint's rest position (world, model frame).
+    rotations : (j, 3, 3) float, each joint's rest orientation (world; columns are the joint's
+        local x, y, z axes), the bone rest frames an animation's rotations are relative to.
+    """
+
+    names: tuple[str, ...]
+    parents: np.ndarray
+    positions: np.ndarray
+    rotations: np.ndarray
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+
+@dataclass(frozen=True)
+class Skin:
+    """Linear-blend skinning of a mesh to a :class:`Skeleton`.
+
+    joints : (n, 4) int, the joints influencing each vertex (index into Skeleton.names).
+    weights : (n, 4) float, their weights (rows sum to 1; unused slots 0).
+    """
+
+    joints: np.ndarray
+    weights: np.ndarray

@@ -13,7 +13,7 @@ from typing import Callable, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
-from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Pose, Texture
+from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Pose, Skeleton, Skin, Texture
 
 # progress(text) for long one-off work inside a stage (measuring a detector response, ...)
 NoteFn = Callable[[str], None]
@@ -63,6 +63,8 @@ class AvatarParts:
     texture: Texture
     expressions: Mapping[str, np.ndarray]
     eyeballs: tuple[Eyeball, ...] = field(default_factory=tuple)
+    skeleton: Skeleton | None = None      # full-avatar templates: the joints and the mesh's skin
+    skin: Skin | None = None
 
 
 @runtime_checkable
