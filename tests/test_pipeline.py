@@ -8,8 +8,10 @@ from conftest import EVALDATA, read_xy_txt, require
 import toonface
 from toonface.errors import NoFaceError
 from toonface.io.image import load_image
+from toonface.landmarks.detect import detect_face
 from toonface.pipeline import Options, fit_face, landmarks68_px
 from toonface.templates.builtin.mesh import builtin_template
+from toonface.types import LoadedImage
 
 
 def nme(pred, gt):
@@ -18,11 +20,15 @@ def nme(pred, gt):
 
 
 def test_sample_avatar_lines_up_with_the_image(sample_avatar):
+    """The final mesh, projected through the fitted camera, lands on the face in the image it
+    was fitted to: MediaPipe run afresh on that (stylized) image finds its 468 points within 3 %
+    of the eye-corner distance of the mesh's (median; 95th percentile within 6 %)."""
     a = sample_avatar
     lm = a.landmarks478
-    # the final mesh's landmark vertices project onto the detections (fine stage anchors)
-    obs_err = np.linalg.norm(a.landmarks68[36] - a.landmarks68[45])
-    assert 40 < obs_err < 200
+    redetected, _ = detect_face(LoadedImage(a.input_image, "<fitted image>", a.input_image.shape[1::-1]))
+    eye_corners = np.linalg.norm(a.landmarks68[36] - a.landmarks68[45])
+    err = np.linalg.norm(lm[:468] - redetected.landmarks[:468, :2], axis=1) / eye_corners
+    assert np.median(err) < 0.03 and np.percentile(err, 95) < 0.06, (np.median(err), np.percentile(err, 95))
     # texture coordinates are the projection of the vertices (Eq. 12): inside [0, 1]
     assert a.texture.uv.min() > -0.01 and a.texture.uv.max() < 1.01
     # the model frame is upright and faces +z: chin below the eyes, nose tip in front

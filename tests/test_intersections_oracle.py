@@ -1,0 +1,66 @@
+"""The self-intersection finder (geom/intersections.self_intersections: a spatial grid, box
+culling, Moller-Trumbore) against a brute-force oracle: every edge against every triangle it
+does not touch, by signed volumes (a different formulation of the same test), no culling."""
+import numpy as np
+import pytest
+
+from toonface.geom.intersections import self_intersections
+
+
+def orient(a, b, c, d) -> np.ndarray:
+    """Six times the signed volume of each tetrahedron abcd ((k, 3) arrays)."""
+    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a)
+
+
+def oracle(vertices: np.ndarray, faces: np.ndarray) -> set[tuple[int, int]]:
+    """Every (edge, triangle) pair, no culling: segment pq passes through the inside of
+    triangle abc when p and q lie strictly on both sides of its plane and the line pq lies
+    strictly inside all three of its edges (the three volumes pq-ab, pq-bc, pq-ca share a sign)."""
+    edges = np.unique(np.sort(np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
+    ei, ti = (g.ravel() for g in np.meshgrid(np.arange(len(edges)), np.arange(len(faces)), indexing="ij"))
+    i, j, tri = edges[ei, 0], edges[ei, 1], faces[ti]
+    apart = (tri != i[:, None]).all(axis=1) & (tri != j[:, None]).all(axis=1)
+    p, q = vertices[i], vertices[j]
+    a, b, c = vertices[tri[:, 0]], vertices[tri[:, 1]], vertices[tri[:, 2]]
+    sides = orient(a, b, c, p) * orient(a, b, c, q) < 0
+    e1, e2, e3 = orient(p, q, a, b), orient(p, q, b, c), orient(p, q, c, a)
+    inside = ((e1 > 0) & (e2 > 0) & (e3 > 0)) | ((e1 < 0) & (e2 < 0) & (e3 < 0))
+    hit = apart & sides & inside
+    return set(zip(ei[hit].tolist(), ti[hit].tolist()))
+
+
+def grid_faces(n: int) -> np.ndarray:
+    ids = np.arange(n * n).reshape(n, n)
+    a, b, c, d = ids[:-1, :-1].ravel(), ids[:-1, 1:].ravel(), ids[1:, :-1].ravel(), ids[1:, 1:].ravel()
+    return np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_finder_matches_brute_force_on_crumpled_sheets(seed):
+    """A 7 x 7 grid's vertices thrown about in 3D: dozens of crossings, each found, none extra."""
+    rng = np.random.default_rng(seed)
+    n = 7
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    verts = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)]) + rng.normal(0, 0.35, (n * n, 3))
+    faces = grid_faces(n)
+    expected = oracle(verts, faces)
+    got = {tuple(map(int, r)) for r in self_intersections(verts, faces)}
+    assert len(expected) > 10            # the case is not trivial
+    assert got == expected
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_finder_matches_brute_force_on_two_interpenetrating_sheets(seed):
+    """Two gently waved sheets, the second tilted through the first: crossings along one line,
+    far fewer candidates than pairs (the grid's culling is what is tested here)."""
+    rng = np.random.default_rng(100 + seed)
+    n = 9
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    sheet = np.column_stack([u.ravel(), v.ravel(), 0.05 * rng.normal(size=n * n)])
+    tilt = np.column_stack([u.ravel(), 0.5 + 0.1 * rng.normal(size=n * n), v.ravel() - 0.5])
+    verts = np.vstack([sheet, tilt + rng.normal(0, 0.01, tilt.shape)])
+    faces = np.vstack([grid_faces(n), grid_faces(n) + n * n])
+    expected = oracle(verts, faces)
+    got = {tuple(map(int, r)) for r in self_intersections(verts, faces)}
+    assert len(expected) > 5
+    assert got == expected
