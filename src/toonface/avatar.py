@@ -32,6 +32,8 @@ class Avatar:
     report : JSON-serialisable facts (timings, warnings, versions) written to report.json.
     skeleton, skin : a joint hierarchy and the mesh's skinning to it (full-avatar templates),
         or None (a face that is posed by morph targets alone).
+    credits : the authors and licences of the data the avatar is made from (written into the
+        glb's ``asset.copyright``); empty for the face-only templates.
     """
 
     name: str
@@ -47,6 +49,7 @@ class Avatar:
     report: dict[str, Any] = field(default_factory=dict)
     skeleton: Skeleton | None = None
     skin: Skin | None = None
+    credits: tuple[str, ...] = ()
 
     def save(self, outdir: str | os.PathLike, *, preview: bool = True, overwrite: bool = True) -> Path:
         """Write avatar.glb, avatar.obj (+ .mtl, texture PNG), preview.png and report.json.

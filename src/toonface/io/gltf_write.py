@@ -11,6 +11,26 @@ Layout of the file::
         node "eye_right"  (so rotating the node turns the eye about its centre); its
                           eyeLook* morph targets turn it too, under the same ARKit names
 
+With a skeleton (``avatar.skeleton`` and ``avatar.skin`` set: the MakeHuman avatars) the layout
+is the one apps made for Ready Player Me avatars expect (TalkingHead, three.js, Unity)::
+
+    scene 0
+      node "Armature"           the root, identity transform
+        node "Hips"             the joint hierarchy, node names = joint names (no prefix),
+          node "Spine" ...      each with its rest translation + rotation relative to its parent
+        node "body"             mesh skinned by skin 0 (JOINTS_0 / WEIGHTS_0, 4 influences),
+                                no transform of its own; morph targets: the expressions (52
+                                ARKit + 15 visemes), names in mesh.extras.targetNames
+        node "eye_left"         eyeball meshes in model coordinates, skinned with weight 1 to
+        node "eye_right"        LeftEye / RightEye; eyeLook* morph targets; extras.center and
+                                extras.radius give the eyeball sphere
+    skin 0 "Armature"           joints = every joint node, inverseBindMatrices = the inverse of
+                                each joint's rest world matrix
+
+``asset.copyright`` and ``asset.extras.credits`` carry ``avatar.credits`` (the data's authors
+and licences).  The Khronos validator warns that a skinned mesh is not a root node; TalkingHead's
+own sample avatars are laid out the same way.
+
 Everything lives in the single binary chunk (textures as PNG), every bufferView starts on a
 4-byte boundary and the file is written atomically (temporary sibling, then ``os.replace``).
 """
@@ -23,6 +43,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 import pygltflib as gl
+from scipy.spatial.transform import Rotation
 
 from toonface.geom.mesh import vertex_normals  # noqa: F401  (export_obj and tests use it from here)
 from toonface.io.files import atomic_write_bytes
@@ -304,9 +325,111 @@ def _eye_node(b: _Builder, eye: Any) -> int:
     return _add_node(b, name=name, mesh=_add_mesh(b, name, prim, names), translation=center.astype(float).tolist())
 
 
+SKIN_ROOT = "Armature"
+BODY_NODE = "body"
+
+
+def _joint_nodes(b: _Builder, skeleton: Any) -> list[int]:
+    """One node per joint (names, local rest transforms, children); returns their node ids."""
+    rot = np.asarray(skeleton.rotations, np.float64)
+    pos = np.asarray(skeleton.positions, np.float64)
+    parents = np.asarray(skeleton.parents)
+    ids = []
+    for i, name in enumerate(skeleton.names):
+        p = int(parents[i])
+        if p >= 0:
+            local_r = rot[p].T @ rot[i]
+            local_t = rot[p].T @ (pos[i] - pos[p])
+        else:
+            local_r, local_t = rot[i], pos[i]
+        quat = Rotation.from_matrix(local_r).as_quat()  # x, y, z, w as glTF stores it
+        ids.append(_add_node(b, name=str(name), translation=local_t.tolist(), rotation=quat.tolist()))
+    for i, p in enumerate(parents):
+        if p >= 0:
+            node = b.gltf.nodes[ids[int(p)]]
+            node.children = (node.children or []) + [ids[i]]
+    return ids
+
+
+def _inverse_bind_matrices(skeleton: Any) -> np.ndarray:
+    """(j, 16) float32 column-major inverses of the joints' rest world matrices."""
+    rot = np.asarray(skeleton.rotations, np.float64)
+    pos = np.asarray(skeleton.positions, np.float64)
+    inv = np.zeros((len(rot), 4, 4))
+    inv[:, :3, :3] = np.transpose(rot, (0, 2, 1))
+    inv[:, :3, 3] = -np.einsum("jba,jb->ja", rot, pos)
+    inv[:, 3, 3] = 1.0
+    return np.ascontiguousarray(np.transpose(inv, (0, 2, 1)).reshape(-1, 16), dtype=np.float32)
+
+
+def _skin_attributes(b: _Builder, prim: gl.Primitive, joints: np.ndarray, weights: np.ndarray, n_joints: int) -> None:
+    """JOINTS_0 (uint8 / uint16) and WEIGHTS_0 (float32, rows summing to 1 in float32)."""
+    dtype = np.uint8 if n_joints <= 256 else np.uint16
+    w = np.asarray(weights, np.float32).copy()
+    w /= w.sum(axis=1, keepdims=True)
+    w[:, 0] += np.float32(1.0) - w.sum(axis=1, dtype=np.float32)  # the float32 rounding goes to the largest
+    j = np.where(w > 0, np.asarray(joints), 0)  # unused slots name joint 0, as the validator asks
+    prim.attributes.JOINTS_0 = b.accessor(j.astype(dtype))
+    prim.attributes.WEIGHTS_0 = b.accessor(w)
+
+
+def _build_skinned(b: _Builder, avatar: Any) -> None:
+    """The Armature layout of the module docstring."""
+    skeleton, skin = avatar.skeleton, avatar.skin
+    n_joints = len(skeleton.names)
+    if np.asarray(skin.joints).shape[0] != np.asarray(avatar.vertices).shape[0]:
+        raise ValueError(f"skin has {np.asarray(skin.joints).shape[0]} rows, the mesh {len(avatar.vertices)} vertices")
+    root = _add_node(b, name=SKIN_ROOT, children=[])
+    joint_ids = _joint_nodes(b, skeleton)
+    b.gltf.accessors.append(gl.Accessor(bufferView=b.view(_inverse_bind_matrices(skeleton).tobytes()),
+                                        componentType=gl.FLOAT, count=n_joints, type=gl.MAT4))
+    ibm = len(b.gltf.accessors) - 1
+    b.gltf.skins.append(gl.Skin(name=SKIN_ROOT, inverseBindMatrices=ibm, joints=joint_ids, skeleton=joint_ids[0]))
+
+    material = b.material(avatar.texture.image, BODY_NODE, FACE_ROUGHNESS)
+    prim, normals = _add_primitive(b, avatar.vertices, avatar.faces, avatar.texture.uv, material)
+    _skin_attributes(b, prim, skin.joints, skin.weights, n_joints)
+    names: list[str] = []
+    if avatar.expressions:
+        names = _add_morph_targets(b, prim, avatar.vertices, avatar.faces, normals, avatar.expressions)
+    children = [joint_ids[i] for i, p in enumerate(skeleton.parents) if p < 0]
+    children.append(_add_node(b, name=BODY_NODE, mesh=_add_mesh(b, BODY_NODE, prim, names), skin=0))
+
+    for eye in avatar.eyeballs:
+        name = f"eye_{eye.side}"
+        bone = "LeftEye" if eye.side == "left" else "RightEye"
+        joint = skeleton.names.index(bone) if bone in skeleton.names else skeleton.names.index("Head")
+        verts = np.asarray(eye.vertices, np.float64)
+        emat = b.material(eye.texture, name, EYE_ROUGHNESS)
+        eprim, enormals = _add_primitive(b, verts, eye.faces, eye.uv, emat)
+        m = len(verts)
+        _skin_attributes(b, eprim, np.tile([joint, 0, 0, 0], (m, 1)), np.tile([1.0, 0.0, 0.0, 0.0], (m, 1)), n_joints)
+        enames: list[str] = []
+        shapes = getattr(eye, "expressions", None) or {}
+        if shapes:
+            enames = _add_morph_targets(b, eprim, verts, eye.faces, enormals, shapes)
+        children.append(_add_node(b, name=name, mesh=_add_mesh(b, name, eprim, enames), skin=0,
+                                  extras={"center": np.asarray(eye.center, float).reshape(3).tolist(),
+                                          "radius": float(eye.radius)}))
+    b.gltf.nodes[root].children = children
+    b.gltf.scenes = [gl.Scene(name="toonface", nodes=[root])]
+    b.gltf.scene = 0
+
+
+def _credit(b: _Builder, avatar: Any) -> None:
+    credits = [str(c) for c in (getattr(avatar, "credits", None) or ())]
+    if credits:
+        b.gltf.asset.copyright = "; ".join(credits)
+        b.gltf.asset.extras = {"credits": credits}
+
+
 def build_glb(avatar: Any) -> bytes:
     """The ``.glb`` bytes for ``avatar`` (see the module docstring for the layout)."""
     b = _Builder()
+    _credit(b, avatar)
+    if getattr(avatar, "skeleton", None) is not None and getattr(avatar, "skin", None) is not None:
+        _build_skinned(b, avatar)
+        return b.to_glb()
     root = _add_node(b, name="toonface_head", children=[])
     children = [_face_node(b, avatar)] + [_eye_node(b, eye) for eye in avatar.eyeballs]
     b.gltf.nodes[root].children = children
@@ -328,13 +451,13 @@ def read_glb_summary(path: str | os.PathLike) -> dict[str, Any]:
     """Facts about a ``.glb`` written by :func:`write_glb`.
 
     Returns {"generator", "nodes": [names], "children": [names of the root's children],
-    "target_names": face mesh extras.targetNames, "vertex_count": face POSITION count,
+    "target_names": face (or skinned body) mesh extras.targetNames, "vertex_count": its POSITION count,
     "eye_translations": {node name: [x, y, z]}}.
     """
     g = gl.GLTF2().load_binary(str(path))
     nodes = g.nodes
     root = nodes[g.scenes[g.scene or 0].nodes[0]]
-    face = next(n for n in nodes if n.name == "face")
+    face = next(n for n in nodes if n.name in ("face", BODY_NODE))
     mesh = g.meshes[face.mesh]
     return {
         "generator": g.asset.generator,
@@ -342,5 +465,7 @@ def read_glb_summary(path: str | os.PathLike) -> dict[str, Any]:
         "children": [nodes[i].name for i in (root.children or [])],
         "target_names": list((mesh.extras or {}).get("targetNames", [])),
         "vertex_count": int(g.accessors[mesh.primitives[0].attributes.POSITION].count),
-        "eye_translations": {n.name: list(n.translation) for n in nodes if (n.name or "").startswith("eye_")},
+        "eye_translations": {n.name: list(n.translation or [0.0, 0.0, 0.0]) for n in nodes
+                             if (n.name or "").startswith("eye_")},
+        "skins": len(g.skins or []),
     }

@@ -118,7 +118,7 @@ def hm08_weights(names: tuple[str, ...]) -> np.ndarray:
 
 def top_influences(dense: np.ndarray, k: int = MAX_INFLUENCES) -> Skin:
     """(n, j) non-negative weights -> :class:`Skin` of the ``k`` largest per row, normalised
-    (a row of zeros goes to joint 0 with weight 1)."""
+    (a row of zeros goes to joint 0 with weight 1); the 4 joints of a row are distinct."""
     order = np.argsort(-dense, axis=1, kind="stable")[:, :k]
     w = np.take_along_axis(dense, order, axis=1)
     w = np.where(w > 0, w, 0.0)
@@ -126,7 +126,6 @@ def top_influences(dense: np.ndarray, k: int = MAX_INFLUENCES) -> Skin:
     empty = total[:, 0] <= 0
     w = np.where(total > 0, w / np.where(total > 0, total, 1.0), 0.0)
     w[empty, 0] = 1.0
-    order[empty] = 0
     return Skin(joints=order.astype(np.int64), weights=w)
 
 

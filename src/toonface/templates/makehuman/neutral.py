@@ -1,0 +1,113 @@
+"""A neutral MakeHuman avatar (no photo): MakeHuman's mean body with a plain skin-coloured
+texture, the 52 ARKit face units and the 15 visemes as morph targets, eyeballs, and the Mixamo
+skeleton with its skin.  For tests, and as the finishing step the photo fit reuses (it swaps in
+its own vertices and texture)."""
+from __future__ import annotations
+
+from dataclasses import replace
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from toonface.avatar import Avatar
+from toonface.fit.visemes import viseme_shapes
+from toonface.landmarks.topology import ARKIT_NAMES
+from toonface.templates.builtin.rig import gaze_shapes
+from toonface.templates.makehuman.body import BodyMesh, build_body, hm08_to_metres, submesh
+from toonface.templates.makehuman.data import CREDIT, DECIMETRES_TO_METRES, base_mesh, face_unit
+from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
+from toonface.types import Eyeball, Pose, Texture
+
+RIG_CREDIT = ("Bone placement and rest frames: TalkingHead's hm08 rig (talkinghead.mpfbskel, MIT, "
+              "Copyright (c) 2023-2024 Mika Suominen)")
+TEXTURE_SIZE = 512
+# RGB painted over each part's uv triangles, in this order (later parts paint over earlier)
+PART_COLOURS = {
+    "skin": (224, 172, 140),
+    "tongue": (190, 90, 95),
+    "lower_teeth": (236, 232, 218),
+    "upper_teeth": (236, 232, 218),
+    "eyelashes": (60, 42, 34),
+}
+SCLERA, IRIS, PUPIL = (240, 238, 232), (92, 64, 40), (14, 10, 8)
+IRIS_ANGLE, PUPIL_ANGLE = 0.50, 0.20     # radians from the eyeball's front pole
+
+
+def plain_texture(body: BodyMesh, size: int = TEXTURE_SIZE) -> np.ndarray:
+    """(size, size, 3) uint8 in MakeHuman's UV layout: skin colour everywhere, the helpers'
+    uv triangles painted in :data:`PART_COLOURS` (teeth white, tongue red, lashes dark)."""
+    img = np.empty((size, size, 3), np.uint8)
+    img[:] = PART_COLOURS["skin"]
+    for part, colour in PART_COLOURS.items():
+        faces = body.faces[body.face_parts.get(part, np.zeros(0, np.int64))]
+        if not len(faces):
+            continue
+        tri = np.round(body.uv[faces] * size * 4).astype(np.int32)  # 2 bits of sub-pixel precision
+        cv2.fillPoly(img, list(tri), colour, lineType=cv2.LINE_8, shift=2)
+    return img
+
+
+def eye_texture(width: int = 256, height: int = 128) -> np.ndarray:
+    """(height, width, 3) uint8 lat-long eyeball texture (``fit.eyes.uv_sphere`` layout: row =
+    polar angle from the front pole): pupil, iris, sclera."""
+    theta = (np.arange(height) + 0.5) / height * np.pi
+    img = np.empty((height, width, 3), np.uint8)
+    img[:] = SCLERA
+    img[theta < IRIS_ANGLE] = IRIS
+    img[theta < PUPIL_ANGLE] = PUPIL
+    return img
+
+
+def body_expressions(body: BodyMesh) -> dict[str, np.ndarray]:
+    """ARKit name -> (n, 3) metres: MakeHuman's 52 sculpted face units on ``body``, ARKit order."""
+    return {name: body.offsets(face_unit(name) * DECIMETRES_TO_METRES) for name in ARKIT_NAMES}
+
+
+def eyeballs_of(body: BodyMesh) -> tuple[Eyeball, ...]:
+    """The body's two eyeball parts as :class:`Eyeball` meshes (right, then left) with eyeLook*
+    morph targets (the sphere turned about its centre)."""
+    eyes = []
+    for side in ("right", "left"):
+        ids = body.parts[f"eye_{side}"]
+        faces = body.faces[body.face_parts[f"eye_{side}"]] - ids[0]
+        eye = Eyeball(side=side, center=np.asarray(body.eye_centres[side], np.float64),
+                      radius=float(body.eye_radius[side]), vertices=body.vertices[ids], faces=faces,
+                      uv=body.uv[ids], texture=eye_texture())
+        eyes.append(replace(eye, expressions=gaze_shapes(eye)))
+    return tuple(eyes)
+
+
+@lru_cache(maxsize=None)
+def neutral_avatar(kind: str = "bust") -> Avatar:
+    """MakeHuman's mean body as an :class:`Avatar` of ``kind`` ("head", "bust", "full"): the
+    body mesh (eyeballs separate), :func:`plain_texture`, the 52 face units then the 15
+    visemes as expressions, skeleton + skin (A-pose rest), ``credits`` naming the data.
+
+    Placeholders (there is no photo): ``camera`` is the identity Pose (scale 1), ``input_image``
+    an empty (0, 0, 3) image, ``landmarks68`` / ``landmarks478`` empty (0, 2) arrays.
+    Cached per kind: treat the result as read-only (``dataclasses.replace`` to change it)."""
+    full = build_body(kind)
+    skeleton = build_skeleton(hm08_to_metres(base_mesh().vertices))
+    skin_all = build_skin(full, skeleton)
+    body, kept = submesh(full, ("eye_left", "eye_right", "eyes"))
+    skin = type(skin_all)(joints=skin_all.joints[kept], weights=skin_all.weights[kept])
+    expressions = body_expressions(body)
+    expressions.update(viseme_shapes(expressions))
+    return Avatar(
+        name=f"makehuman-{kind}",
+        vertices=body.vertices,
+        faces=body.faces,
+        texture=Texture(uv=body.uv, image=plain_texture(body)),
+        eyeballs=eyeballs_of(full),
+        camera=Pose(rotation=np.eye(3), scale=1.0, translation=np.zeros(3)),
+        input_image=np.zeros((0, 0, 3), np.uint8),
+        landmarks68=np.zeros((0, 2)),
+        landmarks478=np.zeros((0, 2)),
+        expressions=expressions,
+        report={"template": "makehuman", "kind": kind, "rest_pose": "A-pose (MakeHuman's)",
+                "placeholders": ["camera", "input_image", "landmarks68", "landmarks478"], "warnings": []},
+        skeleton=skeleton,
+        skin=skin,
+        credits=(CREDIT, RIG_CREDIT),
+    )
