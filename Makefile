@@ -5,8 +5,10 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 VALIDATOR := tools/gltf-validator/node_modules/.installed
+TALKINGHEAD := tools/talkinghead/node_modules/.installed
+CHROMIUM := /usr/bin/chromium
 
-.PHONY: demo test install validator clean
+.PHONY: demo test install validator browser clean
 
 install: $(STAMP)
 
@@ -25,11 +27,22 @@ $(VALIDATOR): tools/gltf-validator/package.json tools/gltf-validator/package-loc
 	cd tools/gltf-validator && npm ci --no-audit --no-fund --silent
 	touch $(VALIDATOR)
 
+# the browser tests (tests/test_talkinghead.py): TalkingHead 1.7.0, three 0.180 and puppeteer-core
+# from npm, and Debian's headless-capable chromium (CI runs `make test` as root on a clean machine)
+browser: $(TALKINGHEAD) $(CHROMIUM)
+
+$(TALKINGHEAD): tools/talkinghead/package.json tools/talkinghead/package-lock.json
+	cd tools/talkinghead && npm ci --no-audit --no-fund --silent
+	touch $(TALKINGHEAD)
+
+$(CHROMIUM):
+	apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium
+
 demo: $(STAMP)
 	$(VENV)/bin/toonface make --sample -o out/
 
-test: $(STAMP) $(VALIDATOR)
+test: $(STAMP) $(VALIDATOR) $(TALKINGHEAD) $(CHROMIUM)
 	$(PY) -m pytest -q
 
 clean:
-	rm -rf $(VENV) out tools/gltf-validator/node_modules .pytest_cache
+	rm -rf $(VENV) out tools/gltf-validator/node_modules tools/talkinghead/node_modules .pytest_cache

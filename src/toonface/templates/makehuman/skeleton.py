@@ -67,15 +67,20 @@ def _end_position(end: dict, hm08_m: np.ndarray) -> np.ndarray:
     return p
 
 
-def bone_frame(head: np.ndarray, tail: np.ndarray, reference_z: np.ndarray) -> np.ndarray:
+def bone_frame(head: np.ndarray, tail: np.ndarray, reference_z: np.ndarray,
+               fallback_x: np.ndarray = np.array([1.0, 0.0, 0.0])) -> np.ndarray:
     """(3, 3) rest rotation, columns x, y, z: y along head -> tail, z the reference made
-    perpendicular to y (a reference along y falls back to +z, then +x, of the model)."""
+    perpendicular to y.  A reference within ~17 degrees of y fixes no roll (the file's eye bones
+    point forward with a forward reference): then x is ``fallback_x`` (the parent's x) made
+    perpendicular to y, and z = x cross y."""
     y = tail - head
     y = y / max(np.linalg.norm(y), 1e-12)
-    for ref in (reference_z, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])):
-        z = ref - np.dot(ref, y) * y
-        if np.linalg.norm(z) > 1e-6:
-            break
+    ref = np.asarray(reference_z, np.float64) / max(np.linalg.norm(reference_z), 1e-12)
+    z = ref - np.dot(ref, y) * y
+    if np.linalg.norm(z) < 0.3:
+        x = fallback_x - np.dot(fallback_x, y) * y
+        x = x / max(np.linalg.norm(x), 1e-12)
+        return np.column_stack([x, y, np.cross(x, y)])
     z = z / np.linalg.norm(z)
     return np.column_stack([np.cross(y, z), y, z])
 
@@ -100,7 +105,8 @@ def build_skeleton(hm08_vertices_m: np.ndarray) -> Skeleton:
         else:
             ref = rotations[parents[i]][:, 2] if parents[i] >= 0 else np.array([0.0, 0.0, 1.0])
         positions[i] = head
-        rotations[i] = bone_frame(head, tail, ref)
+        parent_x = rotations[parents[i]][:, 0] if parents[i] >= 0 else np.array([1.0, 0.0, 0.0])
+        rotations[i] = bone_frame(head, tail, ref, parent_x)
     return Skeleton(names=names, parents=parents, positions=positions, rotations=rotations)
 
 

@@ -1,0 +1,126 @@
+"""The MakeHuman avatar in real clients: TalkingHead 1.7.0 (three.js 0.180) in headless Chromium
+lip-syncs the bust and the full body, and three.js alone binds the skin, names the morph targets
+and moves the eyeball with its bone.
+
+Needs /usr/bin/chromium (Debian's ``chromium``) and ``tools/talkinghead/node_modules``; ``make
+test`` installs both.  Missing, they skip here and fail under CI.
+"""
+from __future__ import annotations
+
+import functools
+import http.server
+import json
+import os
+import shutil
+import subprocess
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from toonface.fit.visemes import VISEME_NAMES
+from toonface.io.gltf_write import write_glb
+from toonface.landmarks.topology import ARKIT_NAMES
+from toonface.templates.makehuman.neutral import neutral_avatar
+
+REPO = Path(__file__).resolve().parents[1]
+TOOLS = REPO / "tools" / "talkinghead"
+CHROMIUM = Path("/usr/bin/chromium")
+SPEECH_SECONDS = 3.0
+SCREENSHOT_COPY = Path("/tmp/toonface-talkinghead.png")
+
+
+def _tools_or_skip() -> str:
+    missing = []
+    node = shutil.which("node")
+    if node is None:
+        missing.append("`node` is not on PATH")
+    if not CHROMIUM.is_file():
+        missing.append(f"{CHROMIUM} is missing (apt-get install -y chromium)")
+    if not (TOOLS / "node_modules" / "@met4citizen" / "talkinghead").is_dir():
+        missing.append(f"{TOOLS / 'node_modules'} is missing (run `npm ci` in {TOOLS})")
+    if missing:
+        reason = "browser test tools unavailable: " + "; ".join(missing)
+        if os.environ.get("CI"):
+            pytest.fail(reason + " (CI is set, so this is an error, not a skip)")
+        pytest.skip(reason)
+    return node
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    """A local web root (page.html, node_modules, bust.glb, full.glb) served on 127.0.0.1."""
+    node = _tools_or_skip()
+    root = tmp_path_factory.mktemp("talkinghead-site")
+    shutil.copy(TOOLS / "page.html", root / "page.html")
+    (root / "node_modules").symlink_to(TOOLS / "node_modules", target_is_directory=True)
+    for kind in ("bust", "full"):
+        write_glb(neutral_avatar(kind), root / f"{kind}.glb")
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Quiet, directory=str(root)))
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield {"node": node, "root": root, "base": f"http://127.0.0.1:{server.server_address[1]}"}
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def _run(site, script: str, *args: str, timeout: float = 90) -> dict:
+    proc = subprocess.run([site["node"], str(TOOLS / script), str(CHROMIUM), site["base"], *args],
+                          capture_output=True, text=True, timeout=timeout)
+    assert proc.stdout.strip(), proc.stderr[-2000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert "error" not in result, result["error"] + "\n" + "\n".join(result.get("console", []))
+    return result
+
+
+@pytest.mark.parametrize("kind,view", [("bust", "head"), ("full", "full")])
+def test_talkinghead_lipsyncs(site, tmp_path, kind, view):
+    shot = tmp_path / f"talkinghead-{kind}.png"
+    r = _run(site, "speak.mjs", f"{kind}.glb", view, str(SPEECH_SECONDS), str(shot))
+    assert r["missing"] == [], f"TalkingHead found no morph target for {r['missing']}"
+    frames = [f for f in r["frames"] if f["t"] >= r["t0"]]
+    assert len(frames) >= 4, f"only {len(frames)} frames sampled during the speech"
+    values = np.array([[f["v"][n] for n in VISEME_NAMES] for f in frames])
+    peak = values.max(axis=0)
+    active = [n for n, p in zip(VISEME_NAMES, peak) if p > 0.1]
+    assert len(active) >= 2, f"visemes that rose above 0.1: {active} (peaks {peak.round(2).tolist()})"
+    assert values.max() > 0.25, f"the strongest viseme only reached {values.max():.2f}"
+    assert np.abs(np.diff(values, axis=0)).max() > 0.1, "the viseme influences did not change over time"
+
+    bones = r["bones"]
+    assert bones["LeftEye"][0] > bones["RightEye"][0], "the eyes are swapped (LeftEye should be at +x)"
+    for hand in ("LeftHand", "RightHand"):
+        assert bones[hand][1] < bones["LeftArm"][1] - 0.15, f"{hand} is not hanging below the shoulder"
+    assert bones["LeftHand"][0] > 0.1 > -0.1 > bones["RightHand"][0], "the hands are not beside the body"
+    assert bones["Head"][1] > bones["Hips"][1] + 0.4 > bones["LeftFoot"][1] + 0.4, "the avatar is not upright"
+
+    img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    background = np.median(np.concatenate([img[0], img[-1][:5]]), axis=0)
+    covered = (np.abs(img - background).sum(axis=2) > 30).mean()
+    assert covered > (0.12 if kind == "bust" else 0.04), f"the avatar covers only {covered:.1%} of the view"
+    shutil.copy(shot, SCREENSHOT_COPY if kind == "bust" else SCREENSHOT_COPY.with_name("toonface-talkinghead-full.png"))
+
+
+def test_threejs_import(site):
+    r = _run(site, "check.mjs", "bust.glb")
+    assert r["skins"] == 1
+    meshes = r["meshes"]
+    assert set(meshes) == {"body", "eye_left", "eye_right"}
+    body = meshes["body"]
+    assert body["bones"] == 54
+    assert body["targets"] == list(ARKIT_NAMES) + list(VISEME_NAMES)
+    assert sorted(meshes["eye_left"]["targets"]) == sorted(
+        f"eyeLook{d}Left" for d in ("Up", "Down", "In", "Out"))
+    # turning the LeftEye bone 0.3 rad moves the left eyeball (radius ~12 mm: ~3.5 mm) and nothing else
+    assert r["moved"]["eye_left"] > 0.002
+    assert r["moved"]["eye_right"] < 1e-6 and r["moved"]["body"] < 1e-6
+    assert "MakeHuman" in r["copyright"] and "CC0" in r["copyright"]
