@@ -23,7 +23,7 @@ from PIL import Image
 from toonface.fit.visemes import VISEME_NAMES
 from toonface.io.gltf_write import write_glb
 from toonface.landmarks.topology import ARKIT_NAMES
-from toonface.templates.makehuman.neutral import neutral_avatar
+from toonface.pipeline import neutral_avatar
 
 REPO = Path(__file__).resolve().parents[1]
 TOOLS = REPO / "tools" / "talkinghead"

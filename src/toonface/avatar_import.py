@@ -7,6 +7,11 @@ morph targets are the expressions, named in ``mesh.extras.targetNames`` (or
 ``primitive.extras.targetNames``), and optional ``"eye_left"`` / ``"eye_right"`` nodes whose
 translation is the eyeball centre and whose mesh vertices are relative to it.
 
+A skinned file (the MakeHuman avatars: root ``"Armature"``, see the writer) is read too: the mesh
+node is ``"body"``, its eyeballs are in model coordinates with ``extras.center`` / ``extras.radius``,
+and the skin gives back ``Avatar.skeleton`` (joint names, parents from the node tree, rest frames
+from the inverse bind matrices) and ``Avatar.skin`` (JOINTS_0 / WEIGHTS_0).
+
 What a glb does not hold is filled with neutral placeholders: ``camera`` is the identity
 :class:`~toonface.types.Pose` (scale 1), ``input_image`` is an empty ``(0, 0, 3)`` image and
 the landmark arrays are empty ``(0, 2)``; ``report`` says where the avatar came from.
@@ -21,7 +26,7 @@ import numpy as np
 
 from toonface.avatar import Avatar
 from toonface.errors import InputNotFoundError, InvalidAvatarError
-from toonface.types import Eyeball, Pose, Texture
+from toonface.types import Eyeball, Pose, Skeleton, Skin, Texture
 
 __all__ = ["load_glb"]
 
@@ -160,6 +165,33 @@ class _Reader:
         return pos, faces, uv, texture, shapes
 
 
+def _skeleton_and_skin(r: _Reader, mesh_node) -> tuple[Skeleton | None, Skin | None]:
+    """The skin of ``mesh_node`` as a Skeleton (rest world frames = inverse of the inverse bind
+    matrices) and a Skin (its primitive's JOINTS_0 / WEIGHTS_0), or (None, None) without one."""
+    g = r.g
+    if mesh_node.skin is None or not g.skins:
+        return None, None
+    skin = g.skins[mesh_node.skin]
+    joints = list(skin.joints or [])
+    if skin.inverseBindMatrices is None:
+        raise r.fail("the skin has no inverseBindMatrices")
+    ibm = r.accessor(skin.inverseBindMatrices).astype(np.float64).reshape(-1, 4, 4).transpose(0, 2, 1)
+    world = np.linalg.inv(ibm)
+    slot = {node: i for i, node in enumerate(joints)}
+    parents = np.full(len(joints), -1, np.int64)
+    for i, node in enumerate(joints):
+        for child in g.nodes[node].children or []:
+            if child in slot:
+                parents[slot[child]] = i
+    skeleton = Skeleton(names=tuple(str(g.nodes[n].name) for n in joints), parents=parents,
+                        positions=world[:, :3, 3].copy(), rotations=world[:, :3, :3].copy())
+    attrs = g.meshes[mesh_node.mesh].primitives[0].attributes
+    if attrs.JOINTS_0 is None or attrs.WEIGHTS_0 is None:
+        raise r.fail("a skinned mesh without JOINTS_0 / WEIGHTS_0")
+    return skeleton, Skin(joints=r.accessor(attrs.JOINTS_0).astype(np.int64),
+                          weights=r.accessor(attrs.WEIGHTS_0).astype(np.float64))
+
+
 def load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) -> Avatar:
     """The :class:`Avatar` stored in a toonface ``.glb``.
 
@@ -193,9 +225,9 @@ def load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) -> 
         raise InvalidAvatarError(f"{path}: damaged glTF ({type(exc).__name__}: {exc})") from exc
     r = _Reader(g, bytes(blob), path)
     by_name = {n.name: n for n in g.nodes or [] if n.name}
-    face = by_name.get("face")
+    face = by_name.get("face") or by_name.get("body")
     if face is None:
-        raise r.fail("no 'face' node: this .glb was not written by toonface")
+        raise r.fail("no 'face' (or skinned 'body') node: this .glb was not written by toonface")
     vertices, faces, uv, image, expressions = r.mesh(face, "face")
     if require_morph_targets and not expressions:
         raise r.fail("the face has no morph targets (made with --no-rig?): nothing to animate")
@@ -205,10 +237,17 @@ def load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) -> 
         if node is None:
             continue
         local, efaces, euv, etex, eshapes = r.mesh(node, f"eye_{side}")
-        center = np.asarray(node.translation or (0.0, 0.0, 0.0), dtype=np.float64).reshape(3)
-        radius = float(np.linalg.norm(local, axis=1).mean())
+        extras = node.extras or {}
+        if node.skin is not None and "center" in extras:  # skinned: model coordinates
+            center = np.asarray(extras["center"], dtype=np.float64).reshape(3)
+            local = local - center
+        else:
+            center = np.asarray(node.translation or (0.0, 0.0, 0.0), dtype=np.float64).reshape(3)
+        radius = float(extras.get("radius", np.linalg.norm(local, axis=1).mean()))
         eyeballs.append(Eyeball(side=side, center=center, radius=radius, vertices=local + center, faces=efaces,
                                 uv=euv, texture=etex, expressions=eshapes))
+    skeleton, skin = _skeleton_and_skin(r, face)
+    credits = tuple((getattr(g.asset, "extras", None) or {}).get("credits", []) or ())
     # the writer emits the eyes in the avatar's order; keep the file's node order
     order = {n.name: i for i, n in enumerate(g.nodes or [])}
     eyeballs.sort(key=lambda e: order.get(f"eye_{e.side}", 0))
@@ -224,4 +263,7 @@ def load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) -> 
         landmarks478=np.zeros((0, 2)),
         expressions=expressions,
         report={"source": str(path), "generator": getattr(g.asset, "generator", None), "warnings": []},
+        skeleton=skeleton,
+        skin=skin,
+        credits=credits,
     )

@@ -24,8 +24,10 @@ from toonface.io.image import load_image
 from toonface.landmarks.detect import detect_face
 from toonface.stylize.styles import stylize
 from toonface.templates.base import RigOutput, Template
+from toonface.templates.makehuman.neutral import CREDITS as MAKEHUMAN_CREDITS
+from toonface.templates.makehuman.neutral import REST_POSE, neutral_parts
 from toonface.templates.registry import get_template
-from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage
+from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage, Pose
 from toonface.version import __version__
 
 ProgressFn = Callable[[str, int, int], None]
@@ -201,3 +203,22 @@ def make_avatar(image, *, options: Options | None = None, progress: ProgressFn |
         with timer.stage("load"):
             loaded = load_image(image, max_side=opt.max_side)
     return reconstruct(loaded, opt, timer)
+
+
+def neutral_avatar(kind: str = "bust") -> Avatar:
+    """MakeHuman's mean body as an :class:`Avatar` of ``kind`` ("head", "bust", "full"), no
+    photo involved (``templates.makehuman.neutral.neutral_parts``: plain skin texture, 52 ARKit
+    face units + 15 visemes, eyeballs, Mixamo skeleton and skin, A-pose rest).
+
+    Placeholders, there being no photo: ``camera`` is the identity Pose (scale 1),
+    ``input_image`` an empty (0, 0, 3) image, ``landmarks68`` / ``landmarks478`` empty (0, 2)
+    arrays.  ``credits`` name MakeHuman's CC0 data and TalkingHead's MIT rig facts."""
+    parts = neutral_parts(kind)
+    return Avatar(
+        name=f"makehuman-{kind}", vertices=parts.vertices, faces=parts.faces, texture=parts.texture,
+        eyeballs=parts.eyeballs, camera=Pose(rotation=np.eye(3), scale=1.0, translation=np.zeros(3)),
+        input_image=np.zeros((0, 0, 3), np.uint8), landmarks68=np.zeros((0, 2)), landmarks478=np.zeros((0, 2)),
+        expressions=dict(parts.expressions),
+        report={"template": "makehuman", "kind": kind, "rest_pose": REST_POSE, "version": __version__,
+                "placeholders": ["camera", "input_image", "landmarks68", "landmarks478"], "warnings": []},
+        skeleton=parts.skeleton, skin=parts.skin, credits=MAKEHUMAN_CREDITS)

@@ -1,7 +1,9 @@
 """A neutral MakeHuman avatar (no photo): MakeHuman's mean body with a plain skin-coloured
 texture, the 52 ARKit face units and the 15 visemes as morph targets, eyeballs, and the Mixamo
-skeleton with its skin.  For tests, and as the finishing step the photo fit reuses (it swaps in
-its own vertices and texture)."""
+skeleton with its skin, as the :class:`~toonface.templates.base.AvatarParts` a template's
+``finish`` returns.  For tests (``toonface.pipeline.neutral_avatar`` wraps it in an Avatar; the
+layers keep templates below avatar.py) and as pieces the photo fit reuses (it swaps in its own
+vertices and texture)."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -10,17 +12,19 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from toonface.avatar import Avatar
 from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks.topology import ARKIT_NAMES
 from toonface.templates.builtin.rig import gaze_shapes
 from toonface.templates.makehuman.body import BodyMesh, build_body, hm08_to_metres, submesh
 from toonface.templates.makehuman.data import CREDIT, DECIMETRES_TO_METRES, base_mesh, face_unit
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
-from toonface.types import Eyeball, Pose, Texture
+from toonface.templates.base import AvatarParts
+from toonface.types import Eyeball, Skin, Texture
 
 RIG_CREDIT = ("Bone placement and rest frames: TalkingHead's hm08 rig (talkinghead.mpfbskel, MIT, "
               "Copyright (c) 2023-2024 Mika Suominen)")
+CREDITS = (CREDIT, RIG_CREDIT)     # for Avatar.credits (the glb's asset.copyright)
+REST_POSE = "A-pose (MakeHuman's)"
 TEXTURE_SIZE = 512
 # RGB painted over each part's uv triangles, in this order (later parts paint over earlier)
 PART_COLOURS = {
@@ -79,35 +83,18 @@ def eyeballs_of(body: BodyMesh) -> tuple[Eyeball, ...]:
 
 
 @lru_cache(maxsize=None)
-def neutral_avatar(kind: str = "bust") -> Avatar:
-    """MakeHuman's mean body as an :class:`Avatar` of ``kind`` ("head", "bust", "full"): the
-    body mesh (eyeballs separate), :func:`plain_texture`, the 52 face units then the 15
-    visemes as expressions, skeleton + skin (A-pose rest), ``credits`` naming the data.
-
-    Placeholders (there is no photo): ``camera`` is the identity Pose (scale 1), ``input_image``
-    an empty (0, 0, 3) image, ``landmarks68`` / ``landmarks478`` empty (0, 2) arrays.
-    Cached per kind: treat the result as read-only (``dataclasses.replace`` to change it)."""
+def neutral_parts(kind: str = "bust") -> AvatarParts:
+    """MakeHuman's mean body of ``kind`` ("head", "bust", "full") as AvatarParts: the body
+    mesh (eyeballs split off into ``eyeballs``), :func:`plain_texture`, the 52 face units then
+    the 15 visemes as expressions (metres), skeleton + skin (A-pose rest).  Credit the data with
+    :data:`CREDITS`.  Cached per kind: treat the arrays as read-only."""
     full = build_body(kind)
     skeleton = build_skeleton(hm08_to_metres(base_mesh().vertices))
     skin_all = build_skin(full, skeleton)
     body, kept = submesh(full, ("eye_left", "eye_right", "eyes"))
-    skin = type(skin_all)(joints=skin_all.joints[kept], weights=skin_all.weights[kept])
     expressions = body_expressions(body)
     expressions.update(viseme_shapes(expressions))
-    return Avatar(
-        name=f"makehuman-{kind}",
-        vertices=body.vertices,
-        faces=body.faces,
-        texture=Texture(uv=body.uv, image=plain_texture(body)),
-        eyeballs=eyeballs_of(full),
-        camera=Pose(rotation=np.eye(3), scale=1.0, translation=np.zeros(3)),
-        input_image=np.zeros((0, 0, 3), np.uint8),
-        landmarks68=np.zeros((0, 2)),
-        landmarks478=np.zeros((0, 2)),
-        expressions=expressions,
-        report={"template": "makehuman", "kind": kind, "rest_pose": "A-pose (MakeHuman's)",
-                "placeholders": ["camera", "input_image", "landmarks68", "landmarks478"], "warnings": []},
-        skeleton=skeleton,
-        skin=skin,
-        credits=(CREDIT, RIG_CREDIT),
-    )
+    return AvatarParts(vertices=body.vertices, faces=body.faces,
+                       texture=Texture(uv=body.uv, image=plain_texture(body)), expressions=expressions,
+                       eyeballs=eyeballs_of(full), skeleton=skeleton,
+                       skin=Skin(joints=skin_all.joints[kept], weights=skin_all.weights[kept]))
