@@ -227,7 +227,7 @@ def load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) -> 
     by_name = {n.name: n for n in g.nodes or [] if n.name}
     face = by_name.get("face") or by_name.get("body")
     if face is None:
-        raise r.fail("no 'face' (or skinned 'body') node: this .glb was not written by toonface")
+        raise r.fail("no 'face' node (nor a skinned 'body'): this .glb was not written by toonface")
     vertices, faces, uv, image, expressions = r.mesh(face, "face")
     if require_morph_targets and not expressions:
         raise r.fail("the face has no morph targets (made with --no-rig?): nothing to animate")
