@@ -9,6 +9,7 @@ Moller-Trumbore, vectorised over all candidate pairs.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from toonface.geom.laplacian import adjacency, solve_with_fixed
 
@@ -109,9 +110,24 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return _crossings(np.asarray(vertices, dtype=np.float64), _edges(f), f)
 
 
+def smoothing_neighbours(n_vertices: int, faces: np.ndarray,
+                         behind: np.ndarray | None = None) -> tuple[sp.csr_matrix, np.ndarray]:
+    """The (n, n) 0/1 adjacency ``untangle`` smooths with, and each vertex's degree in it (at
+    least 1): the triangles' vertex adjacency; with ``behind`` (n,) bool, a vertex outside it
+    keeps only its neighbours outside it (see ``untangle``)."""
+    adj = adjacency(n_vertices, np.asarray(faces, dtype=np.int64))
+    if behind is not None:
+        # a vertex in front is smoothed among its neighbours in front only
+        coo = adj.tocoo()
+        keep = behind[coo.row] | ~behind[coo.col]
+        adj = sp.csr_matrix((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=adj.shape)
+    return adj, np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+
+
 def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, rounds: int = 12,
              step: float = 0.8, hidden: np.ndarray | None = None,
-             behind: np.ndarray | None = None, patience: int | None = None) -> tuple[np.ndarray, int]:
+             behind: np.ndarray | None = None, patience: int | None = None,
+             neighbours: tuple[sp.csr_matrix, np.ndarray] | None = None) -> tuple[np.ndarray, int]:
     """Smooth a mesh where it passes through itself: the vertices of every crossing edge and
     triangle (those ``movable``, (n,) bool) move ``step`` of the way to their neighbours' mean,
     round after round, until nothing crosses.  The triangles near the movable vertices are
@@ -121,10 +137,10 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
     hidden vertices move, so the visible surface keeps its shape and the hidden one gives way.
     ``behind`` (n,) bool: a vertex outside it moves towards its neighbours outside it only (the
     lips are never pulled into the cavity behind them).  ``patience``: stop once the number of
-    crossings has not reached a new low for that many rounds.
+    crossings has not reached a new low for that many rounds.  ``neighbours``: what
+    ``smoothing_neighbours(len(vertices), faces, behind)`` returns, when the caller has it
+    already (several calls on the same triangles share it).
     Returns the vertices and the number of crossings left among the triangles searched."""
-    import scipy.sparse as sp
-
     v = np.asarray(vertices, dtype=np.float64).copy()
     f = np.asarray(faces, dtype=np.int64)
     if not movable.any():
@@ -134,13 +150,7 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
     edge_len = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
     pad = 4.0 * edge_len
     local = f[faces_near(v, f, movable, pad)]
-    adj = adjacency(len(v), f)
-    if behind is not None:
-        # a vertex in front is smoothed among its neighbours in front only
-        coo = adj.tocoo()
-        keep = behind[coo.row] | ~behind[coo.col]
-        adj = sp.csr_matrix((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=adj.shape)
-    deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+    adj, deg = neighbours if neighbours is not None else smoothing_neighbours(len(v), f, behind)
     local_edges = _edges(local)
     hits = _crossings(v, local_edges, local)
     pair = np.concatenate([local_edges[hits[:, 0]], local[hits[:, 1]]], axis=1)   # (h, 5) vertices

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from toonface.geom.align import estimate_similarity_weighted
 from toonface.geom.deformation_transfer import transfer, transfer_system
-from toonface.geom.intersections import faces_near, patch_from_template, untangle
+from toonface.geom.intersections import faces_near, patch_from_template, smoothing_neighbours, untangle
 from toonface.geom.laplacian import FixedSolver, adjacency, uniform_laplacian
 from toonface.io.files import cache_dir, load_npz_cache, save_npz_cache
 from toonface.landmarks import topology as mpt
@@ -587,13 +587,17 @@ def smooth_apart(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, h
     Measured on the 66 evaldata avatars (bench_intersections --all): the cavity-only route
     alone left the cavity crossing the lips on 7-10 of them."""
 
+    neighbours: dict[bool, tuple] = {}     # the routes' two smoothing adjacencies, built once
+
     def route(moves_first: np.ndarray, front_only: bool) -> tuple[np.ndarray, int]:
         behind = hidden if front_only else None
+        if front_only not in neighbours:
+            neighbours[front_only] = smoothing_neighbours(len(vertices), faces, behind)
         out, left = untangle(vertices, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, hidden=moves_first,
-                             behind=behind, patience=MEND_PATIENCE)
+                             behind=behind, patience=MEND_PATIENCE, neighbours=neighbours[front_only])
         if left:
             out, left = untangle(out, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, behind=behind,
-                                 patience=MEND_PATIENCE)
+                                 patience=MEND_PATIENCE, neighbours=neighbours[front_only])
         return out, left
 
     best, best_left = None, None
