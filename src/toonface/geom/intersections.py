@@ -124,10 +124,26 @@ def smoothing_neighbours(n_vertices: int, faces: np.ndarray,
     return adj, np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
 
 
+def untangle_start(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray) -> tuple:
+    """``untangle``'s first search: every triangle near the ``movable`` vertices (within four
+    median edges of their box; movable or not, since a movable surface can cross a fixed one),
+    their edges, that padding, and the crossings among them as (h, 5) vertex rows (edge,
+    triangle)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    edge_len = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
+    pad = 4.0 * edge_len
+    local = f[faces_near(v, f, movable, pad)]
+    local_edges = _edges(local)
+    hits = _crossings(v, local_edges, local)
+    return local, local_edges, pad, np.concatenate([local_edges[hits[:, 0]], local[hits[:, 1]]], axis=1)
+
+
 def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, rounds: int = 12,
              step: float = 0.8, hidden: np.ndarray | None = None,
              behind: np.ndarray | None = None, patience: int | None = None,
-             neighbours: tuple[sp.csr_matrix, np.ndarray] | None = None) -> tuple[np.ndarray, int]:
+             neighbours: tuple[sp.csr_matrix, np.ndarray] | None = None,
+             start: tuple | None = None) -> tuple[np.ndarray, int]:
     """Smooth a mesh where it passes through itself: the vertices of every crossing edge and
     triangle (those ``movable``, (n,) bool) move ``step`` of the way to their neighbours' mean,
     round after round, until nothing crosses.  The triangles near the movable vertices are
@@ -139,21 +155,16 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
     lips are never pulled into the cavity behind them).  ``patience``: stop once the number of
     crossings has not reached a new low for that many rounds.  ``neighbours``: what
     ``smoothing_neighbours(len(vertices), faces, behind)`` returns, when the caller has it
-    already (several calls on the same triangles share it).
+    already (several calls on the same triangles share it); ``start``: what
+    ``untangle_start(vertices, faces, movable)`` returns, likewise (calls from the same
+    positions share the first search).
     Returns the vertices and the number of crossings left among the triangles searched."""
     v = np.asarray(vertices, dtype=np.float64).copy()
     f = np.asarray(faces, dtype=np.int64)
     if not movable.any():
         return v, 0
-    # every triangle near the movable vertices, movable or not (a movable surface can cross a
-    # fixed one)
-    edge_len = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
-    pad = 4.0 * edge_len
-    local = f[faces_near(v, f, movable, pad)]
+    local, local_edges, pad, pair = start if start is not None else untangle_start(v, f, movable)
     adj, deg = neighbours if neighbours is not None else smoothing_neighbours(len(v), f, behind)
-    local_edges = _edges(local)
-    hits = _crossings(v, local_edges, local)
-    pair = np.concatenate([local_edges[hits[:, 0]], local[hits[:, 1]]], axis=1)   # (h, 5) vertices
     fewest, since = len(pair), 0
     for _ in range(rounds):
         if len(pair) == 0:

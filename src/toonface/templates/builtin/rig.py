@@ -17,7 +17,13 @@ from scipy.spatial.transform import Rotation
 
 from toonface.geom.align import estimate_similarity_weighted
 from toonface.geom.deformation_transfer import transfer, transfer_system
-from toonface.geom.intersections import faces_near, patch_from_template, smoothing_neighbours, untangle
+from toonface.geom.intersections import (
+    faces_near,
+    patch_from_template,
+    smoothing_neighbours,
+    untangle,
+    untangle_start,
+)
 from toonface.geom.laplacian import FixedSolver, adjacency, uniform_laplacian
 from toonface.io.files import cache_dir, load_npz_cache, save_npz_cache
 from toonface.landmarks import topology as mpt
@@ -588,13 +594,17 @@ def smooth_apart(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, h
     alone left the cavity crossing the lips on 7-10 of them."""
 
     neighbours: dict[bool, tuple] = {}     # the routes' two smoothing adjacencies, built once
+    start = untangle_start(vertices, faces, movable)    # and their first passes' first search
+    if not movable.any() or len(start[3]) == 0:
+        return np.array(vertices, dtype=np.float64)
 
     def route(moves_first: np.ndarray, front_only: bool) -> tuple[np.ndarray, int]:
         behind = hidden if front_only else None
         if front_only not in neighbours:
             neighbours[front_only] = smoothing_neighbours(len(vertices), faces, behind)
         out, left = untangle(vertices, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, hidden=moves_first,
-                             behind=behind, patience=MEND_PATIENCE, neighbours=neighbours[front_only])
+                             behind=behind, patience=MEND_PATIENCE, neighbours=neighbours[front_only],
+                             start=start)
         if left:
             out, left = untangle(out, faces, movable, rounds=MEND_ROUNDS, step=MEND_STEP, behind=behind,
                                  patience=MEND_PATIENCE, neighbours=neighbours[front_only])
