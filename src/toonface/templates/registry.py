@@ -1,21 +1,25 @@
-"""Templates by name: ``NAME`` or ``NAME:ARGUMENT`` (``builtin``, ``ict:PATH``).  One line a
-template."""
+"""Templates by name: ``NAME`` or ``NAME:ARGUMENT`` (``builtin``, ``ict:PATH``, ``makehuman``,
+``makehuman:full``).  One line a template."""
 from __future__ import annotations
 
 from toonface.errors import TemplateError
 from toonface.templates.base import Template
 from toonface.templates.builtin.template import BuiltinTemplate
 from toonface.templates.ict.template import IctTemplate
+from toonface.templates.makehuman.template import MakeHumanTemplate
 
-# name -> (loader taking the text after "NAME:", whether that argument is required, help)
+# name -> (loader taking the text after "NAME:", whether that argument is required (True), not
+# allowed (False) or optional (None), help)
 TEMPLATES = {
     "builtin": (BuiltinTemplate.load, False, "MediaPipe's canonical face mesh (the paper's face-only model)"),
     "ict": (IctTemplate.load, True, "ICT-FaceKit full head, PATH = your ICT-FaceKit checkout"),
+    "makehuman": (MakeHumanTemplate.load, None, "MakeHuman CC0 head and body, KIND = bust (default), head or full"),
 }
 
 
 def available() -> str:
-    return ", ".join(f"{n}:PATH" if needs else n for n, (_, needs, _) in TEMPLATES.items())
+    return ", ".join(f"{n}:PATH" if needs else f"{n}[:KIND]" if needs is None else n
+                     for n, (_, needs, _) in TEMPLATES.items())
 
 
 def get_template(spec: str) -> Template:
@@ -23,6 +27,6 @@ def get_template(spec: str) -> Template:
     factorisations cached per model are reused)."""
     name, sep, argument = spec.partition(":")
     entry = TEMPLATES.get(name)
-    if entry is None or (entry[1] and not argument) or (not entry[1] and sep):
+    if entry is None or (entry[1] and not argument) or (entry[1] is False and sep):
         raise TemplateError(f"{spec}: unknown template (available: {available()})")
     return entry[0](argument)

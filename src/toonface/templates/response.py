@@ -1,4 +1,5 @@
-"""MediaPipe's response to a morphable model's identity modes, measured on renders (ICT-FaceKit).
+"""MediaPipe's response to a morphable model's identity modes, measured on renders (ICT-FaceKit,
+MakeHuman).
 
 The morphable fit (coarse_morphable.py, paper Eq. 5) needs to know where on the model each
 detected landmark lies.  A geometric correspondence (``FaceModel.landmarks478``: MediaPipe's
@@ -17,7 +18,8 @@ that MediaPipe reports as landmark ``i`` of a face with identity ``alpha`` is, i
 
 with ``y`` and ``G`` measured once per template:
 1. a reference texture: the built-in sample portrait fitted with the geometric correspondence
-   and textured into the template's atlas (``reference_texture``);
+   and textured into the template's atlas by the template's own texture stage
+   (``reference_texture``; ICT-FaceKit's atlas where no texture stage is given);
 2. the mean head, and the mean head plus and minus ``DELTA`` standard deviations of each identity
    mode, rendered with that texture from the ``VIEWS`` (orthographic, known cameras) and detected
    with the same detector settings as ``make`` (mirror averaging, no person mask);
@@ -47,14 +49,16 @@ from toonface.io.files import cache_dir, save_npz_cache
 from toonface.io.samples import sample_portrait
 from toonface.landmarks.detect import detect_face
 from toonface.render.gl import orbit_view, render_meshes
+from toonface.templates.base import TextureResult
 from toonface.templates.ict.texture import build_texture_ict, drawn_faces
-from toonface.types import FaceModel, LoadedImage
+from toonface.types import FaceModel, FaceObservation, LoadedImage, Pose
 
 RESPONSE_VERSION = 1
 VIEWS = ((-25.0, 0.0), (0.0, 0.0), (25.0, 0.0))   # (yaw, pitch) degrees of the calibration renders
 DELTA = 2.0                                        # identity standard deviations either side
 RENDER_SIZE = (512, 512)
 BACKGROUND = (128, 128, 128)
+FRAME_PART = "head"                                # what the renders frame, where the model names it
 N_POINTS = 468                                     # the mesh points (the irises are the eyeballs')
 
 
@@ -100,32 +104,48 @@ def response_key(model: FaceModel) -> str:
     return h.hexdigest()[:20]
 
 
-def reference_texture(model: FaceModel):
+# texture(pose, vertices, image, obs) -> TextureResult: a template's texture stage
+TextureFn = Callable[[Pose, np.ndarray, np.ndarray, FaceObservation], TextureResult]
+
+
+def ict_texture(model: FaceModel) -> TextureFn:
+    """ICT-FaceKit's atlas as a texture stage (the default reference for ``ict`` models)."""
+    def build(pose: Pose, vertices: np.ndarray, image: np.ndarray, obs: FaceObservation) -> TextureResult:
+        return TextureResult(build_texture_ict(model, pose, vertices, image, obs), drawn_faces(model))
+    return build
+
+
+def reference_texture(model: FaceModel, texture: TextureFn | None = None):
     """The texture the calibration renders use: the built-in sample portrait (samples.py) fitted
-    with the geometric correspondence (no response), fine stage, atlas.  Returns
-    ``(faces, Texture)``: the drawn triangles and the atlas."""
+    with the geometric correspondence (no response), fine stage, then ``texture`` (the template's
+    texture stage; None: ICT's atlas).  Returns ``(faces, Texture)``: the drawn triangles and the
+    texture."""
 
     image = sample_portrait(768)
     obs, _ = detect_face(image, with_mask=False)
     coarse = fit_coarse_morphable(model, obs, response=None)
     fine = fit_fine_head(model, coarse, obs.landmarks[:, :2], np.zeros(0, np.int64))
-    return drawn_faces(model), build_texture_ict(model, coarse.pose, fine.vertices, image.pixels, obs)
+    result = (texture or ict_texture(model))(coarse.pose, fine.vertices, image.pixels, obs)
+    return result.faces, result.texture
 
 
-def measure_response(model: FaceModel, progress: Callable[[int, int], None] | None = None) -> DetectorResponse:
+def measure_response(model: FaceModel, progress: Callable[[int, int], None] | None = None,
+                     texture: TextureFn | None = None) -> DetectorResponse:
     """Render, detect and triangulate (see the module docstring).  Raises
     render.RenderUnavailable without a GL context; RuntimeError if MediaPipe misses a render."""
 
-    faces, texture = reference_texture(model)
+    faces, texture = reference_texture(model, texture)
     basis = model.identity_basis
     k = len(basis)
+    # the renders frame the head (a full-body template's "head" part), else the whole model
+    frame = model.parts[FRAME_PART] if FRAME_PART in model.parts else np.arange(len(model.vertices))
     total, done = (2 * k + 1) * len(VIEWS), 0
 
     def observe(vertices: np.ndarray, label: str):
         nonlocal done
         cams, pts = [], []
         for yaw, pitch in VIEWS:
-            view = orbit_view(vertices, yaw, pitch, size=RENDER_SIZE, margin=0.1)
+            view = orbit_view(vertices[frame], yaw, pitch, size=RENDER_SIZE, margin=0.1)
             rgb, _ = render_meshes([(vertices, faces, texture.uv, texture.image)], view, RENDER_SIZE,
                                    background=BACKGROUND, shading="lambert")
             name = f"<calibration render {label} yaw={yaw:g} pitch={pitch:g}>"
@@ -171,8 +191,9 @@ _BY_MODEL: dict[int, tuple[FaceModel, DetectorResponse]] = {}
 
 
 def detector_response(model: FaceModel, progress: Callable[[int, int], None] | None = None,
-                      use_cache: bool = True) -> DetectorResponse:
+                      use_cache: bool = True, texture: TextureFn | None = None) -> DetectorResponse:
     """The model's DetectorResponse: from memory, from the disk cache, or measured (and cached).
+    ``texture``: the template's texture stage for the calibration renders (None: ICT's atlas).
     Raises render.RenderUnavailable where there is no GL context to measure it."""
 
     by_id = _BY_MODEL.get(id(model))
@@ -182,7 +203,7 @@ def detector_response(model: FaceModel, progress: Callable[[int, int], None] | N
     if use_cache and key in _MEMO:
         _BY_MODEL[id(model)] = (model, _MEMO[key])
         return _MEMO[key]
-    path = cache_dir() / f"ict-response-{key}.npz"
+    path = cache_dir() / f"{model.name}-response-{key}.npz"
     resp = None
     if use_cache and path.is_file():
         try:
@@ -193,7 +214,7 @@ def detector_response(model: FaceModel, progress: Callable[[int, int], None] | N
         if resp is not None and resp.basis.shape != (N_POINTS, 3, len(model.identity_basis)):
             resp = None
     if resp is None:
-        resp = measure_response(model, progress)
+        resp = measure_response(model, progress, texture)
         if use_cache:
             save_npz_cache(path, {"mean": resp.mean, "basis": resp.basis, "residual": resp.residual})
     if use_cache:

@@ -1,0 +1,107 @@
+"""The MakeHuman template (``--template makehuman[:KIND]``, KIND ``bust`` (default), ``head`` or
+``full``): MakeHuman's CC0 hm08 head, neck and body with its 52 sculpted ARKit face units,
+fitted as a morphable model over MakeHuman's own identity targets (mesh.py) on MediaPipe's
+measured response (templates/response.py), the face then deformed onto the landmarks with the
+rest of the head and body following (fit/fine_head.py), textured in MakeHuman's UV layout
+(texture.py) and rigged by deformation transfer of the face units (the ICT rig's transfer,
+templates/ict/rig.py, which is written for any FaceModel with sculpted ARKit shapes).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from toonface.errors import TemplateError
+from toonface.fit.coarse_morphable import fit_coarse_morphable
+from toonface.fit.eyes import build_eyeball
+from toonface.fit.fine_head import fit_fine_head
+from toonface.landmarks import topology as mpt
+from toonface.render.gl import RenderUnavailable
+from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
+from toonface.templates.builtin.rig import rig_eyeballs
+from toonface.templates.ict.rig import rig_ict
+from toonface.templates.makehuman.data import CREDIT
+from toonface.templates.makehuman.mesh import makehuman_template
+from toonface.templates.makehuman.texture import build_texture_makehuman
+from toonface.templates.response import detector_response
+from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Pose
+
+KINDS = ("bust", "head", "full")
+EYES = (("right", "right_eye_opening", mpt.RIGHT_EYE, mpt.RIGHT_IRIS_CENTER, mpt.RIGHT_IRIS),
+        ("left", "left_eye_opening", mpt.LEFT_EYE, mpt.LEFT_IRIS_CENTER, mpt.LEFT_IRIS))
+
+
+class MakeHumanTemplate:
+    """``--template makehuman[:KIND]``."""
+
+    credit = CREDIT
+
+    def __init__(self, model: FaceModel, kind: str = "bust"):
+        self._model = model
+        self.kind = kind
+
+    @classmethod
+    def load(cls, argument: str = "") -> "MakeHumanTemplate":
+        kind = argument or "bust"
+        if kind not in KINDS:
+            raise TemplateError(f"makehuman:{argument}: unknown body kind (one of {', '.join(KINDS)})")
+        return cls(makehuman_template(), kind)
+
+    @property
+    def model(self) -> FaceModel:
+        return self._model
+
+    def measured_response(self, note: NoteFn | None):
+        """MediaPipe's response to the identity modes (measured once on renders textured by this
+        template's own texture stage, and cached) and warnings; None and a warning where it
+        cannot be measured (no GL context)."""
+        def progress(done: int, total: int) -> None:
+            if note and (done == 1 or done % 20 == 0 or done == total):
+                note(f"coarse: measuring MediaPipe's response to the template (once) {done}/{total}")
+
+        try:
+            return detector_response(self._model, progress, texture=self.build_texture_at), ()
+        except (RenderUnavailable, RuntimeError) as exc:
+            return None, (f"MediaPipe's response to the template could not be measured ({exc}); "
+                          "the fit uses the geometric landmark correspondence",)
+
+    def fit_coarse(self, obs: FaceObservation, *, detector_response: bool = True,
+                   note: NoteFn | None = None) -> CoarseResult:
+        response, warnings = self.measured_response(note) if detector_response else (None, ())
+        return CoarseResult(fit_coarse_morphable(self._model, obs, response=response), warnings)
+
+    def fit_fine(self, coarse: CoarseFit, targets2d: np.ndarray, eye_snapped: np.ndarray) -> FineFit:
+        return fit_fine_head(self._model, coarse, targets2d, eye_snapped)
+
+    def build_texture_at(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
+                         obs: FaceObservation) -> TextureResult:
+        return TextureResult(build_texture_makehuman(self._model, pose, vertices, image, obs), self._model.faces)
+
+    def build_texture(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
+                      obs: FaceObservation) -> TextureResult:
+        return self.build_texture_at(pose, vertices, image, obs)
+
+    def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
+            keep_expression: bool) -> RigOutput:
+        rigged = rig_ict(self._model, vertices, obs.blendshapes, keep_expression=keep_expression,
+                         expression_coefficients=coarse.expression_coefficients)
+        return RigOutput(rigged.neutral, rigged.expressions, rigged.removed)
+
+    def eyeballs(self, vertices: np.ndarray, pose: Pose, image: np.ndarray, obs: FaceObservation,
+                 landmarks2d: np.ndarray) -> tuple[Eyeball, ...]:
+        """Both eyeballs (right, left) behind the rims of hm08's eye cavities, textured from the
+        detected irises (fit/eyes.py)."""
+        lv = self._model.landmark_vertices
+        out = []
+        for side, opening, contour, centre, ring in EYES:
+            width = float(np.linalg.norm(vertices[lv[contour[0]]] - vertices[lv[contour[8]]]))
+            out.append(build_eyeball(side, vertices[self._model.parts[opening]], width, pose, image,
+                                     obs.landmarks[centre, :2], obs.landmarks[ring, :2], landmarks2d[contour]))
+        return tuple(out)
+
+    def finish(self, rig: RigOutput, texture: TextureResult, coarse: CoarseFit, image: np.ndarray,
+               obs: FaceObservation, landmarks2d: np.ndarray) -> AvatarParts:
+        """The whole mesh, the eyeballs (turning with eyeLook* once rigged)."""
+        eyes = self.eyeballs(rig.neutral, coarse.pose, image, obs, landmarks2d)
+        if rig.expressions:
+            eyes = rig_eyeballs(eyes)
+        return AvatarParts(rig.neutral, texture.faces, texture.texture, dict(rig.expressions), eyes)

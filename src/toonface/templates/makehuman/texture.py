@@ -1,0 +1,174 @@
+"""Texture for the MakeHuman template, in MakeHuman's own UV layout (one atlas: body, head
+island, teeth, tongue).
+
+Layers, rasterised in UV space (:func:`toonface.templates.ict.texture.raster_uv`):
+1. **base colours per vertex**: skin (the photo's cheeks, as for ICT) on the head, ears, neck,
+   forearms and hands; the scalp in the hair colour (above a line from the forehead top at the
+   front down to the brows' height at the back, faded over 1.5 cm); a plain outfit so the body
+   is never bare: a shirt in the photo's clothing colour (sampled below the chin) from the
+   neckline to the hips and down the upper arms, trousers in a darker shade of it, dark shoes;
+   dark red mouth cavity, a redder tongue, off-white teeth, a dark eye socket, dark lashes.
+   Colours are per vertex, and every UV-seam copy of a vertex has its colour, so the head
+   island meets the body island without a seam.
+2. **the photo where the face is seen**: skin triangles of the head that face the camera, are
+   unoccluded (id-buffer render) and lie inside the detected face oval, sampled through the
+   fitted camera, matched to the base at its edge (ICT's :func:`blend_into_base`: no seam) and
+   feathered.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from toonface.fit.coarse import project_orthographic
+from toonface.fit.texture import face_region_mask
+from toonface.templates.ict.texture import (
+    BLEND_REACH_TEXELS,
+    FEATHER_TEXELS,
+    MIN_FACING,
+    blend_into_base,
+    raster_uv,
+    sample_colours,
+    visible_triangles,
+)
+from toonface.types import FaceModel, FaceObservation, Pose, Texture
+
+ATLAS_SIZE = 2048
+TEETH_RGB = (236, 230, 214)
+TONGUE_RGB = (184, 86, 92)
+MOUTH_RGB = (58, 18, 22)
+EYE_SOCKET_RGB = (70, 40, 40)
+LASH_RGB = (34, 26, 22)
+SHOE_RGB = (48, 44, 44)
+DEFAULT_CLOTH_RGB = (72, 92, 128)
+TROUSER_SHADE = 0.55            # trousers: the shirt colour darkened and desaturated
+NECKLINE_BELOW_CHIN_M = 0.10
+HIP_Y_M = 0.92                  # hm08's hips (soles at 0): the shirt's hem
+SLEEVE_X_M = 0.33               # short sleeves end this far from the midline
+PAD_TEXELS = 6
+SKIN_PARTS_EXCLUDED = ("eye_cavity_left", "eye_cavity_right", "mouth_cavity")
+
+
+def clothing_colour(image: np.ndarray, obs: FaceObservation) -> np.ndarray:
+    """The median colour of the person below the chin (0.5 to 1.1 face heights down, the face's
+    width), or :data:`DEFAULT_CLOTH_RGB` where the photo does not show it."""
+    x0, y0, x1, y1 = obs.bbox
+    fh = y1 - y0
+    h, w = image.shape[:2]
+    top, bottom = int(y1 + 0.5 * fh), int(min(h, y1 + 1.1 * fh))
+    left, right = int(max(0, x0)), int(min(w, x1))
+    if bottom - top < 8 or right - left < 8:
+        return np.array(DEFAULT_CLOTH_RGB, float)
+    block = image[top:bottom, left:right].reshape(-1, 3)
+    if obs.person_mask is not None:
+        on = (obs.person_mask[top:bottom, left:right] > 0.5).ravel()
+        if on.sum() < 64:
+            return np.array(DEFAULT_CLOTH_RGB, float)
+        block = block[on]
+    return np.median(block, axis=0).astype(float)
+
+
+def _mask(n: int, *ids: np.ndarray) -> np.ndarray:
+    m = np.zeros(n, bool)
+    for i in ids:
+        m[i] = True
+    return m
+
+
+def base_colours(model: FaceModel, vertices: np.ndarray, colours: dict[str, np.ndarray]) -> np.ndarray:
+    """(n, 3) float per-vertex colours of the base layer (see the module docstring)."""
+    n = len(vertices)
+    p = model.parts
+    col = np.tile(colours["skin"], (n, 1)).astype(np.float64)
+    head = _mask(n, p["head"])
+    lv = model.landmark_vertices
+    y, x = vertices[:, 1], vertices[:, 0]
+    if "hair" in colours:
+        y_front = vertices[lv[10], 1] - 0.02
+        y_back = vertices[lv[[105, 334]], 1].mean()
+        z = vertices[:, 2]
+        zf, zb = vertices[lv[10], 2], z[head].min()
+        t = np.clip((z - zb) / max(zf - zb, 1e-9), 0.0, 1.0)
+        line = y_back + (y_front - y_back) * t ** 2
+        wgt = np.clip((y - line) / 0.015, 0.0, 1.0)
+        wgt[~head] = 0.0
+        col = (1 - wgt[:, None]) * col + wgt[:, None] * colours["hair"]
+    cloth = np.asarray(colours.get("cloth", DEFAULT_CLOTH_RGB), float)
+    grey = cloth.mean()
+    trousers = TROUSER_SHADE * (0.5 * cloth + 0.5 * grey)
+    body = _mask(n, p["body"]) & ~head & ~_mask(n, p["hand_left"], p["hand_right"], p["foot_left"], p["foot_right"])
+    neckline = vertices[lv[152], 1] - NECKLINE_BELOW_CHIN_M
+    shirt = body & (y < neckline) & (y >= HIP_Y_M) & (np.abs(x) < SLEEVE_X_M)
+    col[shirt] = cloth
+    col[body & (y < HIP_Y_M)] = trousers
+    col[_mask(n, p["foot_left"], p["foot_right"])] = SHOE_RGB
+    for names, rgb in ((("mouth_cavity",), MOUTH_RGB), (("eye_cavity_left", "eye_cavity_right"), EYE_SOCKET_RGB),
+                       (("teeth",), TEETH_RGB), (("gums_tongue",), TONGUE_RGB),
+                       (("eyelashes_left", "eyelashes_right"), LASH_RGB)):
+        col[_mask(n, *[p[k] for k in names if k in p])] = rgb
+    return col
+
+
+def _pad(img: np.ndarray, covered: np.ndarray, texels: int) -> np.ndarray:
+    """Uncovered texels near covered ones take their covered neighbours' mean (no mipmap bleed)."""
+    k = (2 * texels + 1, 2 * texels + 1)
+    known = covered.astype(np.float32)
+    s = cv2.boxFilter(img.astype(np.float32) * known[..., None], -1, k, normalize=False)
+    c = cv2.boxFilter(known, -1, k, normalize=False)
+    out = np.ascontiguousarray(img[..., :3]).copy()
+    grow = (c > 0.5) & ~covered
+    out[grow] = np.clip(np.rint(s[grow] / c[grow][:, None]), 0, 255).astype(np.uint8)
+    return out
+
+
+def image_layer(model: FaceModel, pose: Pose, vertices: np.ndarray, obs: FaceObservation,
+                image_size: tuple[int, int], size: int):
+    """``mapx``, ``mapy`` (size, size) float32: the input pixel each atlas texel samples, and
+    ``inside`` (size, size) bool: the texels of visible, front-facing head skin inside the
+    detected face oval."""
+    w, h = image_size
+    faces = model.faces
+    n = len(vertices)
+    skin = _mask(n, model.parts["head"]) & ~_mask(n, *[model.parts[k] for k in SKIN_PARTS_EXCLUDED])
+    cand = np.flatnonzero(np.all(skin[faces], axis=1))
+    cam = pose.to_camera(vertices)
+    nrm = np.cross(cam[faces[cand, 1]] - cam[faces[cand, 0]], cam[faces[cand, 2]] - cam[faces[cand, 0]])
+    facing = nrm[:, 2] / np.maximum(np.linalg.norm(nrm, axis=1), 1e-30)
+    vis = visible_triangles(vertices, faces, pose, (w, h))
+    sel = cand[(facing > MIN_FACING) & vis[cand]]
+    px = project_orthographic(pose, vertices)
+    attr = np.column_stack([px, np.ones((n, 2))]).astype(np.float32)
+    lookup = raster_uv(model.uv, faces[sel], attr, (size, size))
+    has = lookup[..., 3] > 0.5
+    mapx = np.where(has, lookup[..., 0] - 0.5, -1.0).astype(np.float32)
+    mapy = np.where(has, lookup[..., 1] - 0.5, -1.0).astype(np.float32)
+    region = face_region_mask(obs, model.parts["lm_face_oval"], (h, w)).astype(np.uint8)
+    region = cv2.erode(region, np.ones((3, 3), np.uint8))
+    inside = cv2.remap(region, mapx, mapy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT).astype(bool) & has
+    k = np.ones((3, 3), np.uint8)
+    inside = cv2.dilate(cv2.erode(inside.astype(np.uint8), k, iterations=3), k, iterations=3).astype(bool) & has
+    return mapx, mapy, inside
+
+
+def build_texture_makehuman(model: FaceModel, pose: Pose, vertices: np.ndarray, image: np.ndarray,
+                            obs: FaceObservation, size: int = ATLAS_SIZE) -> Texture:
+    """The atlas for the fitted ``vertices`` (model frame) seen in ``image`` through ``pose``:
+    ``Texture(model.uv, (size, size, 3) uint8)``."""
+    h, w = image.shape[:2]
+    colours = sample_colours(image, obs)
+    colours["cloth"] = clothing_colour(image, obs)
+    base = base_colours(model, vertices, colours)
+    attr = np.column_stack([base / 255.0, np.ones(len(base))])
+    base_img = raster_uv(model.uv, model.faces, attr, (size, size), dtype="f1")
+    atlas = _pad(base_img[..., :3], base_img[..., 3] > 127, PAD_TEXELS)
+    mapx, mapy, inside = image_layer(model, pose, vertices, obs, (w, h), size)
+    if inside.any():
+        ys, xs = np.nonzero(inside)
+        pad = max(2 * FEATHER_TEXELS, 4 * BLEND_REACH_TEXELS) + 2
+        y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, size)
+        x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, size)
+        sampled = cv2.remap(image, mapx[y0:y1, x0:x1], mapy[y0:y1, x0:x1], cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_CONSTANT).astype(np.float32)
+        block = atlas[y0:y1, x0:x1].astype(np.float32)
+        atlas[y0:y1, x0:x1] = blend_into_base(block, sampled, inside[y0:y1, x0:x1])
+    return Texture(uv=np.asarray(model.uv, np.float64), image=np.ascontiguousarray(atlas))
