@@ -26,6 +26,9 @@ from toonface.templates.response import detector_response
 from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Pose
 
 KINDS = ("bust", "head", "full")
+# Eq. 6's expression prior: pulled to MediaPipe's scores with a 5 mm scale (at ICT's 2 mm towards
+# zero, the face units explained identity: cheekPuff 0.8, jawForward 0.7 on the sample portrait)
+LAMBDA_EXP = 5.0e-3 ** 2
 EYES = (("right", "right_eye_opening", mpt.RIGHT_EYE, mpt.RIGHT_IRIS_CENTER, mpt.RIGHT_IRIS),
         ("left", "left_eye_opening", mpt.LEFT_EYE, mpt.LEFT_IRIS_CENTER, mpt.LEFT_IRIS))
 
@@ -67,7 +70,9 @@ class MakeHumanTemplate:
     def fit_coarse(self, obs: FaceObservation, *, detector_response: bool = True,
                    note: NoteFn | None = None) -> CoarseResult:
         response, warnings = self.measured_response(note) if detector_response else (None, ())
-        return CoarseResult(fit_coarse_morphable(self._model, obs, response=response), warnings)
+        fit = fit_coarse_morphable(self._model, obs, response=response, expression_prior="detected",
+                                   lambda_exp=LAMBDA_EXP)
+        return CoarseResult(fit, warnings)
 
     def fit_fine(self, coarse: CoarseFit, targets2d: np.ndarray, eye_snapped: np.ndarray) -> FineFit:
         return fit_fine_head(self._model, coarse, targets2d, eye_snapped)

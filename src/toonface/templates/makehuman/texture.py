@@ -42,7 +42,8 @@ LASH_RGB = (34, 26, 22)
 SHOE_RGB = (48, 44, 44)
 DEFAULT_CLOTH_RGB = (72, 92, 128)
 TROUSER_SHADE = 0.55            # trousers: the shirt colour darkened and desaturated
-NECKLINE_BELOW_CHIN_M = 0.10
+NECKLINE_BELOW_CHIN_M = 0.04
+NECKLINE_DIP_M = 0.06
 HIP_Y_M = 0.92                  # hm08's hips (soles at 0): the shirt's hem
 SLEEVE_X_M = 0.33               # short sleeves end this far from the midline
 PAD_TEXELS = 6
@@ -75,6 +76,25 @@ def _mask(n: int, *ids: np.ndarray) -> np.ndarray:
     return m
 
 
+def _ramp(d: np.ndarray, width: float) -> np.ndarray:
+    """0 for d <= 0 rising smoothly to 1 at d >= width."""
+    t = np.clip(d / width, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def shirt_weight(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
+    """(n,) in [0, 1]: how much of the shirt each vertex wears.  A crew neckline
+    ``NECKLINE_BELOW_CHIN_M`` below the chin at the sides of the neck, dipping a further
+    ``NECKLINE_DIP_M`` at the front, short sleeves to ``SLEEVE_X_M``; each edge a 2 cm ramp."""
+    lv = model.landmark_vertices
+    x, y, z = vertices[:, 0], vertices[:, 1], vertices[:, 2]
+    chin = vertices[lv[152]]
+    neck_z = vertices[model.parts["head"], 2].min()      # the back of the head, behind the neck
+    front = np.clip((z - 0.5 * (chin[2] + neck_z)) / max(chin[2] - neck_z, 1e-6), 0.0, 1.0)
+    neckline = chin[1] - NECKLINE_BELOW_CHIN_M - NECKLINE_DIP_M * front
+    return (_ramp(neckline - y, 0.015) * _ramp(SLEEVE_X_M - np.abs(x), 0.02))
+
+
 def base_colours(model: FaceModel, vertices: np.ndarray, colours: dict[str, np.ndarray]) -> np.ndarray:
     """(n, 3) float per-vertex colours of the base layer (see the module docstring)."""
     n = len(vertices)
@@ -94,13 +114,12 @@ def base_colours(model: FaceModel, vertices: np.ndarray, colours: dict[str, np.n
         wgt[~head] = 0.0
         col = (1 - wgt[:, None]) * col + wgt[:, None] * colours["hair"]
     cloth = np.asarray(colours.get("cloth", DEFAULT_CLOTH_RGB), float)
-    grey = cloth.mean()
-    trousers = TROUSER_SHADE * (0.5 * cloth + 0.5 * grey)
+    trousers = TROUSER_SHADE * (0.5 * cloth + 0.5 * cloth.mean())
     body = _mask(n, p["body"]) & ~head & ~_mask(n, p["hand_left"], p["hand_right"], p["foot_left"], p["foot_right"])
-    neckline = vertices[lv[152], 1] - NECKLINE_BELOW_CHIN_M
-    shirt = body & (y < neckline) & (y >= HIP_Y_M) & (np.abs(x) < SLEEVE_X_M)
-    col[shirt] = cloth
-    col[body & (y < HIP_Y_M)] = trousers
+    shirt = np.where(body, shirt_weight(model, vertices), 0.0)[:, None]
+    col = (1 - shirt) * col + shirt * cloth
+    legs = np.where(body, _ramp(HIP_Y_M - vertices[:, 1], 0.02), 0.0)[:, None]
+    col = (1 - legs) * col + legs * trousers
     col[_mask(n, p["foot_left"], p["foot_right"])] = SHOE_RGB
     for names, rgb in ((("mouth_cavity",), MOUTH_RGB), (("eye_cavity_left", "eye_cavity_right"), EYE_SOCKET_RGB),
                        (("teeth",), TEETH_RGB), (("gums_tongue",), TONGUE_RGB),
@@ -157,11 +176,17 @@ def build_texture_makehuman(model: FaceModel, pose: Pose, vertices: np.ndarray, 
     h, w = image.shape[:2]
     colours = sample_colours(image, obs)
     colours["cloth"] = clothing_colour(image, obs)
+    mapx, mapy, inside = image_layer(model, pose, vertices, obs, (w, h), size)
+    if inside.sum() > 100:
+        # the skin elsewhere is the face's own median colour as the atlas shows it (the cheek
+        # sample alone left the image layer's edge far from the base: a seam where the head's
+        # UV island meets the body's, which the edge matching cannot reach)
+        seen = cv2.remap(image, mapx, mapy, cv2.INTER_LINEAR)[inside].astype(np.float64)
+        colours["skin"] = 0.5 * colours["skin"] + 0.5 * np.median(seen, axis=0)
     base = base_colours(model, vertices, colours)
     attr = np.column_stack([base / 255.0, np.ones(len(base))])
     base_img = raster_uv(model.uv, model.faces, attr, (size, size), dtype="f1")
     atlas = _pad(base_img[..., :3], base_img[..., 3] > 127, PAD_TEXELS)
-    mapx, mapy, inside = image_layer(model, pose, vertices, obs, (w, h), size)
     if inside.any():
         ys, xs = np.nonzero(inside)
         pad = max(2 * FEATHER_TEXELS, 4 * BLEND_REACH_TEXELS) + 2

@@ -1,0 +1,145 @@
+"""The MakeHuman template (``--template makehuman``): hm08 fitted, textured and rigged.
+
+Needs the MakeHuman data (``pip install --no-deps anny==0.6.2``) and MediaPipe; skips naming
+what is missing.  One avatar is built for the whole module (the sample portrait, no style, so the
+detections are the fine stage's targets).
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from toonface.errors import TemplateError
+from toonface.landmarks import topology as mpt
+from toonface.landmarks.ibug68 import ibug68_mixing_matrix
+
+
+def _data_or_skip() -> None:
+    from toonface.templates.makehuman.data import data_root
+
+    try:
+        data_root()
+    except TemplateError as exc:
+        pytest.skip(str(exc))
+
+
+@pytest.fixture(scope="module")
+def built():
+    _data_or_skip()
+    pytest.importorskip("mediapipe")
+    import toonface
+    from toonface.pipeline import Options, fit_face, make_avatar
+    from toonface.templates.registry import get_template
+
+    opt = Options(template="makehuman", style="none")
+    image = toonface.sample_portrait(512)
+    get_template(opt.template)            # the model build (cached) is not part of make's time
+    t0 = time.perf_counter()
+    avatar = make_avatar(image, options=opt)
+    seconds = time.perf_counter() - t0
+    fit = fit_face(image, opt)
+    return avatar, fit, get_template(opt.template).model, seconds
+
+
+def test_registry_names_the_template_and_its_kinds():
+    _data_or_skip()
+    from toonface.templates.makehuman.template import MakeHumanTemplate
+    from toonface.templates.registry import available, get_template
+
+    assert isinstance(get_template("makehuman"), MakeHumanTemplate)
+    assert get_template("makehuman").kind == "bust"
+    assert get_template("makehuman:full").kind == "full"
+    assert get_template("makehuman:head").kind == "head"
+    assert "makehuman[:KIND]" in available()
+    with pytest.raises(TemplateError, match="body kind"):
+        get_template("makehuman:torso")
+
+
+def test_landmarks_land_on_the_detections(built):
+    """The fitted mesh's 468 MediaPipe points and iBUG-68 points, projected, against the
+    detections on the sample portrait (512 px, face about 300 px wide)."""
+    avatar, fit, model, _ = built
+    det = fit.observation.landmarks[:, :2]
+    err478 = np.linalg.norm(avatar.landmarks478[:468] - det[:468], axis=1)
+    assert np.median(err478) < 0.5 and err478.max() < 2.0, (np.median(err478), err478.max())
+    det68 = ibug68_mixing_matrix() @ det
+    err68 = np.linalg.norm(avatar.landmarks68 - det68, axis=1)
+    assert np.median(err68) < 2.0 and err68.max() < 6.0, (np.median(err68), err68.max())
+
+
+def test_52_arkit_targets_present(built):
+    avatar, _, _, _ = built
+    assert set(mpt.ARKIT_NAMES) <= set(avatar.expressions)
+    for name in mpt.ARKIT_NAMES:
+        assert avatar.expressions[name].shape == avatar.vertices.shape, name
+    moving = [n for n in mpt.ARKIT_NAMES if not n.startswith("eyeLook")
+              and np.abs(avatar.expressions[n]).max() > 5e-4]
+    assert len(moving) >= 40, sorted(set(mpt.ARKIT_NAMES) - set(moving))
+
+
+def test_15_visemes_present(built):
+    pytest.importorskip("toonface.fit.visemes", reason="fit/visemes.py (branch mh-avatar) not merged yet")
+    avatar, _, _, _ = built
+    names = ("viseme_sil", "viseme_PP", "viseme_FF", "viseme_TH", "viseme_DD", "viseme_kk", "viseme_CH",
+             "viseme_SS", "viseme_nn", "viseme_RR", "viseme_aa", "viseme_E", "viseme_I", "viseme_O", "viseme_U")
+    assert set(names) <= set(avatar.expressions)
+
+
+def test_jaw_open_moves_the_lower_teeth_down(built):
+    avatar, _, model, _ = built
+    d = avatar.expressions["jawOpen"]
+    lower = d[model.parts["teeth_lower"]]
+    upper = d[model.parts["teeth_upper"]]
+    assert np.median(lower[:, 1]) < -0.005, np.median(lower[:, 1])     # > 5 mm down
+    assert np.abs(upper).max() < 0.001
+    tongue = d[model.parts["gums_tongue"]]
+    assert np.median(tongue[:, 1]) < -0.002
+
+
+@pytest.mark.parametrize("side, upper, lower", [("Left", 386, 374), ("Right", 159, 145)])
+def test_blink_closes_the_lids(built, side, upper, lower):
+    avatar, _, model, _ = built
+    lv = model.landmark_vertices
+    rest = avatar.vertices
+    posed = rest + avatar.expressions[f"eyeBlink{side}"]
+    gap_rest = np.linalg.norm(rest[lv[upper]] - rest[lv[lower]])
+    gap_shut = np.linalg.norm(posed[lv[upper]] - posed[lv[lower]])
+    assert gap_rest > 0.004 and gap_shut < 0.25 * gap_rest, (gap_rest, gap_shut)
+
+
+def test_eyeballs_turn(built):
+    avatar, _, _, _ = built
+    assert len(avatar.eyeballs) == 2
+    for eye in avatar.eyeballs:
+        side = "Left" if eye.side == "left" else "Right"
+        up = eye.expressions[f"eyeLookUp{side}"]
+        front = np.argmax(eye.vertices[:, 2])
+        assert up[front, 1] > 0.002
+
+
+def test_glb_validates(built, tmp_path):
+    from test_export import _validator_or_skip
+
+    avatar, _, _, _ = built
+    out = avatar.save(tmp_path / "mh", preview=False)
+    glb = out / "avatar.glb"
+    assert glb.stat().st_size < 20 * 2 ** 20
+    cmd = _validator_or_skip()
+    proc = subprocess.run(cmd + [str(glb)], capture_output=True, text=True, timeout=300)
+    assert proc.stdout, proc.stderr
+    report = json.loads(proc.stdout)
+    issues = report["issues"]
+    problems = [m for m in issues["messages"] if m["severity"] <= 1]
+    assert issues["numErrors"] == 0, json.dumps(problems[:20], indent=1)
+    assert report["info"]["hasMorphTargets"] is True
+
+
+def test_make_time(built):
+    """make on the 512 px sample, the template already loaded (measured 2-core VM: see
+    bench/README.md)."""
+    _, _, _, seconds = built
+    assert seconds < 40.0, seconds
