@@ -182,7 +182,7 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
     return Avatar(name="toonface_head", vertices=parts.vertices, faces=parts.faces, texture=parts.texture,
                   eyeballs=parts.eyeballs, camera=coarse.pose, input_image=pixels,
                   landmarks68=lm68 * inv, landmarks478=lm478 * inv, expressions=dict(parts.expressions),
-                  report=report, skeleton=parts.skeleton, skin=parts.skin)
+                  report=report, skeleton=parts.skeleton, skin=parts.skin, credits=parts.credits)
 
 
 def make_avatar(image, *, options: Options | None = None, progress: ProgressFn | None = None, **kwargs) -> Avatar:

@@ -65,6 +65,7 @@ class AvatarParts:
     eyeballs: tuple[Eyeball, ...] = field(default_factory=tuple)
     skeleton: Skeleton | None = None      # full-avatar templates: the joints and the mesh's skin
     skin: Skin | None = None
+    credits: tuple[str, ...] = ()         # the data's authors and licences (glb asset.copyright)
 
 
 @runtime_checkable

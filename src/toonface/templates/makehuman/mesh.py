@@ -4,19 +4,22 @@ own shape targets and its 52 sculpted ARKit face units.
 
 Conventions
 -----------
-* Model frame: hm08's axes (``+y`` up, looking ``+z``, subject's left ``+x``), decimetres
-  converted to metres and lifted so the soles are at ``y = 0``.
-* Vertices: the hm08 vertices of the ``body`` group and the teeth, tongue and eyelash helpers
-  (``source[i]`` is model vertex ``i``'s hm08 id), then one extra copy per further UV of a
-  vertex on a UV seam (``weld[i]`` the model vertex a copy belongs to, as for ICT), so
-  ``vertices[weld] == vertices`` and ``weld[faces]`` is the seamless topology.
+* Model frame and vertices: :func:`toonface.templates.makehuman.body.build_body` of the body
+  kind (head, bust, full: metres, feet at ``y = 0``) without its eyeballs (the fit builds its
+  own behind the fitted lids); ``parts["source"]`` is each vertex's hm08 id (-1 for the caps'
+  centres and the floor marker), ``parts["body_kept"]`` its id in ``build_body(kind)``.
+  ``weld[i]`` is the first vertex with vertex ``i``'s hm08 source (UV-seam copies and the caps'
+  rims share one), so ``vertices[weld] == vertices`` and ``weld[faces]`` is the seamless
+  topology, as for ICT.
 * ``uv``: MakeHuman's own layout (glTF orientation, ``v`` down), one atlas for skin, body,
   teeth and tongue.  ``parts`` from MakeHuman's UV segmentation (anny's
   ``segmentation/body_parts_segmentation.png``): ``head``, ``eye_cavity_left/right``,
   ``mouth_cavity``, ``hand_*``, ``foot_*``; ``face`` = the head skin MediaPipe's canonical mesh
-  covers once registered; ``teeth_upper``, ``teeth_lower``, ``teeth``, ``gums_tongue`` (the
-  tongue), ``eyelashes_left/right``; ``left/right_eye_opening`` and ``mouth_opening``: ordered
-  loops of the skin vertices on the rims of the eye and mouth cavities.
+  covers once registered; ``body`` (the skin and caps), ``cap``, ``floor``, ``teeth_upper``,
+  ``teeth_lower``, ``teeth``, ``gums_tongue`` (the tongue), ``eyelashes_left/right``;
+  ``left/right_eye_opening`` and ``mouth_opening``: the head-skin vertices on the rims of the
+  eye and mouth cavities, ordered by angle about their centroid seen from the front (hm08 is
+  closed there: it has no boundary loops).
 * ``identity_basis`` (k, n, 3): one signed mode per MakeHuman incr/decr target pair
   (:data:`IDENTITY_PAIRS`; left and right targets of a pair of features summed into one
   symmetric mode): ``(incr - decr) / 2``, so coefficient +1 is about the ``incr`` target at
@@ -48,13 +51,11 @@ from toonface.landmarks import topology as mpt
 from toonface.landmarks.canonical_mesh import read_canonical_mesh, read_procrustes_landmarks
 from toonface.landmarks.ibug68 import ibug68_mixing_matrix
 from toonface.templates.builtin.mesh import closest_points_on_mesh
-from toonface.templates.ict.mesh import split_uv_seams
 from toonface.templates.makehuman import data
+from toonface.templates.makehuman.body import BUST_CUT_Y, HEAD_CUT_Y, BodyMesh, build_body, submesh
 from toonface.types import FaceModel, SurfacePoints
 
 BUILDER_VERSION = 1
-KEPT_GROUPS = ("body", "helper-upper-teeth", "helper-lower-teeth", "helper-tongue")
-LASH_PREFIX = {"helper-l-eyelashes": "eyelashes_left", "helper-r-eyelashes": "eyelashes_right"}
 SEGMENTATION = "segmentation/body_parts_segmentation.png"
 SEGMENT_COLOURS = {  # body_parts_segmentation.yaml (RGB), our part names
     "head": (90, 86, 255), "hand_right": (255, 29, 35), "hand_left": (7, 255, 0),
@@ -137,44 +138,42 @@ def rim_loop(vertices: np.ndarray, faces: np.ndarray, inside: np.ndarray, outsid
     return rim[np.argsort(ang)]
 
 
-def _mesh_arrays() -> dict[str, np.ndarray]:
-    mesh = data.base_mesh()
-    groups = list(KEPT_GROUPS) + [g for g in mesh.groups if g.startswith(tuple(LASH_PREFIX))]
-    fids = np.unique(np.concatenate([mesh.group_faces(g) for g in dict.fromkeys(groups)]))
-    tri, tuv = mesh.triangles(fids)
-    used = np.unique(tri)
-    local = np.full(len(mesh.vertices), -1, np.int64)
-    local[used] = np.arange(len(used))
-    faces, weld, vuv = split_uv_seams(len(used), local[tri], tuv, mesh.uv)
-    vuv = np.column_stack([vuv[:, 0], 1.0 - vuv[:, 1]])
-    source = used[weld]
-    ground = mesh.vertices[mesh.group_vertices("body"), 1].min()
-    if "joint-ground" in mesh.groups:
-        ground = mesh.vertices[mesh.group_vertices("joint-ground"), 1].mean()
-    verts = (mesh.vertices[source] - [0.0, ground, 0.0]) * data.DECIMETRES_TO_METRES
-    out = {"vertices": verts, "faces": faces, "uv": vuv, "weld": weld, "source": source}
-    part_of = {"helper-upper-teeth": "teeth_upper", "helper-lower-teeth": "teeth_lower", "helper-tongue": "gums_tongue",
-               "body": "body"}
-    for g in dict.fromkeys(groups):
-        name = part_of.get(g) or LASH_PREFIX[next(p for p in LASH_PREFIX if g.startswith(p))]
-        ids = np.flatnonzero(np.isin(source, mesh.group_vertices(g)))
-        key = f"part_{name}"
-        out[key] = np.union1d(out[key], ids) if key in out else ids
+def _mesh_arrays(kind: str) -> dict[str, np.ndarray]:
+    """The body mesh of ``kind`` (body.py) without its eyeballs (the fit makes its own behind
+    the fitted lids), welded by hm08 source, with parts from the UV segmentation."""
+    full = build_body(kind)
+    body, kept = submesh(full, ("eye_left", "eye_right", "eyes"))
+    n = len(body.vertices)
+    src = body.source
+    weld = np.arange(n)
+    has = src >= 0
+    first = np.full(int(src.max()) + 1, -1, np.int64)
+    ids = np.flatnonzero(has)
+    first[src[ids[::-1]]] = ids[::-1]                    # the lowest vertex id of each source
+    weld[has] = first[src[has]]
+    out = {"vertices": body.vertices, "faces": body.faces, "uv": body.uv, "weld": weld, "source": src,
+           "kept": kept}
+    rename = {"skin": "body", "upper_teeth": "teeth_upper", "lower_teeth": "teeth_lower", "tongue": "gums_tongue"}
+    for name, ids in body.parts.items():
+        out[f"part_{rename.get(name, name)}"] = ids
+    lashes = body.parts.get("eyelashes", np.zeros(0, np.int64))
+    out["part_eyelashes_left"] = lashes[body.vertices[lashes, 0] > 0]
+    out["part_eyelashes_right"] = lashes[body.vertices[lashes, 0] <= 0]
     out["part_teeth"] = np.union1d(out["part_teeth_upper"], out["part_teeth_lower"])
-    labels = _segment_labels(vuv)
-    body = np.zeros(len(verts), bool)
-    body[out["part_body"]] = True
+    labels = _segment_labels(body.uv)
+    skin = np.zeros(n, bool)
+    skin[out["part_body"]] = True
+    skin[body.parts.get("cap", [])] = False
     for name, ids in labels.items():
-        out[f"part_{name}"] = ids[body[ids]]
+        out[f"part_{name}"] = ids[skin[ids]]
     # a seam copy takes its representative's labels too (weld groups share one position)
     for key in [k for k in out if k.startswith("part_")]:
-        ids = out[key]
-        mark = np.zeros(len(verts), bool)
-        mark[ids] = True
-        rep = np.zeros(len(verts), bool)
-        np.logical_or.at(rep, weld[ids], True)
+        mark = np.zeros(n, bool)
+        mark[out[key]] = True
+        rep = np.zeros(n, bool)
+        rep[weld[out[key]]] = True
         out[key] = np.flatnonzero(mark | rep[weld])
-    return out
+    return out, body
 
 
 def _cavity_rims(v: np.ndarray, wf: np.ndarray, arrays: dict, weld: np.ndarray) -> dict[str, np.ndarray]:
@@ -313,79 +312,78 @@ def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
 # shapes
 
 
-def _target(rel: str, source: np.ndarray) -> np.ndarray:
-    return data.read_target(f"mpfb2/targets/{rel}.target.gz")[source] * data.DECIMETRES_TO_METRES
+def _target(rel: str) -> np.ndarray:
+    """(19158, 3) metres: one MakeHuman target."""
+    return data.read_target(f"mpfb2/targets/{rel}.target.gz") * data.DECIMETRES_TO_METRES
 
 
-def identity_modes(source: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    """(k, n, 3) metres, one signed mode per :data:`IDENTITY_PAIRS` entry (see the module
-    docstring), and their names."""
-    modes, names = [], []
+def identity_modes(body: BodyMesh) -> np.ndarray:
+    """(k, n, 3) metres on ``body``, one signed mode per :data:`IDENTITY_PAIRS` entry (see the
+    module docstring)."""
+    modes = []
     for incr, decr in IDENTITY_PAIRS:
         sides = ("l", "r") if "{s}" in incr else ("",)
-        m = np.zeros((len(source), 3))
-        for s in sides:
-            m += 0.5 * (_target(incr.format(s=s), source) - _target(decr.format(s=s), source))
-        modes.append(m * IDENTITY_SD)
-        names.append(incr.split("/")[-1].replace("{s}-", "").replace("-incr", "").replace("-up", "").replace("-out", "")
-                     .replace("-forward", ""))
-    return np.stack(modes).astype(np.float32), names
+        m = sum(0.5 * (_target(incr.format(s=s)) - _target(decr.format(s=s))) for s in sides)
+        modes.append(body.offsets(m * IDENTITY_SD))
+    return np.stack(modes).astype(np.float32)
 
 
-def face_units(source: np.ndarray) -> np.ndarray:
-    """(52, n, 3) metres: the sculpted face units in ARKit order."""
-    return np.stack([data.face_unit(n)[source] * data.DECIMETRES_TO_METRES for n in mpt.ARKIT_NAMES]).astype(np.float32)
+def face_units(body: BodyMesh) -> np.ndarray:
+    """(52, n, 3) metres on ``body``: the sculpted face units in ARKit order."""
+    return np.stack([body.offsets(data.face_unit(n) * data.DECIMETRES_TO_METRES)
+                     for n in mpt.ARKIT_NAMES]).astype(np.float32)
 
 
 # ---------------------------------------------------------------------------------------------
 # build and load
 
 
-def _build() -> dict[str, np.ndarray]:
-    arrays = _mesh_arrays()
+def _build(kind: str) -> dict[str, np.ndarray]:
+    arrays, body = _mesh_arrays(kind)
     v, faces, weld = arrays["vertices"], arrays["faces"], arrays["weld"]
     rims = _cavity_rims(v, weld[faces], arrays, weld)
     arrays.update({f"part_{k}": r for k, r in rims.items()})
     arrays.update(_correspondence(v, faces, weld, arrays, rims))
-    arrays["identity"], _ = identity_modes(arrays["source"])
-    arrays["expressions"] = face_units(arrays["source"])
+    arrays["identity"] = identity_modes(body)
+    arrays["expressions"] = face_units(body)
     return arrays
 
 
-def cache_key() -> str:
+def cache_key(kind: str) -> str:
     landmarker = load_model(FACE_LANDMARKER)
     digest = hashlib.sha256(data.checked_bytes("mpfb2/3dobjs/base.obj")).hexdigest()[:12]
     return hashlib.sha256(f"{data.ANNY_VERSION}:{digest}:{BUILDER_VERSION}:{landmarker.sha256}:"
-                          f"{IDENTITY_PAIRS}:{IDENTITY_SD}".encode()).hexdigest()[:16]
+                          f"{IDENTITY_PAIRS}:{IDENTITY_SD}:{kind}:{BUST_CUT_Y}:{HEAD_CUT_Y}".encode()).hexdigest()[:16]
 
 
 _LOADED: dict[str, FaceModel] = {}
 
 
-def makehuman_template(use_cache: bool = True) -> FaceModel:
-    """The MakeHuman FaceModel (built once, cached in :func:`cache_dir`; the same object per
-    process)."""
-    key = cache_key()
+def makehuman_template(kind: str = "bust", use_cache: bool = True) -> FaceModel:
+    """The MakeHuman FaceModel of body ``kind`` (head, bust, full; built once, cached in
+    :func:`cache_dir`; the same object per process)."""
+    key = cache_key(kind)
     if use_cache and key in _LOADED:
         return _LOADED[key]
-    path = cache_dir() / f"makehuman-{key}.npz"
+    path = cache_dir() / f"makehuman-{kind}-{key}.npz"
     arrays = load_npz_cache(path) if use_cache else None
     if arrays is None:
-        arrays = _build()
+        arrays = _build(kind)
         if use_cache:
             save_npz_cache(path, arrays)
-    model = _model_from_arrays(arrays, key)
+    model = _model_from_arrays(arrays, key, kind)
     if use_cache:
         _LOADED[key] = model
     return model
 
 
-def _model_from_arrays(a: dict[str, np.ndarray], key: str) -> FaceModel:
+def _model_from_arrays(a: dict[str, np.ndarray], key: str, kind: str) -> FaceModel:
     weld = a["weld"].astype(np.int64)
     faces = a["faces"].astype(np.int64)
     parts = {k[5:]: a[k].astype(np.int64) for k in a if k.startswith("part_")}
     parts["face"] = np.flatnonzero(np.isin(weld, a["face"]))
-    parts["source"] = a["source"].astype(np.int64)
+    parts["source"] = a["source"].astype(np.int64)     # hm08 id per vertex (-1: made by body.py)
+    parts["body_kept"] = a["kept"].astype(np.int64)    # each vertex's id in build_body(kind)
     parts["landmarks68_vertices"] = a["lm68_vertex"].astype(np.int64)
     parts["jaw_right_extended"] = a["jaw_right"].astype(np.int64)
     parts["jaw_left_extended"] = a["jaw_left"].astype(np.int64)
@@ -407,7 +405,7 @@ def _model_from_arrays(a: dict[str, np.ndarray], key: str) -> FaceModel:
         identity_basis=a["identity"].astype(np.float64),
         pose_landmarks=pose_ids[keep],
         pose_weights=pose_w[keep],
-        version=f"makehuman hm08 (anny {data.ANNY_VERSION}) key:{key} identity_modes:{len(a['identity'])}",
+        version=f"makehuman hm08 (anny {data.ANNY_VERSION}) {kind} key:{key} identity_modes:{len(a['identity'])}",
         weld=weld,
         landmarks478=SurfacePoints(a["lm478_faces"].astype(np.int64), a["lm478_bary"]),
     )

@@ -4,26 +4,32 @@ fitted as a morphable model over MakeHuman's own identity targets (mesh.py) on M
 measured response (templates/response.py), the face then deformed onto the landmarks with the
 rest of the head and body following (fit/fine_head.py), textured in MakeHuman's UV layout
 (texture.py) and rigged by deformation transfer of the face units (the ICT rig's transfer,
-templates/ict/rig.py, which is written for any FaceModel with sculpted ARKit shapes).
+templates/ict/rig.py, which is written for any FaceModel with sculpted ARKit shapes) plus the
+15 visemes (fit/visemes.py); the skeleton and skin of skeleton.py on the fitted body.
 """
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from toonface.errors import TemplateError
 from toonface.fit.coarse_morphable import fit_coarse_morphable
 from toonface.fit.eyes import build_eyeball
 from toonface.fit.fine_head import fit_fine_head
+from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks import topology as mpt
 from toonface.render.gl import RenderUnavailable
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
 from toonface.templates.builtin.rig import rig_eyeballs
 from toonface.templates.ict.rig import rig_ict
-from toonface.templates.makehuman.data import CREDIT
+from toonface.templates.makehuman.body import build_body, hm08_to_metres
+from toonface.templates.makehuman.data import CREDIT, base_mesh
+from toonface.templates.makehuman.neutral import RIG_CREDIT
 from toonface.templates.makehuman.mesh import makehuman_template
+from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
 from toonface.templates.makehuman.texture import build_texture_makehuman
 from toonface.templates.response import detector_response
-from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Pose
+from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Pose, Skin
 
 KINDS = ("bust", "head", "full")
 # Eq. 6's expression prior: pulled to MediaPipe's scores with a 5 mm scale (at ICT's 2 mm towards
@@ -47,7 +53,7 @@ class MakeHumanTemplate:
         kind = argument or "bust"
         if kind not in KINDS:
             raise TemplateError(f"makehuman:{argument}: unknown body kind (one of {', '.join(KINDS)})")
-        return cls(makehuman_template(), kind)
+        return cls(makehuman_template(kind), kind)
 
     @property
     def model(self) -> FaceModel:
@@ -89,7 +95,9 @@ class MakeHumanTemplate:
             keep_expression: bool) -> RigOutput:
         rigged = rig_ict(self._model, vertices, obs.blendshapes, keep_expression=keep_expression,
                          expression_coefficients=coarse.expression_coefficients)
-        return RigOutput(rigged.neutral, rigged.expressions, rigged.removed)
+        expressions = dict(rigged.expressions)
+        expressions.update(viseme_shapes(expressions))
+        return RigOutput(rigged.neutral, expressions, rigged.removed)
 
     def eyeballs(self, vertices: np.ndarray, pose: Pose, image: np.ndarray, obs: FaceObservation,
                  landmarks2d: np.ndarray) -> tuple[Eyeball, ...]:
@@ -105,8 +113,33 @@ class MakeHumanTemplate:
 
     def finish(self, rig: RigOutput, texture: TextureResult, coarse: CoarseFit, image: np.ndarray,
                obs: FaceObservation, landmarks2d: np.ndarray) -> AvatarParts:
-        """The whole mesh, the eyeballs (turning with eyeLook* once rigged)."""
+        """The whole mesh, the eyeballs (turning with eyeLook* once rigged), and the Mixamo
+        skeleton placed on the fitted rest body with its skin (skeleton.py)."""
         eyes = self.eyeballs(rig.neutral, coarse.pose, image, obs, landmarks2d)
         if rig.expressions:
             eyes = rig_eyeballs(eyes)
-        return AvatarParts(rig.neutral, texture.faces, texture.texture, dict(rig.expressions), eyes)
+        skeleton = build_skeleton(fitted_hm08(self._model, rig.neutral))
+        full = build_body(self.kind)
+        skin_all = build_skin(full, skeleton)
+        kept = self._model.parts["body_kept"]
+        skin = Skin(joints=skin_all.joints[kept], weights=skin_all.weights[kept])
+        return AvatarParts(rig.neutral, texture.faces, texture.texture, dict(rig.expressions), eyes,
+                           skeleton=skeleton, skin=skin, credits=(CREDIT, RIG_CREDIT))
+
+
+def fitted_hm08(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
+    """(19158, 3) metres: the whole hm08 mesh following a fitted ``vertices`` (n, 3) of
+    ``model``: its own vertices where the mesh has them, and elsewhere (the joint cubes inside
+    the head, the body below a bust's cut) the mean body moved by the displacement of the
+    nearest mesh vertex, so joints placed on hm08 vertices follow the fit."""
+    rest = hm08_to_metres(base_mesh().vertices)
+    src = model.parts["source"]
+    has = np.flatnonzero(src >= 0)
+    disp = vertices[has] - model.vertices[has]
+    out = rest.copy()
+    missing = np.ones(len(rest), bool)
+    missing[src[has]] = False
+    _, nn = cKDTree(rest[src[has]]).query(rest[missing])
+    out[missing] += disp[nn]
+    out[src[has]] = vertices[has]
+    return out
