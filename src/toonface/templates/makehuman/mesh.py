@@ -55,7 +55,7 @@ from toonface.templates.makehuman import data
 from toonface.templates.makehuman.body import BUST_CUT_Y, HEAD_CUT_Y, BodyMesh, build_body, submesh
 from toonface.types import FaceModel, SurfacePoints
 
-BUILDER_VERSION = 1
+BUILDER_VERSION = 2
 SEGMENTATION = "segmentation/body_parts_segmentation.png"
 SEGMENT_COLOURS = {  # body_parts_segmentation.yaml (RGB), our part names
     "head": (90, 86, 255), "hand_right": (255, 29, 35), "hand_left": (7, 255, 0),
@@ -275,8 +275,18 @@ def _correspondence(v: np.ndarray, faces: np.ndarray, weld: np.ndarray, arrays: 
             lm_vertex[i] = next((int(c) for c in head_ids[nn[i]] if int(c) not in used), lm_vertex[i])
         used.add(int(lm_vertex[i]))
     # iBUG-68: MediaPipe's mixes of the registered points, put on the surface
-    pts68 = ibug68_mixing_matrix() @ np.vstack([closest, np.zeros((10, 3))])
+    mix = ibug68_mixing_matrix()
+    pts68 = mix @ np.vstack([closest, np.zeros((10, 3))])
     t68, b68, on68 = _closest_on(v, wf[sub], pts68)
+    t68 = sub[t68]
+    # a point that is one MediaPipe point (the lips, eye corners...) sits on that point's vertex:
+    # projected onto the surface, an inner-lip point over a parted mouth landed on the other lip
+    single = np.flatnonzero(mix.max(axis=1) > 0.99)
+    vid = lm_vertex[np.argmax(mix[single], axis=1)]
+    holder = _triangle_of(wf, vid)
+    t68[single] = holder
+    b68[single] = (wf[holder] == vid[:, None]).astype(np.float64)
+    on68[single] = v[vid]
     # the face: head skin the registered canonical mesh covers
     d, _ = cKDTree(mp).query(v[head_ids])
     _, on_cm = closest_points_on_mesh(mp, _canonical_faces(), v[head_ids])
@@ -289,9 +299,17 @@ def _correspondence(v: np.ndarray, faces: np.ndarray, weld: np.ndarray, arrays: 
     below_eyes = v[head_ids, 1] < v[lm_vertex[[33, 263]], 1].mean()
     cand = head_ids[(seg_d < JAW_CANDIDATE_M) & below_eyes]
     return {"lm478_faces": lm_faces, "lm478_bary": lm_bary, "lm478_vertex": lm_vertex,
-            "lm68_faces": sub[t68], "lm68_bary": b68, "lm68_vertex": lm68v,
+            "lm68_faces": t68, "lm68_bary": b68, "lm68_vertex": lm68v,
             "jaw_right": cand[v[cand, 0] < -0.005], "jaw_left": cand[v[cand, 0] > 0.005],
             "face": face, "registered": mp}
+
+
+def _triangle_of(faces: np.ndarray, vertex_ids: np.ndarray) -> np.ndarray:
+    """(k,) a triangle row holding each vertex (the first in ``faces``)."""
+    first = np.full(int(faces.max()) + 1, -1, np.int64)
+    order = np.arange(faces.size)[::-1]
+    first[faces.ravel()[order]] = order // 3
+    return first[vertex_ids]
 
 
 def _canonical_faces() -> np.ndarray:

@@ -27,7 +27,7 @@ from toonface.templates.makehuman.data import CREDIT, base_mesh
 from toonface.templates.makehuman.neutral import RIG_CREDIT
 from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
-from toonface.templates.makehuman.texture import build_texture_makehuman
+from toonface.templates.makehuman.texture import build_texture_makehuman, drawn_faces
 from toonface.templates.response import detector_response
 from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Pose, Skin
 
@@ -85,7 +85,7 @@ class MakeHumanTemplate:
 
     def build_texture_at(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
                          obs: FaceObservation) -> TextureResult:
-        return TextureResult(build_texture_makehuman(self._model, pose, vertices, image, obs), self._model.faces)
+        return TextureResult(build_texture_makehuman(self._model, pose, vertices, image, obs), drawn_faces(self._model))
 
     def build_texture(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
                       obs: FaceObservation) -> TextureResult:

@@ -169,6 +169,18 @@ def image_layer(model: FaceModel, pose: Pose, vertices: np.ndarray, obs: FaceObs
     return mapx, mapy, inside
 
 
+# hm08's eyelashes are strips made for an alpha-tested lash texture: drawn opaque they read as
+# thick black rings round the eyes (seen on the sample's renders), so they are not drawn (their
+# vertices stay, and move with the lids)
+HIDDEN_PARTS = ("eyelashes_left", "eyelashes_right")
+
+
+def drawn_faces(model: FaceModel) -> np.ndarray:
+    """The model's triangles minus those of :data:`HIDDEN_PARTS` (vertices are kept)."""
+    hide = _mask(len(model.vertices), *[model.parts[k] for k in HIDDEN_PARTS if k in model.parts])
+    return model.faces[~np.any(hide[model.faces], axis=1)]
+
+
 def build_texture_makehuman(model: FaceModel, pose: Pose, vertices: np.ndarray, image: np.ndarray,
                             obs: FaceObservation, size: int = ATLAS_SIZE) -> Texture:
     """The atlas for the fitted ``vertices`` (model frame) seen in ``image`` through ``pose``:
