@@ -24,7 +24,7 @@ from toonface.templates.builtin.rig import rig_eyeballs
 from toonface.templates.ict.rig import rig_ict
 from toonface.templates.makehuman.body import build_body, hm08_to_metres
 from toonface.templates.makehuman.data import CREDIT, base_mesh
-from toonface.templates.makehuman.neutral import RIG_CREDIT
+from toonface.templates.makehuman.neutral import CREDITS
 from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
 from toonface.templates.makehuman.texture import build_texture_makehuman, drawn_faces
@@ -124,7 +124,7 @@ class MakeHumanTemplate:
         kept = self._model.parts["body_kept"]
         skin = Skin(joints=skin_all.joints[kept], weights=skin_all.weights[kept])
         return AvatarParts(rig.neutral, texture.faces, texture.texture, dict(rig.expressions), eyes,
-                           skeleton=skeleton, skin=skin, credits=(CREDIT, RIG_CREDIT))
+                           skeleton=skeleton, skin=skin, credits=CREDITS)
 
 
 def fitted_hm08(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
