@@ -496,6 +496,22 @@ def _resize_to_height(image: np.ndarray, height: int) -> np.ndarray:
     return np.asarray(Image.fromarray(img).resize((new_w, height), Image.LANCZOS))
 
 
+PREVIEW_BELOW_HEAD_M = 0.25   # a skinned avatar's preview frames its head and shoulders
+
+
+def preview_frame(avatar) -> np.ndarray:
+    """The vertices a preview frames: for an avatar with a skeleton that has a ``Head`` joint
+    (a bust or a whole body), those above ``PREVIEW_BELOW_HEAD_M`` under that joint (a face
+    is a few pixels tall in a full-body frame, and a bust's floor marker at y = 0 shrank it
+    just as much); every vertex otherwise."""
+    v = np.asarray(avatar.vertices)
+    skeleton = getattr(avatar, "skeleton", None)
+    if skeleton is None or "Head" not in skeleton.names:
+        return v
+    head_y = float(skeleton.positions[skeleton.names.index("Head"), 1])
+    return v[v[:, 1] > head_y - PREVIEW_BELOW_HEAD_M]
+
+
 def make_preview(avatar, height: int = 512, yaw_deg: float = 35.0) -> np.ndarray:
     """(height, W, 3) uint8: the input image, a front render and a three-quarter render.
 
@@ -512,7 +528,7 @@ def make_preview(avatar, height: int = 512, yaw_deg: float = 35.0) -> np.ndarray
     if getattr(avatar, "input_image", None) is not None and np.asarray(avatar.input_image).size:
         panels.append(_resize_to_height(avatar.input_image, height))
     for yaw in (0.0, float(yaw_deg)):
-        view = orbit_view(avatar.vertices, yaw, 0.0, size=size, margin=0.06)
+        view = orbit_view(preview_frame(avatar), yaw, 0.0, size=size, margin=0.06)
         rgb, _ = render_avatar(avatar, view, size, shading="lambert", background=PREVIEW_BACKGROUND)
         panels.append(rgb)
     top = _hstack(panels, gap)
@@ -553,7 +569,7 @@ def expression_strip(avatar, width: int, gap: int) -> np.ndarray:
     browInnerUp, mouthPucker; fitted into ``width`` pixels."""
     n = len(PREVIEW_EXPRESSIONS)
     side = max(32, (width - gap * (n - 1)) // n)
-    view = orbit_view(avatar.vertices, 0.0, 0.0, size=(side, side), margin=0.06)
+    view = orbit_view(preview_frame(avatar), 0.0, 0.0, size=(side, side), margin=0.06)
     tiles = [render_avatar(avatar, view, (side, side), shading="lambert", background=PREVIEW_BACKGROUND,
                            weights=w)[0] for _, w in PREVIEW_EXPRESSIONS]
     return _hstack(tiles, gap)
