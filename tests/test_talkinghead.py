@@ -23,13 +23,14 @@ from PIL import Image
 from toonface.fit.visemes import VISEME_NAMES
 from toonface.io.gltf_write import write_glb
 from toonface.landmarks.topology import ARKIT_NAMES
-from toonface.pipeline import neutral_avatar
+from toonface.io.samples import sample_portrait
+from toonface.pipeline import Options, make_avatar, neutral_avatar
 
 REPO = Path(__file__).resolve().parents[1]
 TOOLS = REPO / "tools" / "talkinghead"
 CHROMIUM = Path("/usr/bin/chromium")
 SPEECH_SECONDS = 3.0
-SCREENSHOT_COPY = Path("/tmp/toonface-talkinghead.png")
+SCREENSHOT_COPY = Path("/tmp/toonface-talkinghead.png")   # copies: toonface-talkinghead-{bust,full,fitted}.png
 
 
 def _tools_or_skip() -> str:
@@ -58,6 +59,8 @@ def site(tmp_path_factory):
     (root / "node_modules").symlink_to(TOOLS / "node_modules", target_is_directory=True)
     for kind in ("bust", "full"):
         write_glb(neutral_avatar(kind), root / f"{kind}.glb")
+    # and what `toonface make --template makehuman` makes of the sample portrait
+    write_glb(make_avatar(sample_portrait(512), options=Options(template="makehuman")), root / "fitted.glb")
 
     class Quiet(http.server.SimpleHTTPRequestHandler):
         def log_message(self, *args):
@@ -82,7 +85,7 @@ def _run(site, script: str, *args: str, timeout: float = 90) -> dict:
     return result
 
 
-@pytest.mark.parametrize("kind,view", [("bust", "head"), ("full", "full")])
+@pytest.mark.parametrize("kind,view", [("bust", "head"), ("full", "full"), ("fitted", "head")])
 def test_talkinghead_lipsyncs(site, tmp_path, kind, view):
     shot = tmp_path / f"talkinghead-{kind}.png"
     r = _run(site, "speak.mjs", f"{kind}.glb", view, str(SPEECH_SECONDS), str(shot))
@@ -106,8 +109,8 @@ def test_talkinghead_lipsyncs(site, tmp_path, kind, view):
     img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     background = np.median(np.concatenate([img[0], img[-1][:5]]), axis=0)
     covered = (np.abs(img - background).sum(axis=2) > 30).mean()
-    assert covered > (0.12 if kind == "bust" else 0.04), f"the avatar covers only {covered:.1%} of the view"
-    shutil.copy(shot, SCREENSHOT_COPY if kind == "bust" else SCREENSHOT_COPY.with_name("toonface-talkinghead-full.png"))
+    assert covered > (0.04 if kind == "full" else 0.12), f"the avatar covers only {covered:.1%} of the view"
+    shutil.copy(shot, SCREENSHOT_COPY.with_name(f"toonface-talkinghead-{kind}.png"))
 
 
 def test_threejs_import(site):
