@@ -2,65 +2,17 @@
 
 Two triangles that do not share a vertex intersect (in the generic, non-coplanar case) exactly
 when an edge of one crosses the other, so testing every edge against the nearby triangles
-finds every crossing.  Candidates come from a uniform grid with cells two median edges wide (a box touches every
-cell it overlaps); the segment test is
-Moller-Trumbore, vectorised over all candidate pairs.
+finds every crossing.  The search (geom/crossing_search.py, compiled with numba) walks a uniform
+grid of cells one and a half median edges wide (a box touches every cell it overlaps); the
+segment test is Moller-Trumbore.
 """
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
 
+from toonface.geom.crossing_search import crossing_pairs
 from toonface.geom.laplacian import adjacency, solve_with_fixed
-
-
-def _cells(lo: np.ndarray, hi: np.ndarray, size: float, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(owner index, cell key) for every grid cell each box [lo, hi] (k, 3) touches."""
-    a = np.floor((lo - origin) / size).astype(np.int64)
-    b = np.floor((hi - origin) / size).astype(np.int64)
-    ext = b - a + 1                                    # cells along x, y, z per box
-    count = ext.prod(axis=1)
-    owners = np.repeat(np.arange(len(a)), count)
-    k = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-    sy, sz = ext[owners, 1], ext[owners, 2]
-    cell = a[owners] + np.column_stack([k // (sy * sz), (k // sz) % sy, k % sz])
-    return owners, (cell[:, 0] * 1_000_003 + cell[:, 1]) * 1_000_033 + cell[:, 2]
-
-
-def _pairs(edge_cells: tuple[np.ndarray, np.ndarray], tri_cells: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """(m, 2) (edge, triangle) pairs that share a grid cell (a pair sharing several cells
-    repeats; the caller de-duplicates the few hits)."""
-    e_own, e_key = edge_cells
-    t_own, t_key = tri_cells
-    order = np.argsort(t_key, kind="stable")
-    t_key, t_own = t_key[order], t_own[order]
-    start = np.searchsorted(t_key, e_key, side="left")
-    stop = np.searchsorted(t_key, e_key, side="right")
-    count = stop - start
-    if count.sum() == 0:
-        return np.zeros((0, 2), np.int64)
-    edge = np.repeat(e_own, count)
-    offset = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
-    tri = t_own[np.repeat(start, count) + offset]
-    return np.column_stack([edge, tri])      # may repeat a pair that shares several cells
-
-
-def _segment_hits(p0: np.ndarray, p1: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray,
-                  eps: float = 1e-12) -> np.ndarray:
-    """(m,) bool: segment p0-p1 crosses triangle abc strictly inside (Moller-Trumbore)."""
-    d = p1 - p0
-    e1, e2 = b - a, c - a
-    h = np.cross(d, e2)
-    det = np.einsum("ij,ij->i", e1, h)
-    ok = np.abs(det) > eps
-    inv = np.divide(1.0, det, out=np.zeros_like(det), where=ok)
-    s = p0 - a
-    u = inv * np.einsum("ij,ij->i", s, h)
-    q = np.cross(s, e1)
-    v = inv * np.einsum("ij,ij->i", d, q)
-    t = inv * np.einsum("ij,ij->i", e2, q)
-    margin = 1e-9
-    return ok & (u > margin) & (v > margin) & (u + v < 1 - margin) & (t > margin) & (t < 1 - margin)
 
 
 def _edges(faces: np.ndarray) -> np.ndarray:
@@ -74,31 +26,14 @@ def _edges(faces: np.ndarray) -> np.ndarray:
 
 
 def _crossings(v: np.ndarray, edges: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(k, 2) (edge row, face row) crossings among ``edges`` (m, 2) and triangles ``f``."""
+    """(k, 2) (edge row, face row) crossings among ``edges`` (m, 2) and triangles ``f``, sorted."""
+    if len(edges) == 0 or len(f) == 0:
+        return np.zeros((0, 2), np.int64)
+    v = np.ascontiguousarray(v, dtype=np.float64)
     lengths = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
-    # cells one and a half typical edges wide: few candidates per cell; long edges span more
+    # cells one and a half typical edges wide: few triangles per cell; long edges span more
     size = max(1.5 * float(np.median(lengths)), 1e-9)
-    origin = v.min(axis=0)
-    ev = v[edges]
-    tv = v[f]
-    emin, emax, tmin, tmax = ev.min(axis=1), ev.max(axis=1), tv.min(axis=1), tv.max(axis=1)
-    pairs = _pairs(_cells(emin, emax, size, origin), _cells(tmin, tmax, size, origin))
-    if len(pairs) == 0:
-        return pairs
-    e, t = pairs[:, 0], pairs[:, 1]
-    # most candidates are an edge and a triangle that share a vertex (neighbours): drop those
-    # first, then the pairs whose boxes do not overlap, one axis at a time, then the exact test
-    a, b = edges[e, 0], edges[e, 1]
-    apart = np.ones(len(e), bool)
-    for k in range(3):
-        c = f[t, k]
-        apart &= (a != c) & (b != c)
-    e, t = e[apart], t[apart]
-    for ax in range(3):
-        keep = (emin[e, ax] <= tmax[t, ax]) & (emax[e, ax] >= tmin[t, ax])
-        e, t = e[keep], t[keep]
-    hit = _segment_hits(v[edges[e, 0]], v[edges[e, 1]], v[f[t, 0]], v[f[t, 1]], v[f[t, 2]])
-    key = np.unique(e[hit] * len(f) + t[hit])
+    key = np.unique(crossing_pairs(v, np.ascontiguousarray(edges, np.int64), np.ascontiguousarray(f, np.int64), size))
     return np.column_stack([key // len(f), key % len(f)])
 
 

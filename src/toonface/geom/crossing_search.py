@@ -1,0 +1,124 @@
+"""The edge-through-triangle search behind :mod:`toonface.geom.intersections`, compiled with
+numba (one pass over a uniform grid of the triangles' boxes; no candidate list is built, which
+was most of the vectorised search's time and memory).
+
+The segment test is Moller-Trumbore with the same arithmetic and margins as before, so the
+crossings found are the same pairs (tests/test_intersections_oracle.py checks them against a
+brute-force signed-volume oracle).  Compiled on first use and cached by numba.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+MARGIN = 1e-9      # barycentric and segment-parameter margin: touching is not crossing
+EPS = 1e-12        # |det| below this: the segment is parallel to the triangle
+
+
+@njit(cache=True)
+def cell_key(x, y, z):
+    """One int64 per grid cell (x, y, z)."""
+    return (x * 1_000_003 + y) * 1_000_033 + z
+
+
+@njit(cache=True)
+def segment_hits(p0, p1, a, b, c):
+    """Segment p0-p1 crosses triangle abc strictly inside (Moller-Trumbore)."""
+    d0, d1, d2 = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+    e10, e11, e12 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    e20, e21, e22 = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    h0 = d1 * e22 - d2 * e21
+    h1 = d2 * e20 - d0 * e22
+    h2 = d0 * e21 - d1 * e20
+    det = e10 * h0 + e11 * h1 + e12 * h2
+    if not abs(det) > EPS:
+        return False
+    inv = 1.0 / det
+    s0, s1, s2 = p0[0] - a[0], p0[1] - a[1], p0[2] - a[2]
+    u = inv * (s0 * h0 + s1 * h1 + s2 * h2)
+    q0 = s1 * e12 - s2 * e11
+    q1 = s2 * e10 - s0 * e12
+    q2 = s0 * e11 - s1 * e10
+    v = inv * (d0 * q0 + d1 * q1 + d2 * q2)
+    t = inv * (e20 * q0 + e21 * q1 + e22 * q2)
+    return u > MARGIN and v > MARGIN and u + v < 1 - MARGIN and t > MARGIN and t < 1 - MARGIN
+
+
+@njit(cache=True)
+def crossing_pairs(v, edges, f, size):
+    """(k,) int64 keys ``e * len(f) + t``, unsorted and each once, of every edge ``e`` of
+    ``edges`` (m, 2) that passes strictly through a triangle ``t`` of ``f`` (t, 3) it does not
+    touch; ``v`` (n, 3) float64 positions, ``size`` the grid's cell width.  A pair is tested
+    in the first grid cell both boxes touch, so it is tested once."""
+    ne, nt = edges.shape[0], f.shape[0]
+    origin = np.empty(3)
+    for ax in range(3):
+        origin[ax] = v[:, ax].min()
+    tlo = np.empty((nt, 3), np.int64)
+    thi = np.empty((nt, 3), np.int64)
+    tmin = np.empty((nt, 3))
+    tmax = np.empty((nt, 3))
+    total = 0
+    for t in range(nt):
+        n = 1
+        for ax in range(3):
+            a, b, c = v[f[t, 0], ax], v[f[t, 1], ax], v[f[t, 2], ax]
+            lo = min(a, min(b, c))
+            hi = max(a, max(b, c))
+            tmin[t, ax] = lo
+            tmax[t, ax] = hi
+            tlo[t, ax] = np.int64(np.floor((lo - origin[ax]) / size))
+            thi[t, ax] = np.int64(np.floor((hi - origin[ax]) / size))
+            n *= thi[t, ax] - tlo[t, ax] + 1
+        total += n
+    keys = np.empty(total, np.int64)
+    owners = np.empty(total, np.int64)
+    k = 0
+    for t in range(nt):
+        for x in range(tlo[t, 0], thi[t, 0] + 1):
+            for y in range(tlo[t, 1], thi[t, 1] + 1):
+                for z in range(tlo[t, 2], thi[t, 2] + 1):
+                    keys[k] = cell_key(x, y, z)
+                    owners[k] = t
+                    k += 1
+    order = np.argsort(keys, kind="mergesort")
+    keys = keys[order]
+    owners = owners[order]
+    out = np.empty(64, np.int64)
+    count = 0
+    elo = np.empty(3, np.int64)
+    ehi = np.empty(3, np.int64)
+    emin = np.empty(3)
+    emax = np.empty(3)
+    for e in range(ne):
+        i, j = edges[e, 0], edges[e, 1]
+        for ax in range(3):
+            emin[ax] = min(v[i, ax], v[j, ax])
+            emax[ax] = max(v[i, ax], v[j, ax])
+            elo[ax] = np.int64(np.floor((emin[ax] - origin[ax]) / size))
+            ehi[ax] = np.int64(np.floor((emax[ax] - origin[ax]) / size))
+        for x in range(elo[0], ehi[0] + 1):
+            for y in range(elo[1], ehi[1] + 1):
+                for z in range(elo[2], ehi[2] + 1):
+                    key = cell_key(x, y, z)
+                    s = np.searchsorted(keys, key)
+                    while s < total and keys[s] == key:
+                        t = owners[s]
+                        s += 1
+                        a, b, c = f[t, 0], f[t, 1], f[t, 2]
+                        if a == i or a == j or b == i or b == j or c == i or c == j:
+                            continue
+                        # each pair once: in the first cell both boxes share
+                        if x != max(elo[0], tlo[t, 0]) or y != max(elo[1], tlo[t, 1]) or z != max(elo[2], tlo[t, 2]):
+                            continue
+                        if (emin[0] > tmax[t, 0] or emax[0] < tmin[t, 0] or emin[1] > tmax[t, 1]
+                                or emax[1] < tmin[t, 1] or emin[2] > tmax[t, 2] or emax[2] < tmin[t, 2]):
+                            continue
+                        if segment_hits(v[i], v[j], v[a], v[b], v[c]):
+                            if count == out.shape[0]:
+                                bigger = np.empty(2 * count, np.int64)
+                                bigger[:count] = out
+                                out = bigger
+                            out[count] = e * nt + t
+                            count += 1
+    return out[:count]
