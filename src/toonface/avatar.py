@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import math
+import numbers
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,6 +16,29 @@ from toonface.io.gltf_write import write_glb
 from toonface.io.obj_write import write_obj
 from toonface.render.gl import RenderUnavailable, make_preview
 from toonface.types import Eyeball, Pose, Skeleton, Skin, Texture
+
+
+def _weight(value, label: str) -> float:
+    """One expression weight as a float; ValueError naming ``label`` for a non-number or a
+    non-finite number (NaN would turn every vertex into NaN)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        shown = "None" if value is None else f"{value!r} ({type(value).__name__})"
+        raise ValueError(f"{label} is {shown}, not a number")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{label} is {v}, not a finite number")
+    return v
+
+
+def _weights_numbers(weights, label: str) -> np.ndarray:
+    """An array of weights as float64; ValueError for non-numbers (strings, None, bools, complex)."""
+    arr = np.asarray(weights)
+    if arr.dtype.kind == "O":
+        flat = [_weight(v, f"{label}[{i}]") for i, v in enumerate(arr.reshape(-1))]
+        return np.asarray(flat, np.float64).reshape(arr.shape)
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"{label} must hold numbers, got an array of {arr.dtype}")
+    return arr.astype(np.float64)
 
 
 @dataclass
@@ -100,23 +125,29 @@ class Avatar:
         return cached
 
     def weights_array(self, weights: Mapping[str, float] | np.ndarray | None) -> np.ndarray:
-        """Weights by ARKit name (unknown names are an error) or as an array in
-        ``expression_names`` order -> (k,) float32 clamped to [0, 1]."""
+        """Weights by ARKit name (unknown names are a KeyError) or as an array in
+        ``expression_names`` order -> (k,) float32 clamped to [0, 1].  A weight that is not a
+        finite number (NaN, infinity, None, a string) is a ValueError naming its expression."""
         names = self.expression_names
         if weights is None:
             return np.zeros(len(names), np.float32)
         if isinstance(weights, Mapping):
             index = {n: i for i, n in enumerate(names)}
-            beta = np.zeros(len(names), np.float32)
+            beta = np.zeros(len(names), np.float64)
             for name, w in weights.items():
                 if name not in index:
                     raise KeyError(f"unknown expression name {name!r} (known: {', '.join(names[:5])}, ...)")
-                beta[index[name]] = w
+                beta[index[name]] = _weight(w, f"weight {name!r}")
         else:
-            beta = np.asarray(weights, dtype=np.float32).reshape(-1)
+            beta = _weights_numbers(weights, "weights").reshape(-1)
             if beta.shape[0] != len(names):
                 raise ValueError(f"expected {len(names)} weights, got {beta.shape[0]}")
-        return np.clip(beta, 0.0, 1.0)
+            bad = np.flatnonzero(~np.isfinite(beta))
+            if bad.size:
+                j = int(bad[0])
+                raise ValueError(f"weights[{j}] ({names[j]!r}) is {beta[j]}, not a finite number "
+                                 f"({bad.size} such value(s))")
+        return np.clip(beta, 0.0, 1.0).astype(np.float32)
 
     def pose(self, weights: Mapping[str, float] | np.ndarray | None = None) -> np.ndarray:
         """(n, 3) float32 face vertices for expression weights: paper Eq. 13,
@@ -133,7 +164,16 @@ class Avatar:
     def pose_batch(self, weights: np.ndarray) -> np.ndarray:
         """(m, k) weight rows -> (m, n, 3) float32 vertices (one matrix product for all rows)."""
         rig = self._rig_cache()
-        beta = np.clip(np.asarray(weights, np.float32), 0.0, 1.0)
+        names = self.expression_names
+        w = _weights_numbers(weights, "weights")
+        if w.ndim != 2 or w.shape[1] != len(names):
+            raise ValueError(f"expected (m, {len(names)}) weights, got shape {w.shape}")
+        bad = np.argwhere(~np.isfinite(w))
+        if bad.size:
+            r, j = (int(x) for x in bad[0])
+            raise ValueError(f"weights[{r}, {j}] (row {r}, {names[j]!r}) is {w[r, j]}, not a finite number "
+                             f"({len(bad)} such value(s))")
+        beta = np.clip(w, 0.0, 1.0).astype(np.float32)
         return (rig["rest"] + beta @ rig["dense"]).reshape(len(beta), -1, 3)
 
     def pose_eyes(self, weights: Mapping[str, float] | np.ndarray | None = None) -> list[np.ndarray]:

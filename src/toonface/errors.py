@@ -60,6 +60,17 @@ class InvalidWeightsError(ToonfaceError):
     exit_code = 10
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived (the CLI turns them into this): temporaries are removed on the
+    way out and the process exits ``128 + signal`` (130 for SIGINT, 143 for SIGTERM)."""
+
+    def __init__(self, signum: int, name: str):
+        super().__init__(name)
+        self.signum = signum
+        self.name = name
+        self.exit_code = 128 + signum
+
+
 EXIT_CODES = {
     0: "success",
     1: "unexpected internal error",
@@ -72,6 +83,8 @@ EXIT_CODES = {
     TemplateError.exit_code: "template not usable",
     InvalidAvatarError.exit_code: "avatar file (.glb) not usable",
     InvalidWeightsError.exit_code: "weights file (CSV / JSON) not usable",
+    130: "interrupted (SIGINT, Ctrl-C); nothing left behind",
+    143: "terminated (SIGTERM); nothing left behind",
 }
 
 

@@ -34,6 +34,7 @@ import io
 import json
 import math
 import os
+import re
 import sys
 import time
 import warnings
@@ -45,6 +46,20 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from toonface.apps.progress import Progress
+from toonface.apps.validate import (
+    BETA_RANGE,
+    DAMAGED_FRAMES_MAX,
+    FPS_RANGE,
+    MAX_FRAMES_RANGE,
+    MIN_CUTOFF_RANGE,
+    SIZE_RANGE,
+    check_input_file,
+    check_model_file,
+    check_output,
+    integer,
+    range_text,
+    real,
+)
 from toonface.avatar_import import load_glb
 from toonface.errors import (
     InputNotFoundError,
@@ -79,6 +94,21 @@ TIME_COLUMNS = ("time", "frame")
 IGNORED_NAMES = ("_neutral",)  # MediaPipe's extra score: accepted in weights files, not used
 DEFAULT_FPS = 30.0
 BACKGROUND = (232, 232, 232)
+MAX_WEIGHTS_BYTES = 256 * 2**20  # a weights file larger than this is refused (about 2 h at 60 fps of 52 channels)
+MAX_JSON_DEPTH = 16              # the format needs 3 levels: {"frames": [{name: weight}]}
+MAX_FAILED_READS = 300           # consecutive failed video reads before the rest counts as lost
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
+def _check_fps(value, what: str) -> float:
+    """A frame rate in :data:`FPS_RANGE` (ValueError naming ``what`` otherwise)."""
+    try:
+        fps = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a number, got {value!r}") from None
+    if not (math.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
+        raise ValueError(f"{what} {value!r} is out of range (allowed: {range_text(*FPS_RANGE, 'FPS')})")
+    return fps
 
 
 # --------------------------------------------------------------------------- smoothing
@@ -100,7 +130,8 @@ class OneEuroFilter:
     """
 
     def __init__(self, min_cutoff: float = 1.0, beta: float = 0.05, d_cutoff: float = 1.0):
-        if min_cutoff <= 0 or d_cutoff <= 0 or beta < 0:
+        if not (math.isfinite(min_cutoff) and math.isfinite(d_cutoff) and math.isfinite(beta)) \
+                or min_cutoff <= 0 or d_cutoff <= 0 or beta < 0:
             raise ValueError(f"OneEuroFilter needs min_cutoff > 0, d_cutoff > 0, beta >= 0 "
                              f"(got {min_cutoff}, {d_cutoff}, {beta})")
         self.min_cutoff = float(min_cutoff)
@@ -170,9 +201,11 @@ def _check_name(path: Path, name: str, where: str) -> None:
 
 
 def _number(path: Path, text, where: str) -> float:
+    if isinstance(text, bool):
+        raise InvalidWeightsError(f"{path}: {where}: {text!r} is not a number")
     try:
         value = float(text)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InvalidWeightsError(f"{path}: {where}: {text!r} is not a number") from None
     if not math.isfinite(value):
         raise InvalidWeightsError(f"{path}: {where}: {text!r} is not a finite number")
@@ -189,7 +222,11 @@ def _fps_from_times(path: Path, times: Sequence[float]) -> float | None:
         raise InvalidWeightsError(f"{path}: the 'time' column must increase (frame {row}: {t[row]} after "
                                   f"{t[row - 1]})")
     # the mean step (time stamps are rounded to microseconds, so the mean is the precise one)
-    return round(float((len(t) - 1) / (t[-1] - t[0])), 3)
+    fps = float((len(t) - 1) / (t[-1] - t[0]))
+    if not FPS_RANGE[0] <= fps <= FPS_RANGE[1]:
+        raise InvalidWeightsError(f"{path}: the 'time' column gives {fps:g} frames per second "
+                                  f"(allowed: {range_text(*FPS_RANGE, 'FPS')})")
+    return round(fps, 3)
 
 
 def _finish(path: Path, names: list[str], rows: np.ndarray, row_label: Callable[[int], str]) -> np.ndarray:
@@ -224,9 +261,10 @@ def read_weights(path: str | os.PathLike) -> tuple[list[str], np.ndarray, float 
     the count and the first row.  Unknown names, non-numbers, ragged rows and an empty file
     raise :class:`~toonface.errors.InvalidWeightsError` naming the file, row and column.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputNotFoundError(f"{path}: no such weights file" if not path.exists() else f"{path}: not a file")
+    path = check_input_file(path, "weights file")
+    if path.stat().st_size > MAX_WEIGHTS_BYTES:
+        raise InvalidWeightsError(f"{path}: {path.stat().st_size / 2**20:.0f} MiB is more than a weights file may "
+                                  f"hold ({MAX_WEIGHTS_BYTES // 2**20} MiB)")
     try:
         text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
@@ -236,7 +274,10 @@ def read_weights(path: str | os.PathLike) -> tuple[list[str], np.ndarray, float 
     stripped = text.lstrip()
     if path.suffix.lower() == ".json" or stripped[:1] in ("[", "{"):
         return _read_json(path, text)
-    return _read_csv(path, text)
+    try:
+        return _read_csv(path, text)
+    except csv.Error as exc:  # a NUL byte, a field over the csv module's size limit
+        raise InvalidWeightsError(f"{path}: not a readable CSV file ({exc})") from None
 
 
 def _read_csv(path: Path, text: str) -> tuple[list[str], np.ndarray, float | None]:
@@ -245,6 +286,8 @@ def _read_csv(path: Path, text: str) -> tuple[list[str], np.ndarray, float | Non
         raise InvalidWeightsError(f"{path}: empty (expected a header row of ARKit names, then one row per frame)")
     reader = csv.reader(io.StringIO("\n".join(line for _, line in lines)))
     table = list(reader)
+    if not table or not table[0]:
+        raise InvalidWeightsError(f"{path}: empty (expected a header row of ARKit names, then one row per frame)")
     header = [h.strip() for h in table[0]]
     header_line = lines[0][0]
     seen: set[str] = set()
@@ -282,19 +325,36 @@ def _read_csv(path: Path, text: str) -> tuple[list[str], np.ndarray, float | Non
     return names, rows, fps
 
 
+def _json_depth(text: str) -> int:
+    """How deeply the arrays and objects of a JSON text nest (brackets inside strings ignored)."""
+    code = np.frombuffer(_JSON_STRING.sub('""', text).encode("utf-8", "surrogatepass"), np.uint8)
+    at = np.flatnonzero((code == 0x5B) | (code == 0x7B) | (code == 0x5D) | (code == 0x7D))
+    if not at.size:
+        return 0
+    steps = np.where((code[at] == 0x5B) | (code[at] == 0x7B), 1, -1)
+    return int(np.cumsum(steps).max())
+
+
 def _read_json(path: Path, text: str) -> tuple[list[str], np.ndarray, float | None]:
+    depth = _json_depth(text)
+    if depth > MAX_JSON_DEPTH:
+        raise InvalidWeightsError(f"{path}: JSON nested {depth} levels deep (a weights file needs 3, "
+                                  f"at most {MAX_JSON_DEPTH} are read)")
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InvalidWeightsError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})") from None
+    except (ValueError, RecursionError) as exc:  # e.g. an integer of more than 4300 digits
+        raise InvalidWeightsError(f"{path}: not valid JSON ({exc})") from None
     fps = None
     if isinstance(data, dict):
         if "frames" not in data:
             raise InvalidWeightsError(f"{path}: a JSON object needs a \"frames\" list (and optionally \"fps\")")
         if data.get("fps") is not None:
             fps = _number(path, data["fps"], "\"fps\"")
-            if fps <= 0:
-                raise InvalidWeightsError(f"{path}: \"fps\" must be positive, got {fps:g}")
+            if not FPS_RANGE[0] <= fps <= FPS_RANGE[1]:
+                raise InvalidWeightsError(f"{path}: \"fps\" {fps:g} is out of range "
+                                          f"(allowed: {range_text(*FPS_RANGE, 'FPS')})")
         frames = data["frames"]
     else:
         frames = data
@@ -317,8 +377,6 @@ def _read_json(path: Path, text: str) -> tuple[list[str], np.ndarray, float | No
             if name == "frame" or name in IGNORED_NAMES:
                 continue
             _check_name(path, name, f"frame {i}")
-            if isinstance(value, bool):
-                raise InvalidWeightsError(f"{path}: {where}: {value!r} is not a number")
             row[name] = _number(path, value, where)
             if name not in index:
                 index[name] = len(names)
@@ -398,10 +456,7 @@ class VideoDriver:
                  model_path: str | None = None):
         import cv2
 
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise InputNotFoundError(f"{self.path}: no such video file" if not self.path.exists()
-                                     else f"{self.path}: not a file")
+        self.path = check_input_file(path, "video file")
         self.names = list(names) if names is not None else list(ARKIT_NAMES)
         self.min_cutoff, self.beta, self.d_cutoff = min_cutoff, beta, d_cutoff
         OneEuroFilter(min_cutoff, beta, d_cutoff)  # validate now
@@ -416,8 +471,10 @@ class VideoDriver:
                 raise InvalidImageError(f"{self.path}: not a video OpenCV can decode")
             fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
             self.fps = fps if math.isfinite(fps) and 0.5 <= fps <= 1000 else DEFAULT_FPS
-            count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+            count = float(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0.0)
+            count = int(count) if math.isfinite(count) and 0 < count < 1e9 else 0
             self.frame_count = min(count, max_frames) if max_frames is not None else count
+            self.frames_damaged = 0  # frames that failed to decode, known after iterating
             self.size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
         finally:
             cap.release()
@@ -451,7 +508,11 @@ class VideoDriver:
         import cv2
 
         task, mp_image, silenced = self._landmarker()
-        cap = cv2.VideoCapture(str(self.path))
+        with silenced():  # ffmpeg's own complaints about a damaged file go to fd 2
+            cap = cv2.VideoCapture(str(self.path))
+        expected = len(self)
+        self.frames_damaged = 0
+        failed_in_a_row = 0
         index = {n: i for i, n in enumerate(self.names)}
         k = len(self.names)
         wf = OneEuroFilter(self.min_cutoff, self.beta, self.d_cutoff)
@@ -465,9 +526,16 @@ class VideoDriver:
         try:
             while self.max_frames is None or i < self.max_frames:
                 t0 = time.perf_counter()
-                ok, bgr = cap.read()
+                with silenced():
+                    ok, bgr = cap.read()
                 if not ok:
+                    # a frame that fails to decode: count it and read on, up to the clip's length
+                    if i + self.frames_damaged < expected and failed_in_a_row < MAX_FAILED_READS:
+                        self.frames_damaged += 1
+                        failed_in_a_row += 1
+                        continue
                     break
+                failed_in_a_row = 0
                 rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
                 t1 = time.perf_counter()
                 ts = max(int(round(i * 1000.0 / self.fps)), last_ts + 1)  # strictly increasing ms
@@ -498,6 +566,7 @@ class VideoDriver:
                 yield DrivenFrame(weights.copy(), head.copy(), rgb, found,
                                   {"decode": t1 - t0, "detect": t2 - t1, "smooth": t3 - t2})
                 i += 1
+            self.frames_damaged = max(self.frames_damaged, expected - i)  # a truncated clip ends early
         finally:
             cap.release()
             try:
@@ -519,9 +588,7 @@ class WeightsPlayer:
     def __init__(self, names: Sequence[str], weights: np.ndarray, avatar_names: Sequence[str],
                  fps: float | None = None, *, smooth: tuple[float, float] | None = None,
                  max_frames: int | None = None, source: str = "<weights>"):
-        self.fps = float(fps) if fps else DEFAULT_FPS
-        if not self.fps > 0:
-            raise ValueError(f"fps must be positive, got {fps}")
+        self.fps = _check_fps(fps, "fps") if fps is not None else DEFAULT_FPS
         self.avatar_names = list(avatar_names)
         w = np.asarray(weights, dtype=np.float64)
         if w.ndim != 2 or w.shape[1] != len(names):
@@ -632,7 +699,7 @@ def animate(avatar, source, out_path: str | os.PathLike, *, side_by_side: bool =
             fps: float | None = None, max_frames: int | None = None,
             progress: Callable[[int, int, float], None] | None = None,
             dump_weights: str | os.PathLike | None = None, background: Sequence[int] = BACKGROUND,
-            samples: int = 4) -> dict:
+            samples: int = 4, accept_damaged: bool = False) -> dict:
     """Render an animation of ``avatar`` driven by ``source`` into the MP4 ``out_path``.
 
     avatar : an :class:`~toonface.avatar.Avatar` with expressions (e.g. ``load_glb``).
@@ -646,20 +713,29 @@ def animate(avatar, source, out_path: str | os.PathLike, *, side_by_side: bool =
     max_frames : stop after this many frames.
     progress : called as ``progress(frames_done, frames_total_or_0, frames_per_second)``.
     dump_weights : also write the (smoothed) weights and head angles used, as a weights CSV.
+    accept_damaged : animate a video even when more than :data:`DAMAGED_FRAMES_MAX` of its
+        frames fail to decode (otherwise InvalidImageError, and nothing is written); any loss
+        is reported as a UserWarning and in the summary's ``frames_damaged``.
 
     The MP4 (fourcc ``mp4v``) is written to a temporary file in the same folder and renamed
     into place, so ``out_path`` is complete or untouched.  Returns a summary: ``frames``,
     ``fps_in`` (the source's rate), ``fps`` (frames processed per second, everything
-    included), ``frames_without_face``, ``size`` [w, h], ``seconds``, ``median_ms`` per stage
+    included), ``frames_without_face``, ``frames_damaged`` (video frames that failed to
+    decode, skipped), ``size`` [w, h], ``seconds``, ``median_ms`` per stage
     (``decode``, ``detect``, ``smooth``, ``render``, ``encode``), ``output``.
     """
 
     out_path = Path(out_path)
     if not getattr(avatar, "expressions", None):
         raise ValueError("the avatar has no expressions (morph targets) to animate")
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not SIZE_RANGE[0] <= size <= SIZE_RANGE[1]:
+        raise ValueError(f"size must be a whole number, {range_text(*SIZE_RANGE, 'size')}; got {size!r}")
     size = int(size)
-    if size < 16 or size > 4096:
-        raise ValueError(f"size must be between 16 and 4096, got {size}")
+    if fps is not None:
+        fps = _check_fps(fps, "fps")
+    if max_frames is not None and (isinstance(max_frames, bool) or not isinstance(max_frames, (int, np.integer))
+                                   or max_frames < 1):
+        raise ValueError(f"max_frames must be a positive whole number, got {max_frames!r}")
     if isinstance(source, (str, os.PathLike)):
         p = Path(source)
         if p.suffix.lower() in (".csv", ".json"):
@@ -669,7 +745,7 @@ def animate(avatar, source, out_path: str | os.PathLike, *, side_by_side: bool =
     if side_by_side and isinstance(source, WeightsPlayer):
         raise ValueError("side_by_side needs a video source (a weights file has no input frames)")
     fps_in = float(getattr(source, "fps", 0.0) or 0.0) or None
-    out_fps = float(fps or fps_in or DEFAULT_FPS)
+    out_fps = _check_fps(fps or fps_in or DEFAULT_FPS, "the frame rate")
     try:
         total = len(source)
     except TypeError:
@@ -717,9 +793,17 @@ def animate(avatar, source, out_path: str | os.PathLike, *, side_by_side: bool =
             frames += 1
             if progress is not None:
                 progress(frames, total, frames / max(time.perf_counter() - t_start, 1e-9))
+        where = getattr(source, "path", None) or "the source"
+        damaged = int(getattr(source, "frames_damaged", 0) or 0)
         if writer is None:
-            where = getattr(source, "path", None) or "the source"
-            raise InvalidImageError(f"{where}: no frames to animate (no decodable frame)")
+            raise InvalidImageError(f"{where}: no frames to animate (no decodable frame"
+                                    + (f"; {damaged} failed to decode)" if damaged else ")"))
+        if damaged:
+            lost = f"{damaged} of {frames + damaged} frames could not be decoded"
+            if damaged > DAMAGED_FRAMES_MAX * (frames + damaged) and not accept_damaged:
+                raise InvalidImageError(f"{where}: {lost} (more than {DAMAGED_FRAMES_MAX:.0%}); the video is "
+                                        "damaged (--accept-damaged animates the frames that decode)")
+            warnings.warn(f"{where}: {lost}; they were skipped", UserWarning, stacklevel=2)
         writer.finish()
     except BaseException:
         if writer is not None:
@@ -736,6 +820,7 @@ def animate(avatar, source, out_path: str | os.PathLike, *, side_by_side: bool =
         "fps_out": out_fps,
         "fps": frames / seconds if seconds > 0 else float("inf"),
         "frames_without_face": int(no_face),
+        "frames_damaged": damaged,
         "size": list(writer.size),
         "seconds": seconds,
         "median_ms": {k: 1000.0 * float(np.median(v)) for k, v in stages.items() if v},
@@ -769,16 +854,15 @@ higher --beta = less lag on fast movements.
 
 def cmd_animate(args) -> int:
     parser = args._parser
-    if args.size < 16 or args.size > 4096:
-        parser.error("--size must be between 16 and 4096")
     if args.side_by_side and args.weights:
         parser.error("--side-by-side needs --video (a weights file has no input frames)")
-    if args.fps is not None and args.fps <= 0:
-        parser.error("--fps must be positive")
-    if args.min_cutoff <= 0 or args.beta < 0:
-        parser.error("--min-cutoff must be > 0 and --beta >= 0")
-    if args.max_frames is not None and args.max_frames <= 0:
-        parser.error("--max-frames must be positive")
+    # the numbers were checked by their argparse types; now the paths, before any work
+    check_input_file(args.avatar, "avatar file")
+    check_input_file(args.video or args.weights, "video file" if args.video else "weights file")
+    check_model_file(args.landmarker_model, "--landmarker-model")
+    check_output(args.output, "file")
+    if args.dump_weights:
+        check_output(args.dump_weights, "file")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         avatar = load_glb(args.avatar)
@@ -794,7 +878,7 @@ def cmd_animate(args) -> int:
             summary = animate(avatar, source, args.output, side_by_side=args.side_by_side, size=args.size,
                               fps=args.fps, max_frames=args.max_frames,
                               progress=lambda done, total, fps: bar.count("animate", done, total, fps),
-                              dump_weights=args.dump_weights)
+                              dump_weights=args.dump_weights, accept_damaged=args.accept_damaged)
         finally:
             bar.close()
     if not args.quiet:
@@ -804,6 +888,8 @@ def cmd_animate(args) -> int:
             print(f"toonface: warning: {args.video}: no face found in any frame; the avatar stayed neutral",
                   file=sys.stderr)
         extra = f", {summary['frames_without_face']} without a face (held)" if args.video else ""
+        if summary["frames_damaged"]:
+            extra += f", {summary['frames_damaged']} damaged (skipped)"
         print(f"wrote {summary['output']} ({summary['frames']} frames, {summary['size'][0]}x{summary['size'][1]} "
               f"at {summary['fps_out']:g} fps{extra}) in {summary['seconds']:.1f}s = {summary['fps']:.1f} frames/s")
         if args.dump_weights:
@@ -828,16 +914,21 @@ def add_animate_command(subparsers) -> None:
     src.add_argument("--video", metavar="IN.mp4", help="drive the avatar with the face in this video")
     src.add_argument("--weights", metavar="FILE", help="play recorded weights (CSV or JSON, one row per frame)")
     a.add_argument("-o", "--output", required=True, metavar="OUT.mp4", help="the MP4 to write")
-    a.add_argument("--fps", type=float, metavar="FPS",
-                   help="output frame rate (default: the video's, or the weights file's 'time'/'fps', else 30)")
+    a.add_argument("--fps", type=real(*FPS_RANGE, "FPS"), metavar="FPS",
+                   help=f"output frame rate, {range_text(*FPS_RANGE, 'FPS')} (default: the video's, or the "
+                        "weights file's 'time'/'fps', else 30)")
     a.add_argument("--side-by-side", action="store_true", help="input frame | avatar (with --video)")
-    a.add_argument("--size", type=int, default=512, metavar="PX", help="avatar panel size in pixels (default 512)")
-    a.add_argument("--min-cutoff", type=float, default=1.0, metavar="HZ",
-                   help="One Euro filter cutoff at rest, Hz (default 1.0; lower = steadier, laggier)")
-    a.add_argument("--beta", type=float, default=0.05,
-                   help="One Euro filter speed coefficient (default 0.05; higher = less lag when moving fast)")
+    a.add_argument("--size", type=integer(*SIZE_RANGE, "PX"), default=512, metavar="PX",
+                   help=f"avatar panel size in pixels, {SIZE_RANGE[0]}..{SIZE_RANGE[1]} (default 512)")
+    a.add_argument("--min-cutoff", type=real(*MIN_CUTOFF_RANGE, "HZ", lo_open=True), default=1.0, metavar="HZ",
+                   help="One Euro filter cutoff at rest, Hz, 0 < HZ <= 1000 (default 1.0; lower = steadier, laggier)")
+    a.add_argument("--beta", type=real(*BETA_RANGE, "BETA"), default=0.05,
+                   help="One Euro filter speed coefficient, 0..1000 (default 0.05; higher = less lag when moving fast)")
     a.add_argument("--no-head-pose", action="store_true", help="keep the head still (expressions only)")
-    a.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
+    a.add_argument("--max-frames", type=integer(*MAX_FRAMES_RANGE), metavar="N", help="stop after N frames")
+    a.add_argument("--accept-damaged", action="store_true",
+                   help=f"animate a video even when more than {DAMAGED_FRAMES_MAX:.0%} of its frames fail to decode "
+                        "(they are skipped; the count is always reported)")
     a.add_argument("--dump-weights", metavar="OUT.csv",
                    help="also save the (smoothed) weights and head angles per frame, in the --weights CSV format")
     a.add_argument("--landmarker-model", metavar="PATH", help="another face_landmarker.task")

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -12,7 +13,19 @@ from toonface.apps.animate import add_animate_command
 from toonface.apps.evaluate import add_eval_command
 from toonface.apps.progress import Progress
 from toonface.apps.stylize_cmd import add_stylize_command
-from toonface.errors import OutputError, ToonfaceError, exit_codes_text
+from toonface.apps.validate import (
+    EXAGGERATE_RANGE,
+    FACE_INDEX_RANGE,
+    MAX_SIDE_RANGE,
+    SAMPLE_SIZE_RANGE,
+    check_input_file,
+    check_model_file,
+    check_output,
+    integer,
+    real,
+)
+from toonface.errors import Interrupted, OutputError, ToonfaceError, exit_codes_text
+from toonface.io.files import atomic_write_bytes, defer_signal
 from toonface.io.samples import sample_portrait
 from toonface.pipeline import Options, make_avatar
 from toonface.stylize.styles import parse_style
@@ -50,14 +63,19 @@ def _check_outdir(outdir: Path, force: bool) -> None:
 
 def cmd_make(args: argparse.Namespace) -> int:
     if not args.sample and not args.image:
-        raise SystemExit("toonface make: error: give an IMAGE or --sample")
+        args._parser.error("give an IMAGE or --sample")
+    if args.sample and args.image:
+        args._parser.error("give an IMAGE or --sample, not both")
+    # everything is checked before any work: the input, the models, the style, the output
+    if args.image:
+        check_input_file(args.image, "image")
+    check_model_file(args.landmarker_model, "--landmarker-model")
+    check_model_file(args.segmenter_model, "--segmenter-model")
+    parse_style(args.style)
     outdir = Path(args.output)
+    check_output(outdir, "dir")
     _check_outdir(outdir, args.force)
     progress = Progress.for_command(args.quiet, args.progress)
-
-    parse_style(args.style)  # a bad --style fails before any work
-    if not 0.0 <= args.exaggerate <= 1.0:
-        raise SystemExit("toonface make: error: --exaggerate must be between 0 and 1")
     opts = Options(face_index=args.face_index, eye_refine=args.eye_refine, max_side=args.max_side,
                    style=args.style, exaggerate=args.exaggerate, rig=not args.no_rig,
                    keep_expression=args.keep_expression,
@@ -70,7 +88,7 @@ def cmd_make(args: argparse.Namespace) -> int:
     avatar.report["timings_s"]["export"] = 0.0
     avatar.save(outdir, preview=not args.no_preview)
     avatar.report["timings_s"]["export"] = time.perf_counter() - t0
-    (outdir / "report.json").write_text(json.dumps(avatar.report, indent=1))
+    atomic_write_bytes(outdir / "report.json", json.dumps(avatar.report, indent=1).encode())
     if not args.quiet:
         for w in avatar.report.get("warnings", []):
             print(f"toonface: warning: {w}", file=sys.stderr)
@@ -96,13 +114,13 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("image", nargs="?", help="input image (JPEG, PNG, WebP, TIFF, BMP, ...)")
     m.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
     m.add_argument("--sample", action="store_true", help="use the bundled sample portrait instead of IMAGE")
-    m.add_argument("--sample-size", type=int, default=1024, help=argparse.SUPPRESS)
-    m.add_argument("--face-index", type=int, default=0, metavar="N",
+    m.add_argument("--sample-size", type=integer(*SAMPLE_SIZE_RANGE, "PX"), default=1024, help=argparse.SUPPRESS)
+    m.add_argument("--face-index", type=integer(*FACE_INDEX_RANGE), default=0, metavar="N",
                    help="which face when there are several, largest first (default 0)")
     m.add_argument("--style", default="toon", metavar="STYLE",
                    help="toon (default: cartoon-stylize a photo), none (the input is already a cartoon), "
                         "or onnx:MODEL.onnx[,size=512,order=rgb,range=-1..1,layout=nchw]")
-    m.add_argument("--exaggerate", type=float, default=0.5, metavar="X",
+    m.add_argument("--exaggerate", type=real(*EXAGGERATE_RANGE), default=0.5, metavar="X",
                    help="toon style: how much to enlarge the eyes and shrink nose and chin, 0..1 (default 0.5)")
     m.add_argument("--keep-expression", action="store_true",
                    help="keep the portrait's expression in the rest pose (default: neutralise it)")
@@ -115,15 +133,16 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--eye-refine", action="store_true",
                    help="snap the eye-contour landmarks to the segmented eye boundary (paper 3.2.1); "
                         "off by default: on our evaluation it helps some drawn eyes and hurts photos")
-    m.add_argument("--max-side", type=int, default=2048, metavar="PX",
-                   help="downscale larger inputs to this longest side (default 2048)")
+    m.add_argument("--max-side", type=integer(*MAX_SIDE_RANGE, "PX"), default=2048, metavar="PX",
+                   help=f"downscale larger inputs to this longest side, {MAX_SIDE_RANGE[0]}..{MAX_SIDE_RANGE[1]} "
+                        "(default 2048)")
     m.add_argument("--landmarker-model", metavar="PATH", help="another face_landmarker.task")
     m.add_argument("--segmenter-model", metavar="PATH", help="another selfie_segmenter.tflite")
     m.add_argument("--no-preview", action="store_true", help="do not render preview.png")
     m.add_argument("-f", "--force", action="store_true", help="replace OUTDIR even if it holds other files")
     m.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     m.add_argument("--progress", action="store_true", help="show progress even when stderr is not a terminal")
-    m.set_defaults(func=cmd_make)
+    m.set_defaults(func=cmd_make, _parser=m)
     _add_more_commands(sub)
     return p
 
@@ -136,21 +155,53 @@ def _add_more_commands(sub) -> None:
     add_animate_command(sub)
 
 
+SIGNALS = {signal.SIGINT: "interrupted (SIGINT)", signal.SIGTERM: "terminated (SIGTERM)"}
+
+
+def _on_signal(signum, frame) -> None:
+    """SIGINT / SIGTERM become :class:`Interrupted`, which unwinds through the atomic writers
+    (each removes its temporary file or folder); inside their commit step it waits."""
+    if defer_signal(signum):
+        return
+    for s in SIGNALS:  # a second signal must not cut the clean-up short
+        signal.signal(s, signal.SIG_IGN)
+    raise Interrupted(signum, SIGNALS.get(signum, f"signal {signum}"))
+
+
+def _install_signal_handlers() -> dict:
+    """Our handlers for SIGINT and SIGTERM (main thread only); returns the previous ones."""
+    saved = {}
+    try:
+        for s in SIGNALS:
+            saved[s] = signal.signal(s, _on_signal)
+    except ValueError:  # not the main thread: leave the handlers alone
+        pass
+    return saved
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("GLOG_minloglevel", "2")
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "command", None):
-        parser.print_help()
-        return 2
+    saved = _install_signal_handlers()
     try:
-        return int(args.func(args) or 0)
-    except ToonfaceError as exc:
-        print(f"toonface: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("toonface: interrupted", file=sys.stderr)
-        return 130
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "command", None):
+            parser.print_help()
+            return 2
+        try:
+            return int(args.func(args) or 0)
+        except ToonfaceError as exc:
+            print(f"toonface: error: {exc}", file=sys.stderr)
+            return exc.exit_code
+        except Interrupted as exc:
+            print(f"toonface: {exc.name}: stopped, temporary files removed", file=sys.stderr)
+            return exc.exit_code
+        except KeyboardInterrupt:
+            print("toonface: interrupted (SIGINT): stopped, temporary files removed", file=sys.stderr)
+            return 130
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
 
 
 if __name__ == "__main__":

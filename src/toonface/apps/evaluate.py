@@ -42,6 +42,7 @@ from typing import Sequence
 import numpy as np
 
 from toonface.apps.progress import Progress
+from toonface.apps.validate import LIMIT_RANGE, MAX_SIDE_RANGE, check_input_dir, check_output, integer
 from toonface.errors import InputNotFoundError, OutputError, ToonfaceError
 from toonface.fit.coarse import fit_pose
 from toonface.io.files import atomic_output_dir
@@ -799,15 +800,19 @@ def write_report(report: dict, outdir, force: bool = False) -> Path:
     """Write report.json, report.md and the PNG plots into ``outdir`` atomically (temp + rename)."""
 
     outdir = Path(outdir)
-    if outdir.exists() and not outdir.is_dir():
-        raise OutputError(f"{outdir}: exists and is not a directory")
-    if outdir.is_dir() and any(outdir.iterdir()) and not (outdir / "report.json").exists() and not force:
-        raise OutputError(f"{outdir}: exists, is not empty and holds no earlier report (use --force to replace it)")
+    _refuse_foreign(outdir, force)
     with atomic_output_dir(outdir) as tmp:
         report["plots"] = _plots(report, tmp)
         (tmp / "report.md").write_text(_markdown(report))
         (tmp / "report.json").write_text(json.dumps(report, indent=1, default=_json_default))
     return outdir
+
+
+def _refuse_foreign(outdir: Path, force: bool) -> None:
+    if outdir.exists() and not outdir.is_dir():
+        raise OutputError(f"{outdir}: exists and is not a directory")
+    if outdir.is_dir() and any(outdir.iterdir()) and not (outdir / "report.json").exists() and not force:
+        raise OutputError(f"{outdir}: exists, is not empty and holds no earlier report (use --force to replace it)")
 
 
 def _json_default(o):
@@ -842,6 +847,9 @@ failure = no face found, pipeline error, or total NME > 10 %.
 
 def cmd_eval(args: argparse.Namespace) -> int:
     variants = args.variant or list(VARIANTS)
+    check_input_dir(args.data_dir, "data folder")
+    check_output(args.output, "dir")
+    _refuse_foreign(Path(args.output), args.force)
     shown = Progress.for_command(args.quiet, args.progress)
     report = run_eval(args.data_dir, variants, args.template, args.limit, args.max_side,
                       shown.note if shown.enabled else None)
@@ -870,8 +878,10 @@ def add_eval_command(subparsers) -> None:
     e.add_argument("--template", default="builtin", help="face template (default: builtin)")
     e.add_argument("--variant", action="append", choices=VARIANTS, metavar="NAME",
                    help="variant to measure, repeatable (default: all of " + ", ".join(VARIANTS) + ")")
-    e.add_argument("--limit", type=int, metavar="N", help="at most N images per dataset folder (natural sort order)")
-    e.add_argument("--max-side", type=int, default=2048, metavar="PX", help="working-image longest side (default 2048)")
+    e.add_argument("--limit", type=integer(*LIMIT_RANGE), metavar="N",
+                   help="at most N images per dataset folder (natural sort order)")
+    e.add_argument("--max-side", type=integer(*MAX_SIDE_RANGE, "PX"), default=2048, metavar="PX",
+                   help=f"working-image longest side, {MAX_SIDE_RANGE[0]}..{MAX_SIDE_RANGE[1]} (default 2048)")
     e.add_argument("-f", "--force", action="store_true", help="replace REPORT_DIR even if it holds other files")
     e.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     e.add_argument("--progress", action="store_true", help="per-image progress even when stderr is not a terminal")

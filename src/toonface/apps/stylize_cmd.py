@@ -5,9 +5,18 @@ import argparse
 import sys
 import time
 
+from toonface.apps.validate import (
+    EXAGGERATE_RANGE,
+    MAX_SIDE_RANGE,
+    check_input_file,
+    check_model_file,
+    check_output,
+    integer,
+    real,
+)
 from toonface.io.image import load_image, save_png_atomic
 from toonface.landmarks.detect import detect_faces
-from toonface.stylize.styles import StyleSpecError, parse_style, stylize
+from toonface.stylize.styles import parse_style, stylize
 
 
 def add_stylize_command(subparsers) -> None:
@@ -25,9 +34,10 @@ def add_stylize_command(subparsers) -> None:
     p.add_argument("--style", default="toon", metavar="STYLE",
                    help="toon (default), none, or onnx:PATH[,size=N,order=rgb|bgr,range=-1..1|0..1|0..255,"
                         "layout=nchw|nhwc]")
-    p.add_argument("--exaggerate", type=float, default=0.5, metavar="X",
+    p.add_argument("--exaggerate", type=real(*EXAGGERATE_RANGE), default=0.5, metavar="X",
                    help="geometric exaggeration 0..1 for toon: larger eyes, smaller nose and chin (default 0.5)")
-    p.add_argument("--max-side", type=int, default=2048, metavar="PX", help="downscale larger inputs (default 2048)")
+    p.add_argument("--max-side", type=integer(*MAX_SIDE_RANGE, "PX"), default=2048, metavar="PX",
+                   help=f"downscale larger inputs, {MAX_SIDE_RANGE[0]}..{MAX_SIDE_RANGE[1]} (default 2048)")
     p.add_argument("--landmarker-model", metavar="PATH", help="another face_landmarker.task")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=cmd_stylize)
@@ -35,8 +45,9 @@ def add_stylize_command(subparsers) -> None:
 
 def cmd_stylize(args) -> int:
     spec = parse_style(args.style)
-    if not (0.0 <= args.exaggerate <= 1.0):
-        raise StyleSpecError(f"--exaggerate {args.exaggerate}: must be in 0..1")
+    check_input_file(args.image, "image")
+    check_model_file(args.landmarker_model, "--landmarker-model")
+    check_output(args.output, "file")
     t0 = time.perf_counter()
     image = load_image(args.image, max_side=args.max_side)
     warnings = list(image.warnings)

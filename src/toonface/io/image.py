@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import os
+import stat
 import threading
 import warnings
 import zlib
@@ -24,12 +25,15 @@ from toonface.errors import InputNotFoundError, InvalidImageError
 from toonface.io.files import atomic_write_bytes
 from toonface.types import LoadedImage
 
-__all__ = ["load_image", "save_png_atomic", "MAX_PIXELS", "MIN_SIDE"]
+__all__ = ["load_image", "save_png_atomic", "MAX_PIXELS", "MIN_SIDE", "MAX_DECODED_BYTES"]
 
 #: Images with more pixels than this are refused as possible decompression bombs.
 MAX_PIXELS = 200_000_000
 #: Images whose shorter side is below this many pixels are refused.
 MIN_SIDE = 32
+#: Images whose decoded pixels would take more memory than this (Pillow's layout: 4 bytes a
+#: pixel for colour, 1 for grey) are refused; JPEGs count at the reduced size they decode at.
+MAX_DECODED_BYTES = 1 << 30
 
 ImageSource = Union[str, os.PathLike, bytes, bytearray, memoryview, Image.Image, np.ndarray]
 
@@ -54,8 +58,8 @@ def load_image(src: ImageSource, *, max_side: int = 2048) -> LoadedImage:
     :class:`InvalidImageError` for empty, truncated, non-image, too large (more than
     :data:`MAX_PIXELS`) or too small (shorter side under :data:`MIN_SIDE`) inputs.
     """
-    if max_side < MIN_SIDE:
-        raise ValueError(f"max_side must be at least {MIN_SIDE}, got {max_side}")
+    if isinstance(max_side, bool) or not isinstance(max_side, (int, np.integer)) or max_side < MIN_SIDE:
+        raise ValueError(f"max_side must be a whole number of pixels, at least {MIN_SIDE}; got {max_side!r}")
     notes: list[str] = []
     if isinstance(src, np.ndarray):
         name = "<array>"
@@ -65,12 +69,14 @@ def load_image(src: ImageSource, *, max_side: int = 2048) -> LoadedImage:
         rgb = _pil_to_rgb(_prepare_pil(src, name, notes), name, notes)
     elif isinstance(src, (bytes, bytearray, memoryview)):
         name = "<bytes>"
-        rgb = _decode_bytes(bytes(src), name, notes)
+        rgb, original = _decode_bytes(bytes(src), name, notes, max_side)
+        return _finish(rgb, name, max_side, notes, original)
     elif isinstance(src, (str, os.PathLike)):
         name = os.fspath(src)
         if isinstance(name, bytes):
             name = os.fsdecode(name)
-        rgb = _decode_path(name, notes)
+        rgb, original = _decode_path(name, notes, max_side)
+        return _finish(rgb, name, max_side, notes, original)
     else:
         raise TypeError(f"load_image: unsupported source type {type(src).__name__}")
     return _finish(rgb, name, max_side, notes)
@@ -95,10 +101,22 @@ def save_png_atomic(path: Union[str, os.PathLike], rgb: np.ndarray) -> Path:
 # --------------------------------------------------------------------------- decoding
 
 
-def _decode_path(name: str, notes: list[str]) -> np.ndarray:
-    """Open the file ``name`` and decode it to RGB, mapping OS errors to ours."""
+_NOT_REGULAR = ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISSOCK, "a socket"),
+                (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"))
+
+
+def _decode_path(name: str, notes: list[str], max_side: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """Open the file ``name`` and decode it to RGB, mapping OS errors to ours.  Only regular
+    files are read: a FIFO would block forever, a device never ends."""
     if os.path.isdir(name):
         raise InputNotFoundError(f"{name}: is a directory, not an image file")
+    try:
+        mode = os.stat(name).st_mode
+    except OSError:
+        mode = stat.S_IFREG  # open() below says what is wrong
+    for test, kind in _NOT_REGULAR:
+        if test(mode):
+            raise InputNotFoundError(f"{name}: is {kind}, not an image file")
     try:
         fh = open(name, "rb")
     except FileNotFoundError as exc:
@@ -110,23 +128,60 @@ def _decode_path(name: str, notes: list[str]) -> np.ndarray:
     with fh:
         if os.fstat(fh.fileno()).st_size == 0:
             raise InvalidImageError(f"{name}: file is empty")
-        return _decode_stream(fh, name, notes)
+        return _decode_stream(fh, name, notes, max_side)
 
 
-def _decode_bytes(data: bytes, name: str, notes: list[str]) -> np.ndarray:
+def _decode_bytes(data: bytes, name: str, notes: list[str], max_side: int) -> tuple[np.ndarray, tuple[int, int]]:
     """Decode encoded image ``data`` to RGB."""
     if not data:
         raise InvalidImageError(f"{name}: data is empty")
-    return _decode_stream(io.BytesIO(data), name, notes)
+    return _decode_stream(io.BytesIO(data), name, notes, max_side)
 
 
-def _decode_stream(fh, name: str, notes: list[str]) -> np.ndarray:
-    """Open, fully decode and convert an image from the binary file object ``fh``."""
+def _decode_stream(fh, name: str, notes: list[str], max_side: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """Open, decode and convert an image from the binary file object ``fh``: (RGB pixels, the
+    image's full size after EXIF orientation).  A large image is decoded with bounded memory:
+    a JPEG at a reduced scale (``draft``), anything else reduced by an integer factor right
+    after decoding, so that only one full-size copy ever exists (the pixels come out at least
+    twice ``max_side`` long, for the LANCZOS downscale in :func:`_finish`)."""
     img = _open_guarded(fh, name)
     try:
-        return _pil_to_rgb(_prepare_pil(img, name, notes), name, notes)
+        _check_pixel_count(img.size, name)
+        full = img.size
+        long_side = max(full)
+        if img.format == "JPEG" and long_side > 2 * max_side:
+            want = max(1, 2 * max_side * full[0] // long_side), max(1, 2 * max_side * full[1] // long_side)
+            try:
+                img.draft(img.mode, want)
+            except (OSError, ValueError):
+                pass
+        _check_decoded_bytes(img, name)
+        prepared = _prepare_pil(img, name, notes)
+        if prepared.size != img.size and prepared.size == img.size[::-1]:
+            full = full[::-1]  # EXIF turned it a quarter
+        factor = max(prepared.size) // (2 * max_side)
+        if factor >= 2:
+            try:
+                reduced = prepared.reduce(factor)
+            except (ValueError, OSError):
+                reduced = prepared  # a mode reduce() does not take: downscaled from full size in _finish
+            if reduced is not prepared:
+                prepared.close()  # free the full-size pixels now, not when the caller is done
+                img.close()
+                prepared = reduced
+        return _pil_to_rgb(prepared, name, notes), (int(full[0]), int(full[1]))
     finally:
         img.close()
+
+
+def _check_decoded_bytes(img: Image.Image, name: str) -> None:
+    """Refuse an image whose decoded pixels would exceed :data:`MAX_DECODED_BYTES`."""
+    w, h = img.size
+    per_pixel = 1 if img.mode in ("1", "L", "P") else 2 if img.mode.startswith("I;16") else 4
+    need = w * h * per_pixel
+    if need > MAX_DECODED_BYTES:
+        raise InvalidImageError(f"{name}: image is too large to decode ({w}x{h} {img.mode} needs "
+                                f"{need / 2**20:.0f} MiB; limit {MAX_DECODED_BYTES / 2**20:.0f} MiB)")
 
 
 def _open_guarded(fh, name: str) -> Image.Image:
@@ -170,6 +225,8 @@ def _prepare_pil(img: Image.Image, name: str, notes: list[str]) -> Image.Image:
 def _exif_transpose(img: Image.Image, notes: list[str]) -> Image.Image:
     """Return ``img`` rotated/flipped as its EXIF orientation tag says (unchanged if none)."""
     try:
+        if img.getexif().get(0x0112, 1) not in (2, 3, 4, 5, 6, 7, 8):
+            return img  # upright: exif_transpose would return a full copy (memory)
         out = ImageOps.exif_transpose(img)
     except Exception as exc:  # broken EXIF must not make a good image unreadable
         notes.append(f"ignored unreadable EXIF orientation ({exc})")
@@ -308,16 +365,20 @@ def _array_to_uint8(arr: np.ndarray, name: str) -> np.ndarray:
 # --------------------------------------------------------------------------- final steps
 
 
-def _finish(rgb: np.ndarray, name: str, max_side: int, notes: list[str]) -> LoadedImage:
-    """Check the minimum size, downscale if needed and build the :class:`LoadedImage`."""
+def _finish(rgb: np.ndarray, name: str, max_side: int, notes: list[str],
+            original: tuple[int, int] | None = None) -> LoadedImage:
+    """Check the minimum size, downscale if needed and build the :class:`LoadedImage`.
+    ``original`` is the full (w, h) when ``rgb`` was already reduced while decoding."""
     h, w = rgb.shape[:2]
     if w == 0 or h == 0:
         raise InvalidImageError(f"{name}: image has zero size ({w}x{h})")
+    if original is not None:
+        w, h = original
     if min(w, h) < MIN_SIDE:
         raise InvalidImageError(f"{name}: image too small ({w}x{h}; need at least {MIN_SIDE} px per side)")
     scale = 1.0
     if max(w, h) > max_side:
-        rgb, scale = _downscale(rgb, max_side)
+        rgb, scale = _downscale(rgb, max_side, (w, h))
         notes.append(f"downscaled from {w}x{h} to {rgb.shape[1]}x{rgb.shape[0]}")
     # always a fresh C-contiguous copy: never alias a caller's array or a PIL buffer
     pixels = np.array(rgb, dtype=np.uint8, order="C", copy=True)
@@ -325,9 +386,10 @@ def _finish(rgb: np.ndarray, name: str, max_side: int, notes: list[str]) -> Load
                        scale=float(scale), warnings=tuple(notes))
 
 
-def _downscale(rgb: np.ndarray, max_side: int) -> tuple[np.ndarray, float]:
-    """Resize so the longest side is ``max_side`` (LANCZOS with an integer pre-reduce)."""
-    h, w = rgb.shape[:2]
+def _downscale(rgb: np.ndarray, max_side: int, original: tuple[int, int]) -> tuple[np.ndarray, float]:
+    """Resize so the longest side is ``max_side`` (LANCZOS with an integer pre-reduce); the
+    size and scale follow the ``original`` (w, h), which ``rgb`` may already be reduced from."""
+    w, h = original
     scale = max_side / max(w, h)
     if w >= h:
         size = (max_side, max(1, round(h * scale)))
