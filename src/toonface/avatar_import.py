@@ -77,6 +77,8 @@ class _Reader:
         if dtype is None or width is None:
             raise self.fail(f"accessor {index} has an unsupported type {acc.type}/{acc.componentType}")
         count = int(acc.count)
+        if not 0 <= count * width * np.dtype(dtype).itemsize <= len(self.blob):  # a bomb: zeros of any size
+            raise self.fail(f"accessor {index} claims {count} elements, more than the file holds")
         if acc.bufferView is not None:
             out = self._read(acc.bufferView, acc.byteOffset or 0, count, dtype, width)
         else:
@@ -161,6 +163,16 @@ class _Reader:
 
 
 def load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) -> Avatar:
+    """The :class:`Avatar` stored in a toonface ``.glb`` (:func:`_load_glb` says what is read);
+    a file damaged in a way the reader trips over is an :class:`InvalidAvatarError` too."""
+    try:
+        return _load_glb(path, require_morph_targets=require_morph_targets)
+    except (TypeError, ValueError, AttributeError, KeyError, IndexError, OverflowError, MemoryError,
+            RecursionError) as exc:
+        raise InvalidAvatarError(f"{path}: damaged glTF ({type(exc).__name__}: {exc})") from exc
+
+
+def _load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) -> Avatar:
     """The :class:`Avatar` stored in a toonface ``.glb``.
 
     vertices / faces / texture (uv + image) and ``expressions`` (targetNames order, sparse

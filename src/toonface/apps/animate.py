@@ -97,6 +97,10 @@ BACKGROUND = (232, 232, 232)
 MAX_WEIGHTS_BYTES = 256 * 2**20  # a weights file larger than this is refused (about 2 h at 60 fps of 52 channels)
 MAX_JSON_DEPTH = 16              # the format needs 3 levels: {"frames": [{name: weight}]}
 MAX_FAILED_READS = 300           # consecutive failed video reads before the rest counts as lost
+if os.environ.get("TOONFACE_NATIVE_LOGS") != "1":
+    # ffmpeg's own lines about a damaged clip (OpenCV reads this once, before its first video):
+    # the frames that fail to decode are counted and reported instead
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 _JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
 
 

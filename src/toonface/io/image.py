@@ -143,7 +143,7 @@ def _decode_stream(fh, name: str, notes: list[str], max_side: int) -> tuple[np.n
     image's full size after EXIF orientation).  A large image is decoded with bounded memory:
     a JPEG at a reduced scale (``draft``), anything else reduced by an integer factor right
     after decoding, so that only one full-size copy ever exists (the pixels come out at least
-    twice ``max_side`` long, for the LANCZOS downscale in :func:`_finish`)."""
+    ``max_side`` long, for the LANCZOS downscale in :func:`_finish`)."""
     img = _open_guarded(fh, name)
     try:
         _check_pixel_count(img.size, name)
@@ -159,7 +159,7 @@ def _decode_stream(fh, name: str, notes: list[str], max_side: int) -> tuple[np.n
         prepared = _prepare_pil(img, name, notes)
         if prepared.size != img.size and prepared.size == img.size[::-1]:
             full = full[::-1]  # EXIF turned it a quarter
-        factor = max(prepared.size) // (2 * max_side)
+        factor = max(prepared.size) // max_side
         if factor >= 2:
             try:
                 reduced = prepared.reduce(factor)
