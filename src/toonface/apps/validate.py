@@ -50,9 +50,13 @@ LIMIT_RANGE = (1, 10_000_000)             # eval --limit
 DAMAGED_FRAMES_MAX = 0.10
 
 
+def _num(x) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
 def range_text(lo, hi, name: str = "X", lo_open: bool = False, hi_open: bool = False) -> str:
     """``0.1 <= FPS <= 1000``, ``0 < HZ <= 1000``."""
-    return f"{lo:g} {'<' if lo_open else '<='} {name} {'<' if hi_open else '<='} {hi:g}"
+    return f"{_num(lo)} {'<' if lo_open else '<='} {name} {'<' if hi_open else '<='} {_num(hi)}"
 
 
 def real(lo: float, hi: float, name: str = "X", *, lo_open: bool = False,
@@ -120,7 +124,7 @@ def check_input_file(path, what: str = "file", error=InputNotFoundError) -> Path
     (a FIFO would block the reader forever; a device never ends)."""
     st = _stat_input(path, what, error)
     if not stat.S_ISREG(st.st_mode):
-        raise error(f"{path}: is {_kind(st.st_mode)}, not a {what}")
+        raise error(f"{path}: is {_kind(st.st_mode)}, not {'an' if what[:1] in 'aeiou' else 'a'} {what}")
     if not os.access(path, os.R_OK):
         raise error(f"{path}: permission denied")
     return Path(path)
@@ -129,7 +133,7 @@ def check_input_file(path, what: str = "file", error=InputNotFoundError) -> Path
 def check_input_dir(path, what: str = "folder") -> Path:
     st = _stat_input(path, what, InputNotFoundError)
     if not stat.S_ISDIR(st.st_mode):
-        raise InputNotFoundError(f"{path}: is not a {what}")
+        raise InputNotFoundError(f"{path}: is not {'an' if what[:1] in 'aeiou' else 'a'} {what}")
     return Path(path)
 
 
