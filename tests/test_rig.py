@@ -480,3 +480,27 @@ def test_mending_clears_the_checked_mixes_and_keeps_the_smile(sample_avatar, mon
     assert all(np.allclose(out[k][far], basis[k][far]) for k in basis)
     for k in ("mouthSmileLeft", "mouthSmileRight"):
         assert np.linalg.norm(out[k][[61, 291]] - basis[k][[61, 291]], axis=1).max() < 3e-4, k
+
+
+def test_correction_steps_are_reported_in_order_as_plain_data(sample_avatar):
+    """report.json's rig.corrections: the named passes that changed the sample's rig, in the
+    order of rig.CORRECTION_STEPS, as plain JSON; each entry says what it moved."""
+    from toonface.templates.builtin.rig import CORRECTION_STEPS, correction_record, shape_corrections
+
+    entries = sample_avatar.report["rig"]["corrections"]
+    json.dumps(entries)
+    steps = [e["step"] for e in entries]
+    assert steps and set(steps) <= set(CORRECTION_STEPS)
+    ranks = [CORRECTION_STEPS.index(s) for s in steps]
+    # close_lips / untangle_rest may repeat (up to rig.CLOSE_ATTEMPTS rounds); otherwise in order
+    assert all(b >= a or (steps[i + 1] == "close_lips") for i, (a, b) in enumerate(zip(ranks, ranks[1:])))
+    for e in entries:
+        assert e.get("vertices_moved", 1) > 0 and (e.get("shapes") is None or e["shapes"])
+    rest = np.zeros((10, 3))
+    moved = rest.copy()
+    moved[[1, 4, 7]] += [0.0, 0.002, 0.0]
+    assert correction_record("x", rest, moved) == {"step": "x", "vertices_moved": 3, "max_move_mm": 2.0}
+    assert correction_record("x", rest, rest.copy()) is None
+    same = {"a": rest}
+    assert shape_corrections("y", same, dict(same)) is None
+    assert shape_corrections("y", same, {"a": moved})["shapes"] == {"a": {"vertices_moved": 3, "max_move_mm": 2.0}}

@@ -55,11 +55,42 @@ NEUTRALISED = tuple(n for n in mpt.ARKIT_NAMES if not n.startswith(("eyeLook", "
 @dataclass(frozen=True)
 class RigResult:
     """neutral (n, 3): the rest face; expressions: name -> (n, 3) displacement (52, ARKit order);
-    removed: the expression weights taken out of the input (empty when kept)."""
+    removed: the expression weights taken out of the input (empty when kept); corrections: the
+    correction steps of :data:`CORRECTION_STEPS` that changed something, in the order they ran,
+    each a plain dict (``step``, vertices moved, the largest move in mm, shapes touched)."""
 
     neutral: np.ndarray
     expressions: dict[str, np.ndarray]
     removed: dict[str, float]
+    corrections: tuple[dict, ...] = ()
+
+
+# the passes that still correct the rig after its solves, in the order rig_face runs them
+# (rest face, then shapes); each that changes something is reported in RigResult.corrections
+CORRECTION_STEPS = ("limit_removal", "close_lips", "untangle_rest", "order_rest_lips", "rebuild_cavity",
+                    "untangle_cavity", "mend_shapes", "unfold_mended", "mend_mixes")
+
+
+def correction_record(step: str, before: np.ndarray, after: np.ndarray, **info) -> dict | None:
+    """What a correction step did to a rest face (n, 3), as a report entry; None if nothing."""
+    moved = np.linalg.norm(after - before, axis=1)
+    count = int((moved > 1e-6).sum())
+    if not count:
+        return None
+    return {"step": step, "vertices_moved": count, "max_move_mm": round(float(moved.max()) * 1000, 3), **info}
+
+
+def shape_corrections(step: str, before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray]) -> dict | None:
+    """What a correction step did to the shapes, as a report entry; None if nothing."""
+    touched = {}
+    for name, d in after.items():
+        if d is before[name]:
+            continue
+        moved = np.linalg.norm(d - before[name], axis=1)
+        if (moved > 1e-6).any():
+            touched[name] = {"vertices_moved": int((moved > 1e-6).sum()),
+                             "max_move_mm": round(float(moved.max()) * 1000, 3)}
+    return {"step": step, "shapes": touched} if touched else None
 
 
 def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
@@ -382,6 +413,7 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
     expression from ``neutral`` (the fitted face) unless ``keep_expression``."""
     shapes = template_expressions(model)
     removed: dict[str, float] = {}
+    corrections: list[dict | None] = []
     rest = neutral
     if not keep_expression:
         removed = estimate_expression(model, neutral, shapes, scores)
@@ -392,30 +424,45 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
             scale = removal_that_keeps_lips_apart(model, neutral, taken)
             if scale < 1.0:
                 removed = {k: round(w * scale, 4) for k, w in removed.items()}
+                corrections.append({"step": "limit_removal", "scale": round(scale, 4)})
             rest = neutral - scale * taken
         # closing a wide-open mouth can fold the lip corners; putting the template's surface
         # back there reopens the lips a little: close and untangle again, a few times at most
         for attempt in range(CLOSE_ATTEMPTS):
+            before = rest
             rest, closed = close_open_mouth(model, rest)
             if closed and attempt == 0:
                 removed["lips_met_mm"] = closed   # > 0: gap closed, < 0: crossing undone
+            corrections.append(correction_record("close_lips", before, rest, attempt=attempt))
+            before = rest
             rest = untangle_rest(model, rest)
+            corrections.append(correction_record("untangle_rest", before, rest, attempt=attempt))
             if not closed:
                 break
+        before = rest
         rest = order_rest_lips(model, rest)
-        rest = untangle_rest(model, rebuild_mouth_bag(model, rest), cavity=True)
+        corrections.append(correction_record("order_rest_lips", before, rest))
+        before = rest
+        rest = rebuild_mouth_bag(model, rest)
+        corrections.append(correction_record("rebuild_cavity", before, rest))
+        before = rest
+        rest = untangle_rest(model, rest, cavity=True)
+        corrections.append(correction_record("untangle_cavity", before, rest))
     basis = transfer_expressions(model, rest, shapes)
     if model.identity_basis is None and "mouth_bag" in model.parts and MEND_SHAPES:
         clean: dict = {}
         mended = untangle_shapes(model, rest, basis, shapes, clean=clean)
+        corrections.append(shape_corrections("mend_shapes", basis, mended))
         # smoothing a crossing apart can fold triangles over: unfold what the mending changed,
         # then mend the mixes once more (unfolding can undo a mix's mending)
         normals = np.cross(rest[model.faces[:, 1]] - rest[model.faces[:, 0]], rest[model.faces[:, 2]] - rest[model.faces[:, 0]])
-        mended = {n: unfold(model, rest, d, normals) if n not in UNFOLD_EXEMPT and d is not basis[n] else d
-                  for n, d in mended.items()}
-        basis = untangle_shapes(model, rest, mended, shapes, singles=False, clean=clean)
+        unfolded = {n: unfold(model, rest, d, normals) if n not in UNFOLD_EXEMPT and d is not basis[n] else d
+                    for n, d in mended.items()}
+        corrections.append(shape_corrections("unfold_mended", mended, unfolded))
+        basis = untangle_shapes(model, rest, unfolded, shapes, singles=False, clean=clean)
+        corrections.append(shape_corrections("mend_mixes", unfolded, basis))
     full = {n: basis.get(n, np.zeros_like(neutral)) for n in mpt.ARKIT_NAMES}
-    return RigResult(rest, full, removed)
+    return RigResult(rest, full, removed, tuple(c for c in corrections if c))
 
 
 def removal_that_keeps_lips_apart(model: FaceModel, neutral: np.ndarray, taken: np.ndarray) -> float:

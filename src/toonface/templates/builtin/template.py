@@ -44,7 +44,7 @@ class BuiltinTemplate:
             keep_expression: bool) -> RigOutput:
         rigged = rig_face(self._model, vertices, obs.blendshapes, keep_expression=keep_expression)
         return RigOutput(rigged.neutral, rigged.expressions, rigged.removed,
-                         tuple(getattr(rigged, "corrections", ())))
+                         rigged.corrections)
 
     def finish(self, rig: RigOutput, texture: TextureResult, coarse: CoarseFit, image: np.ndarray,
                obs: FaceObservation, landmarks2d: np.ndarray) -> AvatarParts:
