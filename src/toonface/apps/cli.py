@@ -126,7 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep the portrait's expression in the rest pose (default: neutralise it)")
     m.add_argument("--no-rig", action="store_true", help="no morph targets (a static head)")
     m.add_argument("--template", default="builtin", metavar="NAME",
-                   help="builtin (default) or ict:PATH (an ICT-FaceKit checkout)")
+                   help="builtin (default: the paper's face-only model), makehuman[:bust|head|full] (MakeHuman's "
+                        "CC0 body with a Mixamo skeleton, ARKit shapes and visemes; bust by default) or "
+                        "ict:PATH (an ICT-FaceKit checkout)")
     m.add_argument("--geometric-landmarks", action="store_true",
                    help="ict: fit the landmarks through the registered canonical mesh instead of "
                         "MediaPipe's response to the template, measured on renders once (~1 min) and cached")
