@@ -89,7 +89,7 @@ def test_fit_falls_back_to_the_geometric_correspondence_without_a_response(monke
     """Where the response cannot be measured (no GL context), ``fit_face`` warns, names why, and
     fits through the registered canonical mesh; ``detector_response=False`` asks for that."""
     pytest.importorskip("mediapipe")
-    import toonface.templates.ict.template as ict_template
+    import toonface.templates.response as response_module
     from toonface.io.samples import sample_portrait
     from toonface.pipeline import Options, fit_face
     from toonface.render.gl import RenderUnavailable
@@ -97,7 +97,7 @@ def test_fit_falls_back_to_the_geometric_correspondence_without_a_response(monke
     def unavailable(*args, **kwargs):
         raise RenderUnavailable("no EGL in this test")
 
-    monkeypatch.setattr(ict_template, "detector_response", unavailable)
+    monkeypatch.setattr(response_module, "detector_response", unavailable)
     image = sample_portrait(512)
     fit = fit_face(image, Options(template=f"ict:{ICT}", style="none"))
     assert any("no EGL in this test" in w and "geometric" in w for w in fit.warnings), fit.warnings

@@ -15,10 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
-
-import toonface.apps.cli as cli
-import toonface.avatar as avatar_module
 from hardening_helpers import (
     corrupted_video,
     dead_pid,
@@ -30,6 +26,10 @@ from hardening_helpers import (
     write_tiny_glb,
     write_video,
 )
+from PIL import Image
+
+import toonface.apps.cli as cli
+import toonface.avatar as avatar_module
 from toonface.apps import validate
 from toonface.apps.animate import VideoDriver, read_weights
 from toonface.apps.cli import main

@@ -8,15 +8,15 @@ import subprocess
 import numpy as np
 import pygltflib as gl
 import pytest
-
 from test_export import _validator_or_skip
+
 from toonface.avatar_import import load_glb
 from toonface.fit.visemes import VISEME_NAMES, VISEMES, viseme_mixes, viseme_shapes
 from toonface.io.gltf_write import write_glb
 from toonface.landmarks.topology import ARKIT_NAMES
+from toonface.pipeline import neutral_avatar
 from toonface.templates.makehuman.body import KINDS, build_body, hm08_to_metres
 from toonface.templates.makehuman.data import base_mesh, face_unit
-from toonface.pipeline import neutral_avatar
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin, joint_names
 
 TALKINGHEAD_BONES = (

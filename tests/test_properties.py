@@ -13,10 +13,14 @@ import numpy as np
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
 from hardening_helpers import tiny_avatar, write_tiny_glb  # noqa: E402
+from hypothesis import (  # noqa: E402
+    HealthCheck,
+    given,
+    settings,
+    strategies as st,  # noqa: E402
+)
+
 from toonface.apps.animate import read_weights  # noqa: E402
 from toonface.apps.cli import build_parser  # noqa: E402
 from toonface.apps.validate import FPS_RANGE, integer, real  # noqa: E402

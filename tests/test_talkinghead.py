@@ -22,8 +22,8 @@ from PIL import Image
 
 from toonface.fit.visemes import VISEME_NAMES
 from toonface.io.gltf_write import write_glb
-from toonface.landmarks.topology import ARKIT_NAMES
 from toonface.io.samples import sample_portrait
+from toonface.landmarks.topology import ARKIT_NAMES
 from toonface.pipeline import Options, make_avatar, neutral_avatar
 
 REPO = Path(__file__).resolve().parents[1]

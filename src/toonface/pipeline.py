@@ -24,8 +24,7 @@ from toonface.io.image import load_image
 from toonface.landmarks.detect import detect_face
 from toonface.stylize.styles import stylize
 from toonface.templates.base import RigOutput, Template
-from toonface.templates.makehuman.neutral import CREDITS as MAKEHUMAN_CREDITS
-from toonface.templates.makehuman.neutral import REST_POSE, neutral_parts
+from toonface.templates.makehuman.neutral import CREDITS as MAKEHUMAN_CREDITS, REST_POSE, neutral_parts
 from toonface.templates.registry import get_template
 from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage, Pose
 from toonface.version import __version__

@@ -33,3 +33,24 @@ def mirror_map(vertices: np.ndarray) -> np.ndarray:
     mirrored = np.asarray(vertices, dtype=np.float64) * np.array([-1.0, 1.0, 1.0])
     _, idx = cKDTree(vertices).query(mirrored)
     return idx
+
+
+def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
+    """Ordered boundary loops of a triangle mesh (each an int64 array of vertex ids, in the
+    order the faces traverse them; loops start in the order their edges first appear)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = np.sort(e, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    border = e[counts[inverse.ravel()] == 1]
+    nxt = dict(zip(border[:, 0].tolist(), border[:, 1].tolist()))
+    loops, seen = [], set()
+    for start in nxt:
+        if start in seen:
+            continue
+        loop, v = [], start
+        while v not in seen:
+            seen.add(v)
+            loop.append(v)
+            v = nxt[v]
+        loops.append(np.asarray(loop, np.int64))
+    return loops

@@ -15,7 +15,6 @@ import numpy as np
 
 from toonface.errors import OutputError
 
-
 _critical_depth = 0
 _deferred_signals: list[int] = []
 

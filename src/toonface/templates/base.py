@@ -13,7 +13,17 @@ from typing import Callable, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
-from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Pose, Skeleton, Skin, Texture
+from toonface.types import (
+    CoarseFit,
+    Eyeball,
+    FaceModel,
+    FaceObservation,
+    FineFit,
+    Pose,
+    Skeleton,
+    Skin,
+    Texture,
+)
 
 # progress(text) for long one-off work inside a stage (measuring a detector response, ...)
 NoteFn = Callable[[str], None]

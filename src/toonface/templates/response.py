@@ -48,7 +48,7 @@ from toonface.io.assets import FACE_LANDMARKER, load_model
 from toonface.io.files import cache_dir, save_npz_cache
 from toonface.io.samples import sample_portrait
 from toonface.landmarks.detect import detect_face
-from toonface.render.gl import orbit_view, render_meshes
+from toonface.render.gl import RenderUnavailable, orbit_view, render_meshes
 from toonface.templates.base import TextureResult
 from toonface.templates.ict.texture import build_texture_ict, drawn_faces
 from toonface.types import FaceModel, FaceObservation, LoadedImage, Pose
@@ -222,3 +222,19 @@ def detector_response(model: FaceModel, progress: Callable[[int, int], None] | N
         _BY_MODEL.clear()
         _BY_MODEL[id(model)] = (model, resp)
     return resp
+
+
+def measured_response(model: FaceModel, note: Callable[[str], None] | None = None,
+                      texture: TextureFn | None = None) -> tuple[DetectorResponse | None, tuple[str, ...]]:
+    """:func:`detector_response` for a template's coarse stage: progress through ``note``
+    (every 20 renders), and where it cannot be measured (no GL context) None and a warning
+    saying the fit falls back to the geometric landmark correspondence."""
+    def progress(done: int, total: int) -> None:
+        if note and (done == 1 or done % 20 == 0 or done == total):
+            note(f"coarse: measuring MediaPipe's response to the template (once) {done}/{total}")
+
+    try:
+        return detector_response(model, progress, texture=texture), ()
+    except (RenderUnavailable, RuntimeError) as exc:
+        return None, (f"MediaPipe's response to the template could not be measured ({exc}); "
+                      "the fit uses the geometric landmark correspondence",)

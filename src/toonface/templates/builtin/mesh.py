@@ -21,6 +21,7 @@ import numpy as np
 import trimesh
 
 from toonface.errors import TemplateError
+from toonface.geom.mesh import boundary_loops
 from toonface.io.assets import FACE_LANDMARKER, load_model
 from toonface.io.files import cache_dir, load_npz_cache, save_npz_cache
 from toonface.landmarks import topology as mpt
@@ -100,32 +101,12 @@ def closest_points_on_mesh(vertices: np.ndarray, faces: np.ndarray, points: np.n
     return tri_out, pos_out
 
 
-def _boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
-    """Ordered boundary loops of a triangle mesh (each a vertex index array)."""
-    edges = np.sort(np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    uniq, counts = np.unique(edges, axis=0, return_counts=True)
-    directed = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    boundary = {tuple(e) for e in uniq[counts == 1]}
-    nxt = {int(a): int(b) for a, b in directed if (min(a, b), max(a, b)) in boundary}
-    loops, seen = [], set()
-    for start in nxt:
-        if start in seen:
-            continue
-        loop, v = [], start
-        while v not in seen:
-            seen.add(v)
-            loop.append(v)
-            v = nxt[v]
-        loops.append(np.array(loop))
-    return loops
-
-
 def _named_loops(faces: np.ndarray) -> dict[str, np.ndarray]:
     """Name the boundary loops by which landmark group they contain."""
     groups = {"face_oval": mpt.FACE_OVAL, "right_eye_opening": mpt.RIGHT_EYE,
               "left_eye_opening": mpt.LEFT_EYE, "mouth_opening": mpt.INNER_LIPS}
     named = {}
-    for loop in _boundary_loops(faces):
+    for loop in boundary_loops(faces):
         for name, ids in groups.items():
             if np.isin(ids, loop).all():
                 named[name] = loop

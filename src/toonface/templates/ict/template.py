@@ -6,12 +6,11 @@ import numpy as np
 
 from toonface.fit.coarse_morphable import fit_coarse_morphable
 from toonface.fit.fine_head import fit_fine_head
-from toonface.render.gl import RenderUnavailable
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
 from toonface.templates.ict.mesh import load_ict_template
 from toonface.templates.ict.rig import rig_ict
 from toonface.templates.ict.texture import build_texture_ict, drawn_faces
-from toonface.templates.response import detector_response
+from toonface.templates.response import measured_response
 from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, Pose
 
 
@@ -30,17 +29,8 @@ class IctTemplate:
         return self._model
 
     def measured_response(self, note: NoteFn | None):
-        """MediaPipe's response to the identity modes (measured once and cached) and warnings;
-        None and a warning where it cannot be measured (no GL context)."""
-        def progress(done: int, total: int) -> None:
-            if note and (done == 1 or done % 20 == 0 or done == total):
-                note(f"coarse: measuring MediaPipe's response to the template (once) {done}/{total}")
-
-        try:
-            return detector_response(self._model, progress), ()
-        except (RenderUnavailable, RuntimeError) as exc:
-            return None, (f"MediaPipe's response to the template could not be measured ({exc}); "
-                          "the fit uses the geometric landmark correspondence",)
+        """MediaPipe's response to the identity modes (measured once and cached) and warnings."""
+        return measured_response(self._model, note)
 
     def fit_coarse(self, obs: FaceObservation, *, detector_response: bool = True,
                    note: NoteFn | None = None) -> CoarseResult:

@@ -401,16 +401,7 @@ def build_texture_ict(model: FaceModel, pose: Pose, vertices: np.ndarray, image:
     atlas = _pad(base_img[..., :3], covered, PAD_TEXELS)
 
     mapx, mapy, inside = image_layer(model, pose, vertices, uv, obs, (w, h), size)
-    qw, qh = size[0] // 2, size[1] // 2
-    if inside.any():
-        ys, xs = np.nonzero(inside)
-        pad = max(2 * FEATHER_TEXELS, 4 * BLEND_REACH_TEXELS) + 2
-        y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, qh)
-        x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, qw)
-        sampled = cv2.remap(image, mapx[y0:y1, x0:x1], mapy[y0:y1, x0:x1], cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_CONSTANT).astype(np.float32)
-        block = atlas[y0:y1, x0:x1].astype(np.float32)
-        atlas[y0:y1, x0:x1] = blend_into_base(block, sampled, inside[y0:y1, x0:x1])
+    paste_image_layer(atlas, image, mapx, mapy, inside, (size[0] // 2, size[1] // 2))
     _paint_eyes(atlas, iris_colour(colours["iris"]))
     return Texture(uv=uv, image=np.ascontiguousarray(atlas))
 
@@ -495,3 +486,21 @@ def drawn_faces(model: FaceModel) -> np.ndarray:
     hide = np.zeros(len(model.vertices), bool)
     hide[_ids(model, *HIDDEN_PARTS)] = True
     return model.faces[~np.any(hide[model.faces], axis=1)]
+
+
+def paste_image_layer(atlas: np.ndarray, image: np.ndarray, mapx: np.ndarray, mapy: np.ndarray,
+                      inside: np.ndarray, limit: tuple[int, int]) -> None:
+    """Sample ``image`` through the texel -> pixel maps (``mapx``/``mapy``, as from an
+    ``image_layer``) where ``inside`` and blend it into ``atlas`` in place
+    (:func:`blend_into_base`), working on the bounding block of ``inside`` padded for the blend's
+    reach and clipped to ``limit`` (width, height) texels."""
+    if not inside.any():
+        return
+    ys, xs = np.nonzero(inside)
+    pad = max(2 * FEATHER_TEXELS, 4 * BLEND_REACH_TEXELS) + 2
+    y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, limit[1])
+    x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, limit[0])
+    sampled = cv2.remap(image, mapx[y0:y1, x0:x1], mapy[y0:y1, x0:x1], cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_CONSTANT).astype(np.float32)
+    block = atlas[y0:y1, x0:x1].astype(np.float32)
+    atlas[y0:y1, x0:x1] = blend_into_base(block, sampled, inside[y0:y1, x0:x1])

@@ -34,6 +34,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from toonface.fit.eyes import uv_sphere
+from toonface.geom.mesh import boundary_loops
 from toonface.templates.makehuman.data import DECIMETRES_TO_METRES, base_mesh
 
 KINDS = ("head", "bust", "full")
@@ -129,26 +130,6 @@ class BodyMesh:
         """(n, 3) displacement of this mesh's vertices for a (19158, 3) hm08 displacement in
         metres (a face unit, say): caps move with their loop, eyeballs with their joint group."""
         return np.asarray(self.placement @ np.asarray(hm08_offsets_m, np.float64))
-
-
-def _boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
-    """Boundary loops of a triangle mesh (vertex ids in the order the faces traverse them)."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    key = np.sort(e, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    border = e[counts[inverse.ravel()] == 1]
-    nxt = dict(zip(border[:, 0].tolist(), border[:, 1].tolist()))
-    loops, seen = [], set()
-    for start in nxt:
-        if start in seen:
-            continue
-        loop, v = [], start
-        while v not in seen:
-            seen.add(v)
-            loop.append(v)
-            v = nxt[v]
-        loops.append(np.asarray(loop, np.int64))
-    return loops
 
 
 def _snap_to_plane(loops: list[np.ndarray], cut_y: float) -> sp.csr_matrix:
@@ -258,7 +239,7 @@ def build_body(kind: str = "bust") -> BodyMesh:
     keep = _keep_faces(kind)
     tri, tuv = mesh.triangles(keep)
     src, uvi, local = _split_by_uv(tri, tuv)
-    loops = _boundary_loops(tri) if kind != "full" else []
+    loops = boundary_loops(tri) if kind != "full" else []
     snap = _snap_to_plane(loops, BUST_CUT_Y if kind == "bust" else HEAD_CUT_Y) if loops else sp.identity(nh, format="csr")
     b.add("skin", src, uv_gl[uvi], _selector(src, nh) @ snap, np.zeros((len(src), 3)), local)
 

@@ -40,11 +40,11 @@ import cv2
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.spatial import cKDTree
 import trimesh
+from scipy.spatial import cKDTree
 
 from toonface.geom.align import estimate_similarity_weighted
-from toonface.geom.laplacian import adjacency, uniform_laplacian
+from toonface.geom.laplacian import uniform_laplacian
 from toonface.io.assets import FACE_LANDMARKER, load_model
 from toonface.io.files import cache_dir, load_npz_cache, save_npz_cache
 from toonface.landmarks import topology as mpt

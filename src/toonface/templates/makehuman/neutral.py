@@ -14,11 +14,11 @@ import numpy as np
 
 from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks.topology import ARKIT_NAMES
+from toonface.templates.base import AvatarParts
 from toonface.templates.builtin.rig import gaze_shapes
 from toonface.templates.makehuman.body import BodyMesh, build_body, hm08_to_metres, submesh
 from toonface.templates.makehuman.data import CREDIT, DECIMETRES_TO_METRES, base_mesh, face_unit
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
-from toonface.templates.base import AvatarParts
 from toonface.types import Eyeball, Skin, Texture
 
 RIG_CREDIT = ("Bone placement and rest frames: TalkingHead's hm08 rig (talkinghead.mpfbskel, MIT, "

@@ -18,17 +18,16 @@ from toonface.fit.eyes import build_eyeball
 from toonface.fit.fine_head import fit_fine_head
 from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks import topology as mpt
-from toonface.render.gl import RenderUnavailable
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
 from toonface.templates.builtin.rig import rig_eyeballs
 from toonface.templates.ict.rig import rig_ict
 from toonface.templates.makehuman.body import build_body, hm08_to_metres
 from toonface.templates.makehuman.data import CREDIT, base_mesh
-from toonface.templates.makehuman.neutral import CREDITS
 from toonface.templates.makehuman.mesh import makehuman_template
+from toonface.templates.makehuman.neutral import CREDITS
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
 from toonface.templates.makehuman.texture import build_texture_makehuman, drawn_faces
-from toonface.templates.response import detector_response
+from toonface.templates.response import measured_response
 from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Pose, Skin
 
 KINDS = ("bust", "head", "full")
@@ -60,18 +59,8 @@ class MakeHumanTemplate:
         return self._model
 
     def measured_response(self, note: NoteFn | None):
-        """MediaPipe's response to the identity modes (measured once on renders textured by this
-        template's own texture stage, and cached) and warnings; None and a warning where it
-        cannot be measured (no GL context)."""
-        def progress(done: int, total: int) -> None:
-            if note and (done == 1 or done % 20 == 0 or done == total):
-                note(f"coarse: measuring MediaPipe's response to the template (once) {done}/{total}")
-
-        try:
-            return detector_response(self._model, progress, texture=self.build_texture_at), ()
-        except (RenderUnavailable, RuntimeError) as exc:
-            return None, (f"MediaPipe's response to the template could not be measured ({exc}); "
-                          "the fit uses the geometric landmark correspondence",)
+        """MediaPipe's response to the identity modes (measured once and cached) and warnings."""
+        return measured_response(self._model, note, texture=self.build_texture_at)
 
     def fit_coarse(self, obs: FaceObservation, *, detector_response: bool = True,
                    note: NoteFn | None = None) -> CoarseResult:

@@ -23,10 +23,8 @@ import numpy as np
 from toonface.fit.coarse import project_orthographic
 from toonface.fit.texture import face_region_mask
 from toonface.templates.ict.texture import (
-    BLEND_REACH_TEXELS,
-    FEATHER_TEXELS,
     MIN_FACING,
-    blend_into_base,
+    paste_image_layer,
     raster_uv,
     sample_colours,
     visible_triangles,
@@ -102,7 +100,7 @@ def base_colours(model: FaceModel, vertices: np.ndarray, colours: dict[str, np.n
     col = np.tile(colours["skin"], (n, 1)).astype(np.float64)
     head = _mask(n, p["head"])
     lv = model.landmark_vertices
-    y, x = vertices[:, 1], vertices[:, 0]
+    y = vertices[:, 1]
     if "hair" in colours:
         y_front = vertices[lv[10], 1] - 0.02
         y_back = vertices[lv[[105, 334]], 1].mean()
@@ -199,13 +197,5 @@ def build_texture_makehuman(model: FaceModel, pose: Pose, vertices: np.ndarray, 
     attr = np.column_stack([base / 255.0, np.ones(len(base))])
     base_img = raster_uv(model.uv, model.faces, attr, (size, size), dtype="f1")
     atlas = _pad(base_img[..., :3], base_img[..., 3] > 127, PAD_TEXELS)
-    if inside.any():
-        ys, xs = np.nonzero(inside)
-        pad = max(2 * FEATHER_TEXELS, 4 * BLEND_REACH_TEXELS) + 2
-        y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, size)
-        x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, size)
-        sampled = cv2.remap(image, mapx[y0:y1, x0:x1], mapy[y0:y1, x0:x1], cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_CONSTANT).astype(np.float32)
-        block = atlas[y0:y1, x0:x1].astype(np.float32)
-        atlas[y0:y1, x0:x1] = blend_into_base(block, sampled, inside[y0:y1, x0:x1])
+    paste_image_layer(atlas, image, mapx, mapy, inside, (size, size))
     return Texture(uv=np.asarray(model.uv, np.float64), image=np.ascontiguousarray(atlas))
