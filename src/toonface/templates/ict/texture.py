@@ -334,7 +334,7 @@ def _paint_eyes(atlas: np.ndarray, iris_rgb: np.ndarray) -> None:
     atlas[y0:y0 + ch, x0:x0 + cw] = np.clip(np.rint(col), 0, 255).astype(np.uint8)
 
 
-def _pad(img: np.ndarray, covered: np.ndarray, texels: int) -> np.ndarray:
+def pad_across_seams(img: np.ndarray, covered: np.ndarray, texels: int) -> np.ndarray:
     """uint8 image with uncovered texels within ``texels`` of covered ones set to the mean of
     the covered texels around them (one normalised box filter), so mipmaps do not bleed the
     background across UV seams."""
@@ -398,7 +398,7 @@ def build_texture_ict(model: FaceModel, pose: Pose, vertices: np.ndarray, image:
     attr = np.column_stack([base / 255.0, np.ones(len(base))])
     base_img = raster_uv(uv, faces, attr, size, dtype="f1")
     covered = base_img[..., 3] > 127
-    atlas = _pad(base_img[..., :3], covered, PAD_TEXELS)
+    atlas = pad_across_seams(base_img[..., :3], covered, PAD_TEXELS)
 
     mapx, mapy, inside = image_layer(model, pose, vertices, uv, obs, (w, h), size)
     paste_image_layer(atlas, image, mapx, mapy, inside, (size[0] // 2, size[1] // 2))

@@ -24,6 +24,7 @@ from toonface.fit.coarse import project_orthographic
 from toonface.fit.texture import face_region_mask
 from toonface.templates.ict.texture import (
     MIN_FACING,
+    pad_across_seams,
     paste_image_layer,
     raster_uv,
     sample_colours,
@@ -126,18 +127,6 @@ def base_colours(model: FaceModel, vertices: np.ndarray, colours: dict[str, np.n
     return col
 
 
-def _pad(img: np.ndarray, covered: np.ndarray, texels: int) -> np.ndarray:
-    """Uncovered texels near covered ones take their covered neighbours' mean (no mipmap bleed)."""
-    k = (2 * texels + 1, 2 * texels + 1)
-    known = covered.astype(np.float32)
-    s = cv2.boxFilter(img.astype(np.float32) * known[..., None], -1, k, normalize=False)
-    c = cv2.boxFilter(known, -1, k, normalize=False)
-    out = np.ascontiguousarray(img[..., :3]).copy()
-    grow = (c > 0.5) & ~covered
-    out[grow] = np.clip(np.rint(s[grow] / c[grow][:, None]), 0, 255).astype(np.uint8)
-    return out
-
-
 def image_layer(model: FaceModel, pose: Pose, vertices: np.ndarray, obs: FaceObservation,
                 image_size: tuple[int, int], size: int):
     """``mapx``, ``mapy`` (size, size) float32: the input pixel each atlas texel samples, and
@@ -196,6 +185,6 @@ def build_texture_makehuman(model: FaceModel, pose: Pose, vertices: np.ndarray, 
     base = base_colours(model, vertices, colours)
     attr = np.column_stack([base / 255.0, np.ones(len(base))])
     base_img = raster_uv(model.uv, model.faces, attr, (size, size), dtype="f1")
-    atlas = _pad(base_img[..., :3], base_img[..., 3] > 127, PAD_TEXELS)
+    atlas = pad_across_seams(base_img[..., :3], base_img[..., 3] > 127, PAD_TEXELS)
     paste_image_layer(atlas, image, mapx, mapy, inside, (size, size))
     return Texture(uv=np.asarray(model.uv, np.float64), image=np.ascontiguousarray(atlas))
