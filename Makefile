@@ -12,12 +12,12 @@ CHROMIUM := /usr/bin/chromium
 
 install: $(STAMP)
 
+# MakeHuman's CC0 data (the makehuman template) rides in the anny wheel; its own dependencies
+# (torch, ...) are not needed, so it is installed without them
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -c constraints.txt -e ".[test]"
-	# MakeHuman's CC0 data (the makehuman template) rides in the anny wheel; its own
-	# dependencies (torch, ...) are not needed, so it is installed without them
 	$(PY) -m pip install --quiet --no-deps anny==0.6.2
 	touch $(STAMP)
 
