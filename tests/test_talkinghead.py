@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from scipy.spatial.transform import Rotation
 
 from toonface.fit.visemes import VISEME_NAMES
 from toonface.io.gltf_write import write_glb
@@ -30,7 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 TOOLS = REPO / "tools" / "talkinghead"
 CHROMIUM = Path("/usr/bin/chromium")
 SPEECH_SECONDS = 3.0
-SCREENSHOT_COPY = Path("/tmp/toonface-talkinghead.png")   # copies: toonface-talkinghead-{bust,full,fitted}.png
+SCREENSHOT_COPY = Path("/tmp/mh3-talkinghead.png")   # copies: mh3-talkinghead-{bust,full,fitted}.png
 
 
 def _tools_or_skip() -> str:
@@ -106,11 +107,58 @@ def test_talkinghead_lipsyncs(site, tmp_path, kind, view):
     assert bones["LeftHand"][0] > 0.1 > -0.1 > bones["RightHand"][0], "the hands are not beside the body"
     assert bones["Head"][1] > bones["Hips"][1] + 0.4 > bones["LeftFoot"][1] + 0.4, "the avatar is not upright"
 
+    _assert_pose_follows_bones(r, kind, view)
+
     img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
     background = np.median(np.concatenate([img[0], img[-1][:5]]), axis=0)
     covered = (np.abs(img - background).sum(axis=2) > 30).mean()
     assert covered > (0.04 if kind == "full" else 0.12), f"the avatar covers only {covered:.1%} of the view"
-    shutil.copy(shot, SCREENSHOT_COPY.with_name(f"toonface-talkinghead-{kind}.png"))
+    shutil.copy(shot, SCREENSHOT_COPY.with_name(f"mh3-talkinghead-{kind}.png"))
+
+
+AXIAL = ("Hips", "Spine", "Spine1", "Spine2", "Neck", "Head")
+
+
+def _frame(axes: dict) -> np.ndarray:
+    return np.column_stack([axes["x"], axes["y"], axes["z"]])
+
+
+def _degrees(rotation: np.ndarray) -> float:
+    return float(np.degrees(Rotation.from_matrix(rotation).magnitude()))
+
+
+def _twist_degrees(rotation: np.ndarray, axis) -> float:
+    """The twist part (swing-twist split) of a world rotation about the unit ``axis``."""
+    q = Rotation.from_matrix(rotation).as_quat()   # x, y, z, w
+    t = np.degrees(2 * np.arctan2(q[:3] @ np.asarray(axis), q[3]))
+    return float((t + 180) % 360 - 180)
+
+
+def _assert_pose_follows_bones(r: dict, kind: str, view: str) -> None:
+    """At the end of the speech (TalkingHead's pose still applied): ``deform`` is the rotation each
+    bone applies to its part of the mesh, ``axes`` the bone's posed world frame.  TalkingHead sets
+    local rotations made for Ready Player Me's rest frames, so where our rest frames are Ready
+    Player Me's (upright spine, neck and head) the mesh turns exactly as the bone does."""
+    deform, axes = r["deform"], r["axes"]
+    errors = {b: _degrees(_frame(deform[b]) @ _frame(axes[b]).T) for b in AXIAL}
+    assert max(errors.values()) < 3, f"mesh vs posed bone, degrees (rest frames not upright): {errors}"
+    # the face looks forward and stands upright within what TalkingHead's own head motion gives
+    # (its lookAt tilts the head back ~23 degrees at speech time, bodyRotateX about -0.2)
+    fwd, up = np.asarray(deform["Head"]["z"]), np.asarray(deform["Head"]["y"])
+    assert fwd[2] > np.cos(np.radians(35)), f"the face looks {np.degrees(np.arccos(fwd[2])):.0f} deg off forward"
+    assert up[1] > np.cos(np.radians(35)), f"the head's up is {np.degrees(np.arccos(up[1])):.0f} deg off vertical"
+    # arms and hands untwisted: the hand's mesh turns about the forearm by less than 25 degrees
+    for side in ("Left",):
+        rel = _frame(deform[f"{side}Hand"]) @ _frame(deform[f"{side}ForeArm"]).T
+        twist = _twist_degrees(rel, axes[f"{side}ForeArm"]["y"])
+        assert abs(twist) < 25, f"{side}Hand twists {twist:.0f} deg about the forearm"
+        rel = _frame(deform[f"{side}ForeArm"]) @ _frame(deform[f"{side}Arm"]).T
+        twist = _twist_degrees(rel, axes[f"{side}Arm"]["y"])
+        assert abs(twist) < 25, f"{side}ForeArm twists {twist:.0f} deg about the upper arm"
+    if view == "head":
+        # the face (between the eyes) near the centre of the head view, NDC (-1..1)
+        eyes = (np.asarray(r["screen"]["LeftEye"]) + np.asarray(r["screen"]["RightEye"])) / 2
+        assert abs(eyes[0]) < 0.5 and abs(eyes[1]) < 0.3, f"the face sits at {eyes.round(2)} (NDC) in the head view"
 
 
 def test_threejs_import(site):

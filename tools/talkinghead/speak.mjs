@@ -30,7 +30,7 @@ try {
                              started.t0, ms);
   const frames = await page.evaluate(() => window.speakFrames());
   const end = await page.evaluate(() => window.stopTest());
-  console.log(JSON.stringify({ ...started, frames, bones: end.bones, axes: end.axes, console: log }));
+  console.log(JSON.stringify({ ...started, frames, bones: end.bones, axes: end.axes, deform: end.deform, screen: end.screen, debug: end.debug, console: log }));
 } catch (err) {
   console.log(JSON.stringify({ error: String(err && err.stack || err), console: log }));
   process.exitCode = 1;

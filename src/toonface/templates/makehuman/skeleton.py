@@ -8,10 +8,21 @@ places it: the mean of a ``joint-*`` vertex group (CUBE), of listed vertices (ME
 vertex (VERTEX), plus the listed offset, all on the *given* hm08 vertices, so a fitted body gets
 its own joints (the file's ``default_position`` belongs to another character and is not used).
 
-Rest frames (``Skeleton.rotations``, world, columns = the joint's local x, y, z): Blender's
-bone convention as Blender's glTF exporter writes it, which is what Ready Player Me avatars and
-TalkingHead's poses assume: local +y runs from the bone's head to its tail, local +z is the
-file's ``roll_reference_z`` made perpendicular to it (``ALIGN_Z_REFERENCE_Z``), x = y cross z.
+Rest frames (``Skeleton.rotations``, world, columns = the joint's local x, y, z).  TalkingHead
+poses a bone by setting its *local* rotation to a template value tuned on Ready Player Me
+avatars, so a bone's world rotation in a pose does not depend on our frames at all; what our
+frames decide is how the mesh follows (mesh rotation = posed world frame x rest frame^-1).  So
+each frame must sit on the body the way Ready Player Me's sits on its body:
+
+* the axial bones (:data:`AXIAL_BONES`: Hips, Spine, Spine1, Spine2, Neck, Head) are upright:
+  x = the body's left (+x), y = up (+y), z = forward (+z), whatever direction the hm08 bone
+  itself runs (Ready Player Me's spine, neck and head bones are vertical in its T-pose with
+  identity-like rest rotations; hm08's run up to 15 degrees off vertical, Spine1 and Neck
+  leaning back, Head forward, and following them tilted the posed head and torso by as much);
+* every other bone follows Blender's bone convention as Blender's glTF exporter writes it, as
+  Ready Player Me's limbs do: local +y runs from the bone's head to its tail, local +z is the
+  file's ``roll_reference_z`` made perpendicular to it (``ALIGN_Z_REFERENCE_Z``), x = y cross z.
+
 The file is in Blender's Z-up frame; ``(x, y, z)_blender -> (x, z, -y)_glTF``.
 
 Rest pose: MakeHuman's own A-pose (arms about 45 degrees down), not a T-pose.  TalkingHead poses
@@ -32,6 +43,8 @@ from toonface.types import Skeleton, Skin
 
 RIG_FILE = "data/talkinghead.mpfbskel"
 EYE_BONES = ("LeftEye", "RightEye")
+# bones whose rest frame is the body's upright frame (x left, y up, z forward), as Ready Player Me's
+AXIAL_BONES = ("Hips", "Spine", "Spine1", "Spine2", "Neck", "Head")
 # parts held rigidly by one joint (the mouth's own motion is in the morph targets)
 RIGID_PARTS = {"eye_left": "LeftEye", "eye_right": "RightEye", "upper_teeth": "Head",
                "lower_teeth": "Head", "tongue": "Head", "floor": "Hips"}
@@ -87,7 +100,8 @@ def bone_frame(head: np.ndarray, tail: np.ndarray, reference_z: np.ndarray,
 
 def build_skeleton(hm08_vertices_m: np.ndarray) -> Skeleton:
     """The skeleton of a (19158, 3) hm08 shape in metres (model frame, feet at 0): see the module
-    docstring.  Bones lacking ``roll_reference_z`` in the file keep their parent's z axis."""
+    docstring: :data:`AXIAL_BONES` upright, the others along their bone with the file's roll.
+    Bones lacking ``roll_reference_z`` in the file keep their parent's z axis."""
     hm08_m = np.asarray(hm08_vertices_m, np.float64)
     if hm08_m.shape != (19158, 3):
         raise ValueError(f"expected (19158, 3) hm08 vertices, got {hm08_m.shape}")
@@ -106,7 +120,7 @@ def build_skeleton(hm08_vertices_m: np.ndarray) -> Skeleton:
             ref = rotations[parents[i]][:, 2] if parents[i] >= 0 else np.array([0.0, 0.0, 1.0])
         positions[i] = head
         parent_x = rotations[parents[i]][:, 0] if parents[i] >= 0 else np.array([1.0, 0.0, 0.0])
-        rotations[i] = bone_frame(head, tail, ref, parent_x)
+        rotations[i] = np.eye(3) if name in AXIAL_BONES else bone_frame(head, tail, ref, parent_x)
     return Skeleton(names=names, parents=parents, positions=positions, rotations=rotations)
 
 
