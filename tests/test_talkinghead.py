@@ -142,11 +142,13 @@ def _assert_pose_follows_bones(r: dict, kind: str, view: str) -> None:
     deform, axes = r["deform"], r["axes"]
     errors = {b: _degrees(_frame(deform[b]) @ _frame(axes[b]).T) for b in AXIAL}
     assert max(errors.values()) < 3, f"mesh vs posed bone, degrees (rest frames not upright): {errors}"
-    # the face looks forward and stands upright within what TalkingHead's own head motion gives
-    # (its lookAt tilts the head back ~23 degrees at speech time, bodyRotateX about -0.2)
+    # the face looks forward and stands upright: TalkingHead's own speaking motion (its pose
+    # templates, bodyRotateX, the volume-driven nod) pitches the head 10-25 degrees down, so 30
+    # here; it looked 20-30 degrees *up* while page.html spoke before the camera had settled
     fwd, up = np.asarray(deform["Head"]["z"]), np.asarray(deform["Head"]["y"])
-    assert fwd[2] > np.cos(np.radians(35)), f"the face looks {np.degrees(np.arccos(fwd[2])):.0f} deg off forward"
-    assert up[1] > np.cos(np.radians(35)), f"the head's up is {np.degrees(np.arccos(up[1])):.0f} deg off vertical"
+    assert fwd[2] > np.cos(np.radians(30)), f"the face looks {np.degrees(np.arccos(fwd[2])):.0f} deg off forward"
+    assert fwd[1] < np.sin(np.radians(8)), f"the face looks {np.degrees(np.arcsin(fwd[1])):.0f} deg up"
+    assert up[1] > np.cos(np.radians(30)), f"the head's up is {np.degrees(np.arccos(up[1])):.0f} deg off vertical"
     # arms and hands untwisted: the hand's mesh turns about the forearm by less than 25 degrees
     for side in ("Left",):
         rel = _frame(deform[f"{side}Hand"]) @ _frame(deform[f"{side}ForeArm"]).T
@@ -158,7 +160,8 @@ def _assert_pose_follows_bones(r: dict, kind: str, view: str) -> None:
     if view == "head":
         # the face (between the eyes) near the centre of the head view, NDC (-1..1)
         eyes = (np.asarray(r["screen"]["LeftEye"]) + np.asarray(r["screen"]["RightEye"])) / 2
-        assert abs(eyes[0]) < 0.5 and abs(eyes[1]) < 0.3, f"the face sits at {eyes.round(2)} (NDC) in the head view"
+        # (TalkingHead's idle pose sways the hips and spine: ~0.2 right and ~0.35 down here)
+        assert abs(eyes[0]) < 0.4 and abs(eyes[1]) < 0.5, f"the face sits at {eyes.round(2)} (NDC) in the head view"
 
 
 def test_threejs_import(site):
