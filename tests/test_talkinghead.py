@@ -31,7 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 TOOLS = REPO / "tools" / "talkinghead"
 CHROMIUM = Path("/usr/bin/chromium")
 SPEECH_SECONDS = 3.0
-SCREENSHOT_COPY = Path("/tmp/mh3-talkinghead.png")   # copies: mh3-talkinghead-{bust,full,fitted}.png
+SCREENSHOT_COPY = Path("/tmp/toonface-talkinghead.png")   # copies: mh3-talkinghead-{bust,full,fitted}.png
 
 
 def _tools_or_skip() -> str:
