@@ -31,7 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 TOOLS = REPO / "tools" / "talkinghead"
 CHROMIUM = Path("/usr/bin/chromium")
 SPEECH_SECONDS = 3.0
-SCREENSHOT_COPY = Path("/tmp/toonface-talkinghead.png")   # copies: mh3-talkinghead-{bust,full,fitted}.png
+SCREENSHOT_COPY = Path("/tmp/toonface-talkinghead.png")   # copies: toonface-talkinghead-{bust,full,fitted}.png
 
 
 def _tools_or_skip() -> str:
@@ -113,7 +113,7 @@ def test_talkinghead_lipsyncs(site, tmp_path, kind, view):
     background = np.median(np.concatenate([img[0], img[-1][:5]]), axis=0)
     covered = (np.abs(img - background).sum(axis=2) > 30).mean()
     assert covered > (0.04 if kind == "full" else 0.12), f"the avatar covers only {covered:.1%} of the view"
-    shutil.copy(shot, SCREENSHOT_COPY.with_name(f"mh3-talkinghead-{kind}.png"))
+    shutil.copy(shot, SCREENSHOT_COPY.with_name(f"toonface-talkinghead-{kind}.png"))
 
 
 AXIAL = ("Hips", "Spine", "Spine1", "Spine2", "Neck", "Head")
