@@ -100,6 +100,35 @@ def test_jaw_open_moves_the_lower_teeth_down(built):
     assert np.median(tongue[:, 1]) < -0.002
 
 
+LIPS_CLOSED = 0.03     # of the mouth width: the widest inner-lip gap at rest
+JAW_OPENS = 0.15       # of the mouth width: the gap jawOpen = 1 opens at least
+
+
+def test_rest_lips_closed_and_jaw_open_opens_them(built):
+    """The sample portrait smiles with parted lips (a 6 mm gap once the expression is removed):
+    the rig's close_lips step brings the inner contours together; jawOpen still parts them."""
+    from toonface.templates.makehuman.lips import lip_arcs, lip_gap, mouth_width
+
+    avatar, _, model, _ = built
+    upper, lower, corners = lip_arcs(model)
+    rest = avatar.vertices
+    width = mouth_width(rest, corners)
+    gap_rest = float(lip_gap(rest, upper, lower).max())
+    opened = rest + avatar.expressions["jawOpen"]
+    gap_open = float(lip_gap(opened, upper, lower).max())
+    assert gap_rest < LIPS_CLOSED * width, (gap_rest, width)
+    assert gap_open > JAW_OPENS * width, (gap_open, width)
+    steps = [c["step"] for c in avatar.report["rig"]["corrections"]]
+    assert "close_lips" in steps
+
+
+def test_keep_expression_skips_close_lips(built):
+    _, fit, _, _ = built
+    rig = fit.template.rig(fit.fine.vertices, fit.observation, fit.coarse, keep_expression=True)
+    assert not [c for c in rig.corrections if c["step"] == "close_lips"]
+    assert np.allclose(rig.neutral, fit.fine.vertices)
+
+
 @pytest.mark.parametrize("side, upper, lower", [("Left", 386, 374), ("Right", 159, 145)])
 def test_blink_closes_the_lids(built, side, upper, lower):
     avatar, _, model, _ = built

@@ -20,9 +20,10 @@ from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks import topology as mpt
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
 from toonface.templates.builtin.rig import rig_eyeballs
-from toonface.templates.ict.rig import rig_ict
+from toonface.templates.ict.rig import neutralise, rig_ict, rig_system
 from toonface.templates.makehuman.body import build_body, hm08_to_metres
 from toonface.templates.makehuman.data import CREDIT, base_mesh
+from toonface.templates.makehuman.lips import close_lips
 from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.neutral import CREDITS
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
@@ -82,11 +83,26 @@ class MakeHumanTemplate:
 
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:
-        rigged = rig_ict(self._model, vertices, obs.blendshapes, keep_expression=keep_expression,
-                         expression_coefficients=coarse.expression_coefficients)
+        """The rest head (the coarse fit's expression removed, then the ``close_lips`` step of
+        lips.py unless ``keep_expression``), the face units transferred onto it (ICT's rig) and
+        the visemes."""
+        model = self._model
+        removed: dict[str, float] = {}
+        corrections: list[dict] = []
+        rest = np.asarray(vertices, dtype=np.float64)
+        if not keep_expression:
+            coeffs = coarse.expression_coefficients
+            rest, removed = neutralise(model, rest, coeffs if coeffs is not None else obs.blendshapes)
+            weld = model.weld if model.weld is not None else np.arange(len(rest))
+            system = rig_system(model)
+            rest, closed = close_lips(model, rest[weld], system.head.skin, system.skin_faces)
+            rest = rest[weld]
+            if closed:
+                corrections.append(closed)
+        rigged = rig_ict(model, rest, obs.blendshapes, keep_expression=True)
         expressions = dict(rigged.expressions)
         expressions.update(viseme_shapes(expressions))
-        return RigOutput(rigged.neutral, expressions, rigged.removed)
+        return RigOutput(rigged.neutral, expressions, removed, tuple(corrections))
 
     def eyeballs(self, vertices: np.ndarray, pose: Pose, image: np.ndarray, obs: FaceObservation,
                  landmarks2d: np.ndarray) -> tuple[Eyeball, ...]:
