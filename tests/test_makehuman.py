@@ -59,6 +59,41 @@ def test_registry_names_the_template_and_its_kinds():
         get_template("makehuman:torso")
 
 
+def test_body_option_selects_the_kind():
+    """``--body`` / ``Options.body`` become the body template's argument; other templates refuse it."""
+    from toonface.templates.registry import template_spec
+
+    assert template_spec("makehuman", None) == "makehuman"
+    assert template_spec("makehuman", "full") == "makehuman:full"
+    assert template_spec("makehuman:head", "head") == "makehuman:head"
+    assert template_spec("builtin", None) == "builtin"
+    with pytest.raises(TemplateError, match="--body"):
+        template_spec("builtin", "full")
+    with pytest.raises(TemplateError, match="--body"):
+        template_spec("makehuman:head", "full")
+    with pytest.raises(TemplateError, match="body kind"):
+        template_spec("makehuman", "torso")
+
+
+def test_cli_body_on_a_template_without_one_exits_8(tmp_path, capsys):
+    from toonface.apps.cli import main
+
+    rc = main(["make", "--sample", "--body", "full", "-o", str(tmp_path / "out"), "--quiet"])
+    assert rc == 8
+    assert "--body" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_options_body_builds_that_kind():
+    _data_or_skip()
+    pytest.importorskip("mediapipe")
+    import toonface
+    from toonface.pipeline import Options, fit_face
+
+    fit = fit_face(toonface.sample_portrait(512), Options(template="makehuman", body="head", style="none"))
+    assert fit.template.kind == "head"
+
+
 def test_landmarks_land_on_the_detections(built):
     """The fitted mesh's 468 MediaPipe points and iBUG-68 points, projected, against the
     detections on the sample portrait (512 px, face about 300 px wide)."""

@@ -25,7 +25,7 @@ from toonface.landmarks.detect import detect_face
 from toonface.stylize.styles import stylize
 from toonface.templates.base import RigOutput, Template
 from toonface.templates.makehuman.neutral import CREDITS as MAKEHUMAN_CREDITS, REST_POSE, neutral_parts
-from toonface.templates.registry import get_template
+from toonface.templates.registry import get_template, template_spec
 from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage, Pose
 from toonface.version import __version__
 
@@ -43,6 +43,7 @@ class Options:
     rig: bool = True
     keep_expression: bool = False
     template: str = "builtin"
+    body: str | None = None    # body-kind templates (makehuman): head, bust or full; None: the template's default
     eye_refine: bool = False   # measured: helps only some cartoon eyes (docs/EVALUATION.md)
     max_side: int = 2048
     landmarker_model: str | None = None
@@ -122,7 +123,7 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
             if styled.landmarks is not None:
                 obs = replace(obs, landmarks=styled.landmarks)
     with timer.stage("template"):
-        template = get_template(opt.template)
+        template = get_template(template_spec(opt.template, opt.body))
     with timer.stage("coarse"):
         result = template.fit_coarse(obs, detector_response=opt.detector_response, note=timer.note)
         coarse = result.fit

@@ -29,6 +29,7 @@ from toonface.io.files import atomic_write_bytes, defer_signal
 from toonface.io.samples import sample_portrait
 from toonface.pipeline import Options, make_avatar
 from toonface.stylize.styles import parse_style
+from toonface.templates.registry import template_spec
 from toonface.version import __version__
 
 EPILOG_MAKE = """\
@@ -72,6 +73,7 @@ def cmd_make(args: argparse.Namespace) -> int:
     check_model_file(args.landmarker_model, "--landmarker-model")
     check_model_file(args.segmenter_model, "--segmenter-model")
     parse_style(args.style)
+    template_spec(args.template, args.body)      # a --body the template takes no body for: exit 8 now
     outdir = Path(args.output)
     check_output(outdir, "dir")
     _check_outdir(outdir, args.force)
@@ -80,7 +82,7 @@ def cmd_make(args: argparse.Namespace) -> int:
                    style=args.style, exaggerate=args.exaggerate, rig=not args.no_rig,
                    keep_expression=args.keep_expression,
                    landmarker_model=args.landmarker_model, segmenter_model=args.segmenter_model,
-                   template=args.template, detector_response=not args.geometric_landmarks)
+                   template=args.template, body=args.body, detector_response=not args.geometric_landmarks)
     source = sample_portrait(args.sample_size) if args.sample else args.image
     avatar = make_avatar(source, options=opts, progress=progress)
     progress("export", 0, 0)
@@ -129,6 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="builtin (default: the paper's face-only model), makehuman[:bust|head|full] (MakeHuman's "
                         "CC0 body with a Mixamo skeleton, ARKit shapes and visemes; bust by default) or "
                         "ict:PATH (an ICT-FaceKit checkout)")
+    m.add_argument("--body", choices=("head", "bust", "full"), default=None,
+                   help="makehuman: how much of the body, head, bust (default) or full; "
+                        "--template makehuman --body full is --template makehuman:full")
     m.add_argument("--geometric-landmarks", action="store_true",
                    help="ict: fit the landmarks through the registered canonical mesh instead of "
                         "MediaPipe's response to the template, measured on renders once (~1 min) and cached")

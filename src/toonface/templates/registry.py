@@ -1,11 +1,13 @@
 """Templates by name: ``NAME`` or ``NAME:ARGUMENT`` (``builtin``, ``ict:PATH``, ``makehuman``,
-``makehuman:full``).  One line a template."""
+``makehuman:full``).  One line a template.  A body kind (``--body``, ``Options.body``) is the
+argument of the templates in :data:`BODY_TEMPLATES` (:func:`template_spec` combines the two)."""
 from __future__ import annotations
 
 from toonface.errors import TemplateError
 from toonface.templates.base import Template
 from toonface.templates.builtin.template import BuiltinTemplate
 from toonface.templates.ict.template import IctTemplate
+from toonface.templates.makehuman.template import KINDS as MAKEHUMAN_KINDS
 from toonface.templates.makehuman.template import MakeHumanTemplate
 
 # name -> (loader taking the text after "NAME:", whether that argument is required (True), not
@@ -15,6 +17,27 @@ TEMPLATES = {
     "ict": (IctTemplate.load, True, "ICT-FaceKit full head, PATH = your ICT-FaceKit checkout"),
     "makehuman": (MakeHumanTemplate.load, None, "MakeHuman CC0 head and body, KIND = bust (default), head or full"),
 }
+
+# templates whose ARGUMENT is a body kind, and the kinds
+BODY_TEMPLATES = {"makehuman": MAKEHUMAN_KINDS}
+
+
+def template_spec(template: str, body: str | None) -> str:
+    """``template`` with ``body`` (None: the template's default) as its argument:
+    ``("makehuman", "full")`` -> ``"makehuman:full"``.  A template that takes no body, or a
+    spec that already names another one, is a TemplateError naming ``--body``."""
+    if body is None:
+        return template
+    name, sep, argument = template.partition(":")
+    kinds = BODY_TEMPLATES.get(name)
+    if kinds is None:
+        takes = ", ".join(BODY_TEMPLATES)
+        raise TemplateError(f"--body {body}: template {name!r} takes no body (only {takes} does)")
+    if body not in kinds:
+        raise TemplateError(f"--body {body}: unknown body kind (one of {', '.join(kinds)})")
+    if sep and argument != body:
+        raise TemplateError(f"--body {body} contradicts --template {template}")
+    return f"{name}:{body}"
 
 
 def available() -> str:
