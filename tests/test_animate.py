@@ -18,6 +18,7 @@ from toonface.apps.animate import (  # noqa: E402
     WeightsPlayer,
     animate,
     euler_to_matrix,
+    head_turn,
     matrix_to_euler,
     read_weights,
     write_weights,
@@ -314,3 +315,49 @@ def test_animate_video_driven(loaded, tmp_path):
     head = w[:, [names.index(h) for h in HEAD_CHANNELS]]
     assert np.all(np.abs(head) < 60) and np.ptp(head, axis=0).max() > 1.0  # the head moves, plausibly
     assert np.all((w[:, :52] >= 0) & (w[:, :52] <= 1))
+
+
+@pytest.fixture(scope="module")
+def skinned(tmp_path_factory):
+    """MakeHuman's neutral bust (skinned, Mixamo skeleton) through write_glb and load_glb."""
+    from toonface.errors import TemplateError
+    from toonface.io.gltf_write import write_glb
+    from toonface.pipeline import neutral_avatar
+
+    try:
+        avatar = neutral_avatar("bust")
+    except TemplateError as exc:
+        pytest.skip(str(exc))
+    path = tmp_path_factory.mktemp("skinned") / "avatar.glb"
+    write_glb(avatar, path)
+    return load_glb(path)
+
+
+def test_head_turn_of_a_skinned_avatar(skinned):
+    """The head takes the whole turn about the Head joint, the shoulders none; the framing
+    leaves out the floor marker and the body below the shoulders."""
+    turn = head_turn(skinned)
+    assert turn is not None
+    v = skinned.vertices
+    nose = np.argmax(v[:, 2] * (v[:, 1] > turn.centre[1]))
+    assert turn.weight[nose] == pytest.approx(1.0)
+    assert turn.weight[np.argmin(v[:, 1])] == pytest.approx(0.0)
+    assert turn.framed[:, 1].min() > turn.centre[1] - 0.3
+
+
+@needs_gl
+def test_animate_weights_on_a_skinned_avatar(skinned, tmp_path):
+    """A weights file on the MakeHuman bust: the mouth opens and the head turns, the shoulders
+    (the bottom rows of the frame) stay where they were."""
+    csv_path = tmp_path / "w.csv"
+    csv_path.write_text("jawOpen,headYaw\n0,0\n0.5,15\n1,30\n")
+    out = tmp_path / "skinned.mp4"
+    summary = animate(skinned, WeightsPlayer.from_file(csv_path, skinned.expression_names), out, size=128)
+    assert summary["frames"] == 3
+    frames = _frames(out)
+    diff = np.abs(frames[-1].astype(int) - frames[0].astype(int)).sum(axis=2) > 40
+    top, bottom = diff[:64].sum(), diff[112:].sum()
+    assert top > 200, top                    # the head turned (and the mouth opened)
+    assert bottom < 0.2 * top, (top, bottom)
+    face = (frames[0].astype(int).sum(axis=2) < 600)
+    assert face[:64].sum() > 0.1 * 64 * 128  # the head fills the frame (not a dot above a floor marker)

@@ -73,7 +73,7 @@ from toonface.io.assets import FACE_LANDMARKER, load_model
 from toonface.io.files import atomic_write_bytes, commit_file, discard_file, temporary_sibling
 from toonface.landmarks.detect import mp_image, native_stderr_silenced, quiet_native_logs
 from toonface.landmarks.topology import ARKIT_NAMES
-from toonface.render.gl import orbit_view, render_avatar
+from toonface.render.gl import orbit_view, render_avatar, render_meshes
 
 __all__ = [
     "HEAD_CHANNELS",
@@ -641,6 +641,66 @@ def head_view(vertices: np.ndarray, size: tuple[int, int], margin: float = 0.14)
     return orbit_view(v, 0.0, 0.0, size=size, margin=margin), centre
 
 
+NECK_SHARE = 0.5        # a skinned avatar's neck joint takes this share of the head turn
+FRAME_BELOW_NECK_M = 0.1  # a skinned avatar is framed from this far below its neck joint up
+
+
+@dataclass(frozen=True)
+class HeadTurn:
+    """How :func:`animate` turns a skinned avatar's head (one with a ``Head`` joint):
+    ``weight`` (n,) how much of the turn each mesh vertex takes (its skin weights on the head
+    and the joints below it, plus :data:`NECK_SHARE` of its neck weights; the eyeballs take it
+    all), about ``centre`` (3,) the head joint; ``framed`` the vertices the camera frames (the
+    head, neck and shoulders: everything above ``FRAME_BELOW_NECK_M`` under the neck joint)."""
+
+    weight: np.ndarray
+    centre: np.ndarray
+    framed: np.ndarray
+
+
+def head_turn(avatar) -> HeadTurn | None:
+    """The :class:`HeadTurn` of a skinned avatar, None for one without a skeleton or a ``Head``
+    joint (turned rigidly about its bounding-box centre instead)."""
+    sk, skin = avatar.skeleton, avatar.skin
+    if sk is None or skin is None or "Head" not in sk.names:
+        return None
+    head = sk.names.index("Head")
+    share = np.zeros(len(sk.names))
+    share[head] = 1.0
+    for j, parent in enumerate(sk.parents):     # parents come before children
+        if parent >= 0 and share[parent] == 1.0:
+            share[j] = 1.0
+    neck = sk.names.index("Neck") if "Neck" in sk.names else -1
+    if neck >= 0:
+        share[neck] = NECK_SHARE
+    weight = np.sum(share[skin.joints] * skin.weights, axis=1)
+    v = np.asarray(avatar.vertices, dtype=np.float64)
+    floor = sk.positions[neck if neck >= 0 else head, 1] - FRAME_BELOW_NECK_M
+    eyes = [np.asarray(e.vertices) for e in avatar.eyeballs or ()]
+    framed = np.concatenate([v[v[:, 1] > floor]] + eyes)
+    return HeadTurn(weight, np.asarray(sk.positions[head], dtype=np.float64), framed)
+
+
+def turned(vertices: np.ndarray, rotation: np.ndarray, centre: np.ndarray, weight: np.ndarray | float) -> np.ndarray:
+    """``vertices`` moved ``weight`` of the way to their rotation by ``rotation`` about ``centre``."""
+    v = np.asarray(vertices, dtype=np.float64)
+    rot = (v - centre) @ np.asarray(rotation, dtype=np.float64).T + centre
+    w = np.asarray(weight, dtype=np.float64)
+    return v + (w[:, None] if w.ndim else w) * (rot - v)
+
+
+def render_turned(avatar, turn: HeadTurn, view: np.ndarray, size: int, weights: np.ndarray,
+                  rotation: np.ndarray, background, samples: int) -> np.ndarray:
+    """One frame of a skinned avatar: posed by its morph targets, the head (and half the neck)
+    turned about the head joint by ``rotation``, the eyeballs with it."""
+    verts = turned(avatar.pose(weights), rotation, turn.centre, turn.weight)
+    meshes = [(verts, avatar.faces, avatar.texture.uv, avatar.texture.image)]
+    for eye, ev in zip(avatar.eyeballs or (), avatar.pose_eyes(weights)):
+        meshes.append((turned(ev, rotation, turn.centre, 1.0), eye.faces, eye.uv, eye.texture))
+    rgb, _ = render_meshes(meshes, view, (size, size), background=background, shading="lambert", samples=samples)
+    return rgb
+
+
 def posed_view(front: np.ndarray, centre: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """``front @ T(centre) @ R @ T(-centre)``: the head turned about its centre."""
     m = np.eye(4)
@@ -758,8 +818,9 @@ def animate(avatar, source, out_path: str | os.PathLike, *, side_by_side: bool =
         total = min(total, max_frames) if total else max_frames
     names = avatar.expression_names
     eyes = [e.vertices for e in avatar.eyeballs or ()]
+    turn = head_turn(avatar)
     frame_verts = np.concatenate([np.asarray(avatar.vertices)] + [np.asarray(e) for e in eyes])
-    front, centre = head_view(frame_verts, (size, size))
+    front, centre = head_view(frame_verts if turn is None else turn.framed, (size, size))
 
     writer = None
     stages: dict[str, list[float]] = {k: [] for k in ("decode", "detect", "smooth", "render", "encode")}
@@ -774,9 +835,13 @@ def animate(avatar, source, out_path: str | os.PathLike, *, side_by_side: bool =
                 stages.setdefault(k, []).append(v)
             no_face += not frame.face_found
             t0 = time.perf_counter()
-            view = posed_view(front, centre, frame.rotation)
-            rgb, _ = render_avatar(avatar, view, (size, size), shading="lambert", background=background,
-                                   weights=np.asarray(frame.weights, np.float32), samples=samples)
+            if turn is None:
+                view = posed_view(front, centre, frame.rotation)
+                rgb, _ = render_avatar(avatar, view, (size, size), shading="lambert", background=background,
+                                       weights=np.asarray(frame.weights, np.float32), samples=samples)
+            else:
+                rgb = render_turned(avatar, turn, front, size, np.asarray(frame.weights, np.float32),
+                                    frame.rotation, background, samples)
             t1 = time.perf_counter()
             if side_by_side:
                 if frame.image is None:
