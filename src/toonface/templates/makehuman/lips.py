@@ -2,14 +2,15 @@
 removed (a portrait showing its teeth) are brought together on the rest head, as the built-in
 rig's :func:`toonface.templates.builtin.rig.close_open_mouth` does for the face-only template.
 
-The inner lip contour is hm08's mouth opening (``parts["mouth_opening"]``, an ordered loop of
-38 vertices), split into its upper and lower arcs at the two mouth corners, which are found
-through the MediaPipe correspondence (``landmark_vertices`` of landmarks 78 and 308; the upper
-arc is the one holding landmark 13).  Each arc vertex moves half way towards the other arc at
-the same x (its height and depth there, linearly interpolated), so the contours meet
-:data:`CLEARANCE_M` apart; the corners stay.  The rest of the skin within :data:`REGION_M` of
-the mouth (lips, chin, cheeks, the mouth cavity behind the lips) follows by a biharmonic fill
-(``L^T L x = 0`` on the welded skin with the arcs and the region's rim as handles).  Teeth,
+The inner lip contours are the vertices of MediaPipe's 18 inner-lip landmarks (INNER_LIPS in
+landmarks/topology.py, through ``landmark_vertices``; the fine stage pinned them to the photo's
+inner lips), upper ``k`` facing lower ``k``, and the two corners.  (hm08's
+``parts["mouth_opening"]`` is not used: hm08 is closed at the mouth, so that rim is the lips'
+contact ring and mixes upper and lower lip vertices.)  Each facing pair apart by more than
+:data:`CLEARANCE_M` meets half way in height and depth, :data:`CLEARANCE_M` apart; the corners
+stay.  The rest of the skin within :data:`REGION_M` of the mouth (lips, chin, cheeks, the mouth
+cavity behind the lips) follows by a biharmonic fill (``L^T L x = 0`` on the welded skin with
+the contours and the region's rim as handles), so the lips' inner rolls fold back in.  Teeth,
 gums and tongue are rigid parts and stay where the fit put them.
 """
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 
 from toonface.geom.laplacian import adjacency, uniform_laplacian
+from toonface.landmarks import topology as mpt
 from toonface.templates.builtin.rig import LIP_GAP_TO_CLOSE
 from toonface.types import FaceModel
 
@@ -26,57 +28,45 @@ REGION_M = 0.035        # skin within this of the mouth centre follows the lips
 MOVED_M = 1e-4          # a vertex moved by more than 0.1 mm counts as moved in the report
 
 
+UPPER = mpt.INNER_LIPS[19:10:-1]   # 191 80 81 82 13 312 311 310 415: right corner to left
+LOWER = mpt.INNER_LIPS[1:10]       # 95 88 178 87 14 317 402 318 324: the same, facing them
+CORNERS = mpt.INNER_LIPS[[0, 10]]  # 78, 308
+
+
 def lip_arcs(model: FaceModel) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Welded ``(upper, lower, corners)`` vertex ids of the inner lip contour, or None where the
-    model has no ordered mouth loop holding both corners."""
-    if "mouth_opening" not in model.parts:
+    """Welded ``(upper, lower, corners)`` vertex ids of the inner lip contours through the
+    MediaPipe correspondence (``landmark_vertices``): ``upper[k]`` faces ``lower[k]``; None
+    where the model lacks one of them."""
+    lv = model.landmark_vertices
+    ids = lv[np.concatenate([UPPER, LOWER, CORNERS])]
+    if np.any(ids < 0):
         return None
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
-    loop = weld[np.asarray(model.parts["mouth_opening"])]
-    lv = model.landmark_vertices
-    right, left, top = (int(weld[lv[i]]) if lv[i] >= 0 else -1 for i in (78, 308, 13))
-    where = {int(v): k for k, v in enumerate(loop)}
-    if right not in where or left not in where:
-        return None
-    a, b = sorted((where[right], where[left]))
-    arc1, arc2 = loop[a + 1:b], np.concatenate([loop[b + 1:], loop[:a]])
-    if len(arc1) == 0 or len(arc2) == 0:
-        return None
-    upper_first = top in set(arc1.tolist()) if top >= 0 else (
-        model.vertices[arc1, 1].mean() > model.vertices[arc2, 1].mean())
-    upper, lower = (arc1, arc2) if upper_first else (arc2, arc1)
-    return upper, lower, np.array([right, left])
+    ids = weld[ids]
+    return ids[:9], ids[9:18], ids[18:]
 
 
 def lip_gap(vertices: np.ndarray, upper: np.ndarray, lower: np.ndarray) -> np.ndarray:
-    """The vertical opening (metres, + apart, - crossed) at each upper arc vertex: its height
-    less the lower arc's at the same x."""
-    lx = vertices[lower, 0]
-    order = np.argsort(lx)
-    return vertices[upper, 1] - np.interp(vertices[upper, 0], lx[order], vertices[lower, 1][order])
+    """The vertical opening (metres, + apart, - crossed) between each facing pair."""
+    return vertices[upper, 1] - vertices[lower, 1]
 
 
 def mouth_width(vertices: np.ndarray, corners: np.ndarray) -> float:
     return float(np.linalg.norm(vertices[corners[0]] - vertices[corners[1]]))
 
 
-def _towards(vertices: np.ndarray, ids: np.ndarray, other: np.ndarray, side: float) -> np.ndarray:
-    """(len(ids), 3) moves: half way to the other arc's (y, z) at each vertex's x, stopping
-    CLEARANCE_M / 2 short on ``side`` (+1 above, -1 below); only where the arcs are apart by
-    more than the clearance."""
-    ox = vertices[other, 0]
-    order = np.argsort(ox)
-    x = vertices[ids, 0]
-    oy = np.interp(x, ox[order], vertices[other, 1][order])
-    oz = np.interp(x, ox[order], vertices[other, 2][order])
-    y, z = vertices[ids, 1], vertices[ids, 2]
-    gap = side * (y - oy)
-    move = np.zeros((len(ids), 3))
-    open_ = gap > CLEARANCE_M
-    mid_y = 0.5 * (y + oy) + side * 0.5 * CLEARANCE_M
-    move[open_, 1] = (mid_y - y)[open_]
-    move[open_, 2] = (0.5 * (oz - z))[open_]
-    return move
+def meeting_moves(vertices: np.ndarray, upper: np.ndarray, lower: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(9, 3) moves of the upper and the lower contour: each pair apart by more than
+    CLEARANCE_M meets half way (height and depth), CLEARANCE_M apart vertically."""
+    up, lo = vertices[upper], vertices[lower]
+    open_ = (up[:, 1] - lo[:, 1]) > CLEARANCE_M
+    mid = 0.5 * (up + lo)
+    mu, ml = np.zeros_like(up), np.zeros_like(lo)
+    mu[open_, 1] = (mid[:, 1] + 0.5 * CLEARANCE_M - up[:, 1])[open_]
+    ml[open_, 1] = (mid[:, 1] - 0.5 * CLEARANCE_M - lo[:, 1])[open_]
+    mu[open_, 2] = (mid[:, 2] - up[:, 2])[open_]
+    ml[open_, 2] = (mid[:, 2] - lo[:, 2])[open_]
+    return mu, ml
 
 
 def close_lips(model: FaceModel, vertices: np.ndarray, skin: np.ndarray,
@@ -94,8 +84,7 @@ def close_lips(model: FaceModel, vertices: np.ndarray, skin: np.ndarray,
     if widest <= LIP_GAP_TO_CLOSE * width:
         return vertices, None
     handles = np.concatenate([upper, lower, corners])
-    values = np.vstack([_towards(vertices, upper, lower, +1.0), _towards(vertices, lower, upper, -1.0),
-                        np.zeros((2, 3))])
+    values = np.vstack([*meeting_moves(vertices, upper, lower), np.zeros((2, 3))])
     centre = vertices[handles].mean(axis=0)
     region = skin[np.linalg.norm(vertices[skin] - centre, axis=1) < REGION_M]
     region = np.union1d(region, handles)
