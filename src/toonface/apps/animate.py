@@ -11,7 +11,8 @@ Per frame a *driver* gives the expression weights (ARKit names) and the head rot
   the format is in docs/ANIMATION.md).
 
 :func:`animate` poses the avatar with each frame's weights (``render_avatar(..., weights=w)``),
-turns the head about its bounding-box centre by the head rotation, renders it with a fixed
+turns the head about its bounding-box centre by the head rotation (a skinned avatar: its head
+about the ``Head`` joint by its skin weights, :func:`head_turn`), renders it with a fixed
 orthographic front camera and writes an MP4 (optionally the input frame beside it).
 
 Head rotation
