@@ -644,6 +644,7 @@ def head_view(vertices: np.ndarray, size: tuple[int, int], margin: float = 0.14)
 
 NECK_SHARE = 0.5        # a skinned avatar's neck joint takes this share of the head turn
 FRAME_BELOW_NECK_M = 0.1  # a skinned avatar is framed from this far below its neck joint up
+FRAME_HALF_WIDTH_M = 0.25  # ... and this far either side of its head joint (a full body's arms cut)
 
 
 @dataclass(frozen=True)
@@ -652,7 +653,8 @@ class HeadTurn:
     ``weight`` (n,) how much of the turn each mesh vertex takes (its skin weights on the head
     and the joints below it, plus :data:`NECK_SHARE` of its neck weights; the eyeballs take it
     all), about ``centre`` (3,) the head joint; ``framed`` the vertices the camera frames (the
-    head, neck and shoulders: everything above ``FRAME_BELOW_NECK_M`` under the neck joint)."""
+    head, neck and shoulders: everything above ``FRAME_BELOW_NECK_M`` under the neck joint and
+    within ``FRAME_HALF_WIDTH_M`` of the head joint sideways)."""
 
     weight: np.ndarray
     centre: np.ndarray
@@ -678,7 +680,8 @@ def head_turn(avatar) -> HeadTurn | None:
     v = np.asarray(avatar.vertices, dtype=np.float64)
     floor = sk.positions[neck if neck >= 0 else head, 1] - FRAME_BELOW_NECK_M
     eyes = [np.asarray(e.vertices) for e in avatar.eyeballs or ()]
-    framed = np.concatenate([v[v[:, 1] > floor]] + eyes)
+    near = (v[:, 1] > floor) & (np.abs(v[:, 0] - sk.positions[head, 0]) < FRAME_HALF_WIDTH_M)
+    framed = np.concatenate([v[near]] + eyes)
     return HeadTurn(weight, np.asarray(sk.positions[head], dtype=np.float64), framed)
 
 
