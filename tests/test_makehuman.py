@@ -140,7 +140,7 @@ JAW_OPENS = 0.15       # of the mouth width: the gap jawOpen = 1 opens at least
 
 
 def test_rest_lips_closed_and_jaw_open_opens_them(built):
-    """The sample portrait smiles with parted lips (a 6 mm gap once the expression is removed):
+    """The sample portrait smiles with parted lips (9.5 mm apart at the inner-lip landmarks once the expression is removed):
     the rig's close_lips step brings the inner contours together; jawOpen still parts them."""
     from toonface.templates.makehuman.lips import lip_arcs, lip_gap, mouth_width
 
