@@ -59,6 +59,41 @@ def test_registry_names_the_template_and_its_kinds():
         get_template("makehuman:torso")
 
 
+def test_body_option_selects_the_kind():
+    """``--body`` / ``Options.body`` become the body template's argument; other templates refuse it."""
+    from toonface.templates.registry import template_spec
+
+    assert template_spec("makehuman", None) == "makehuman"
+    assert template_spec("makehuman", "full") == "makehuman:full"
+    assert template_spec("makehuman:head", "head") == "makehuman:head"
+    assert template_spec("builtin", None) == "builtin"
+    with pytest.raises(TemplateError, match="--body"):
+        template_spec("builtin", "full")
+    with pytest.raises(TemplateError, match="--body"):
+        template_spec("makehuman:head", "full")
+    with pytest.raises(TemplateError, match="body kind"):
+        template_spec("makehuman", "torso")
+
+
+def test_cli_body_on_a_template_without_one_exits_8(tmp_path, capsys):
+    from toonface.apps.cli import main
+
+    rc = main(["make", "--sample", "--body", "full", "-o", str(tmp_path / "out"), "--quiet"])
+    assert rc == 8
+    assert "--body" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_options_body_builds_that_kind():
+    _data_or_skip()
+    pytest.importorskip("mediapipe")
+    import toonface
+    from toonface.pipeline import Options, fit_face
+
+    fit = fit_face(toonface.sample_portrait(512), Options(template="makehuman", body="head", style="none"))
+    assert fit.template.kind == "head"
+
+
 def test_landmarks_land_on_the_detections(built):
     """The fitted mesh's 468 MediaPipe points and iBUG-68 points, projected, against the
     detections on the sample portrait (512 px, face about 300 px wide)."""
@@ -98,6 +133,35 @@ def test_jaw_open_moves_the_lower_teeth_down(built):
     assert np.abs(upper).max() < 0.001
     tongue = d[model.parts["gums_tongue"]]
     assert np.median(tongue[:, 1]) < -0.002
+
+
+LIPS_CLOSED = 0.03     # of the mouth width: the widest inner-lip gap at rest
+JAW_OPENS = 0.15       # of the mouth width: the gap jawOpen = 1 opens at least
+
+
+def test_rest_lips_closed_and_jaw_open_opens_them(built):
+    """The sample portrait smiles with parted lips (9.5 mm apart at the inner-lip landmarks once the expression is removed):
+    the rig's close_lips step brings the inner contours together; jawOpen still parts them."""
+    from toonface.templates.makehuman.lips import lip_arcs, lip_gap, mouth_width
+
+    avatar, _, model, _ = built
+    upper, lower, corners = lip_arcs(model)
+    rest = avatar.vertices
+    width = mouth_width(rest, corners)
+    gap_rest = float(lip_gap(rest, upper, lower).max())
+    opened = rest + avatar.expressions["jawOpen"]
+    gap_open = float(lip_gap(opened, upper, lower).max())
+    assert gap_rest < LIPS_CLOSED * width, (gap_rest, width)
+    assert gap_open > JAW_OPENS * width, (gap_open, width)
+    steps = [c["step"] for c in avatar.report["rig"]["corrections"]]
+    assert "close_lips" in steps
+
+
+def test_keep_expression_skips_close_lips(built):
+    _, fit, _, _ = built
+    rig = fit.template.rig(fit.fine.vertices, fit.observation, fit.coarse, keep_expression=True)
+    assert not [c for c in rig.corrections if c["step"] == "close_lips"]
+    assert np.allclose(rig.neutral, fit.fine.vertices)
 
 
 @pytest.mark.parametrize("side, upper, lower", [("Left", 386, 374), ("Right", 159, 145)])
