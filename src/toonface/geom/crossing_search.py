@@ -15,13 +15,13 @@ MARGIN = 1e-9      # barycentric and segment-parameter margin: touching is not c
 EPS = 1e-12        # |det| below this: the segment is parallel to the triangle
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cell_key(x, y, z):
     """One int64 per grid cell (x, y, z)."""
     return (x * 1_000_003 + y) * 1_000_033 + z
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_hits(p0, p1, a, b, c):
     """Segment p0-p1 crosses triangle abc strictly inside (Moller-Trumbore)."""
     d0, d1, d2 = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
@@ -44,7 +44,7 @@ def segment_hits(p0, p1, a, b, c):
     return u > MARGIN and v > MARGIN and u + v < 1 - MARGIN and t > MARGIN and t < 1 - MARGIN
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def crossing_pairs(v, edges, f, size):
     """(k,) int64 keys ``e * len(f) + t``, unsorted and each once, of every edge ``e`` of
     ``edges`` (m, 2) that passes strictly through a triangle ``t`` of ``f`` (t, 3) it does not
@@ -122,3 +122,27 @@ def crossing_pairs(v, edges, f, size):
                             out[count] = e * nt + t
                             count += 1
     return out[:count]
+
+
+@njit(cache=True, nogil=True)
+def rows_in_box(v, rows, lo, hi):
+    """(len(rows),) bool: the rows of ``rows`` (r, k) vertex indices (triangles, edges) whose
+    vertices' bounding box meets the box ``lo``..``hi`` (3,) (closed: touching counts).  The
+    same comparisons as ``np.all((v[rows].min(1) <= hi) & (v[rows].max(1) >= lo), axis=1)``,
+    without the (r, k, 3) gather."""
+    r, k = rows.shape[0], rows.shape[1]
+    out = np.empty(r, np.bool_)
+    for i in range(r):
+        inside = True
+        for ax in range(3):
+            first = v[rows[i, 0], ax]
+            low, high = first, first
+            for j in range(1, k):
+                x = v[rows[i, j], ax]
+                low = min(low, x)
+                high = max(high, x)
+            if not (low <= hi[ax] and high >= lo[ax]):
+                inside = False
+                break
+        out[i] = inside
+    return out

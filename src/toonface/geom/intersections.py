@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from toonface.geom.crossing_search import crossing_pairs
+from toonface.geom.crossing_search import crossing_pairs, rows_in_box
 from toonface.geom.laplacian import adjacency, solve_with_fixed
 
 
@@ -134,9 +134,7 @@ def _crossings_after_move(v: np.ndarray, faces: np.ndarray, edges: np.ndarray, b
     moved[moved_ids] = True
     kept = before[~moved[before].any(axis=1)]
     lo, hi = v[moved_ids].min(axis=0) - pad, v[moved_ids].max(axis=0) + pad
-    tv, ev = v[faces], v[edges]
-    near_f = np.all((tv.min(axis=1) <= hi) & (tv.max(axis=1) >= lo), axis=1)
-    near_e = np.all((ev.min(axis=1) <= hi) & (ev.max(axis=1) >= lo), axis=1)
+    near_f, near_e = rows_in_box(v, faces, lo, hi), rows_in_box(v, edges, lo, hi)
     f_near, e_near = faces[near_f], edges[near_e]
     f_moved, e_moved = f_near[moved[f_near].any(axis=1)], e_near[moved[e_near].any(axis=1)]
     found = [kept]
@@ -205,5 +203,5 @@ def faces_near(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, pad: 
     if not moved.any():
         return np.zeros(0, np.int64)
     lo, hi = vertices[moved].min(axis=0) - pad, vertices[moved].max(axis=0) + pad
-    tv = vertices[faces]
-    return np.flatnonzero(np.all((tv.min(axis=1) <= hi) & (tv.max(axis=1) >= lo), axis=1))
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    return np.flatnonzero(rows_in_box(v, np.ascontiguousarray(faces, np.int64), lo, hi))
