@@ -580,42 +580,44 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
 
     out = dict(shapes)
     alone = [n for n in shapes if n in moves_lips and n not in UNFOLD_EXEMPT] if singles else []
-    # the shapes alone are independent of each other: two at a time (numpy lets go of the GIL)
+    # the shapes alone are independent of each other: two at a time (numpy and the compiled
+    # crossing search let go of the GIL)
     with ThreadPoolExecutor(max_workers=2) as pool:
         for name, delta in zip(alone, pool.map(lambda n: mend((n,), shapes), alone)):
             out[name] = out[name] + delta
             if not np.any(delta):
                 known[(name,)] = (out[name],)
-    # the mixes in order, smallest first: each one's correction goes to the shapes it adds to
-    # the mixes before it (those are clean already and stay so).  Then the shapes alone in the
-    # mixes are checked again (a mix's correction may have undone one), and the mixes once more
-    # if that changed anything: the mixes are mended last
-    mixes = [g for g in CHECKED_COMBOS if all(n in out for n in g)]
-    members = sorted({n for g in mixes for n in g if n in moves_lips and n not in UNFOLD_EXEMPT}, key=list(out).index)
+        # the mixes in order, smallest first: each one's correction goes to the shapes it adds to
+        # the mixes before it (those are clean already and stay so).  Then the shapes alone in the
+        # mixes are checked again (a mix's correction may have undone one), and the mixes once more
+        # if that changed anything: the mixes are mended last
+        mixes = [g for g in CHECKED_COMBOS if all(n in out for n in g)]
+        members = sorted({n for g in mixes for n in g if n in moves_lips and n not in UNFOLD_EXEMPT}, key=list(out).index)
 
-    def mend_mixes() -> bool:
-        changed, done = False, []
-        for group in mixes:
-            delta = mend(group, out)
-            if np.any(delta):
-                changed = True
-                inner = max((d for d in done if set(d) < set(group)), key=len, default=())
-                takers = [n for n in group if n not in inner and n in moves_lips] or list(group)
-                for n, w in zip(takers, _shares(out, takers)):
-                    out[n] = out[n] + w[:, None] * delta
-            done.append(group)
-        return changed
+        def mend_mixes() -> bool:
+            changed, done = False, []
+            for group in mixes:
+                delta = mend(group, out)
+                if np.any(delta):
+                    changed = True
+                    inner = max((d for d in done if set(d) < set(group)), key=len, default=())
+                    takers = [n for n in group if n not in inner and n in moves_lips] or list(group)
+                    for n, w in zip(takers, _shares(out, takers)):
+                        out[n] = out[n] + w[:, None] * delta
+                done.append(group)
+            return changed
 
-    mend_mixes()
-    for _ in range(MIX_PASSES):
-        changed = False
-        for name in members:
-            delta = mend((name,), out)
-            if np.any(delta):
-                out[name] = out[name] + delta
-                changed = True
-        if not changed or not mend_mixes():
-            break
+        mend_mixes()
+        for _ in range(MIX_PASSES):
+            changed = False
+            # each shape alone again: independent of each other, two at a time too
+            current = dict(out)
+            for name, delta in zip(members, pool.map(lambda n: mend((n,), current), members)):
+                if np.any(delta):
+                    out[name] = out[name] + delta
+                    changed = True
+            if not changed or not mend_mixes():
+                break
     return out
 
 
