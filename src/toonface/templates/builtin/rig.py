@@ -130,7 +130,17 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
         out = keep_lips_in_order(model, neutral, out)
     normals = np.cross(neutral[model.faces[:, 1]] - neutral[model.faces[:, 0]],
                        neutral[model.faces[:, 2]] - neutral[model.faces[:, 0]])
-    return {name: d if name in UNFOLD_EXEMPT else unfold(model, neutral, d, normals) for name, d in out.items()}
+    return unfold_shapes(model, neutral, out, normals, [n for n in out if n not in UNFOLD_EXEMPT])
+
+
+def unfold_shapes(model: FaceModel, rest: np.ndarray, shapes: Mapping[str, np.ndarray], normals: np.ndarray,
+                  names: list[str]) -> dict[str, np.ndarray]:
+    """``shapes`` with those in ``names`` unfolded (``unfold``, each on its own: two at a time);
+    the others as they are."""
+    _adjacency_cached(model)     # built here, once, not by two threads at once
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        done = dict(zip(names, pool.map(lambda n: unfold(model, rest, shapes[n], normals), names)))
+    return {n: done.get(n, d) for n, d in shapes.items()}
 
 
 # shapes that fold the surface by design: mouthClose alone pushes the lips through each other
@@ -456,8 +466,8 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
         # smoothing a crossing apart can fold triangles over: unfold what the mending changed,
         # then mend the mixes once more (unfolding can undo a mix's mending)
         normals = np.cross(rest[model.faces[:, 1]] - rest[model.faces[:, 0]], rest[model.faces[:, 2]] - rest[model.faces[:, 0]])
-        unfolded = {n: unfold(model, rest, d, normals) if n not in UNFOLD_EXEMPT and d is not basis[n] else d
-                    for n, d in mended.items()}
+        unfolded = unfold_shapes(model, rest, mended, normals,
+                                 [n for n, d in mended.items() if n not in UNFOLD_EXEMPT and d is not basis[n]])
         corrections.append(shape_corrections("unfold_mended", mended, unfolded))
         basis = untangle_shapes(model, rest, unfolded, shapes, singles=False, clean=clean)
         corrections.append(shape_corrections("mend_mixes", unfolded, basis))
