@@ -130,7 +130,17 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
         out = keep_lips_in_order(model, neutral, out)
     normals = np.cross(neutral[model.faces[:, 1]] - neutral[model.faces[:, 0]],
                        neutral[model.faces[:, 2]] - neutral[model.faces[:, 0]])
-    return {name: d if name in UNFOLD_EXEMPT else unfold(model, neutral, d, normals) for name, d in out.items()}
+    return unfold_shapes(model, neutral, out, normals, [n for n in out if n not in UNFOLD_EXEMPT])
+
+
+def unfold_shapes(model: FaceModel, rest: np.ndarray, shapes: Mapping[str, np.ndarray], normals: np.ndarray,
+                  names: list[str]) -> dict[str, np.ndarray]:
+    """``shapes`` with those in ``names`` unfolded (``unfold``, each on its own: two at a time);
+    the others as they are."""
+    _adjacency_cached(model)     # built here, once, not by two threads at once
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        done = dict(zip(names, pool.map(lambda n: unfold(model, rest, shapes[n], normals), names)))
+    return {n: done.get(n, d) for n, d in shapes.items()}
 
 
 # shapes that fold the surface by design: mouthClose alone pushes the lips through each other
@@ -456,8 +466,8 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
         # smoothing a crossing apart can fold triangles over: unfold what the mending changed,
         # then mend the mixes once more (unfolding can undo a mix's mending)
         normals = np.cross(rest[model.faces[:, 1]] - rest[model.faces[:, 0]], rest[model.faces[:, 2]] - rest[model.faces[:, 0]])
-        unfolded = {n: unfold(model, rest, d, normals) if n not in UNFOLD_EXEMPT and d is not basis[n] else d
-                    for n, d in mended.items()}
+        unfolded = unfold_shapes(model, rest, mended, normals,
+                                 [n for n, d in mended.items() if n not in UNFOLD_EXEMPT and d is not basis[n]])
         corrections.append(shape_corrections("unfold_mended", mended, unfolded))
         basis = untangle_shapes(model, rest, unfolded, shapes, singles=False, clean=clean)
         corrections.append(shape_corrections("mend_mixes", unfolded, basis))
@@ -580,42 +590,44 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
 
     out = dict(shapes)
     alone = [n for n in shapes if n in moves_lips and n not in UNFOLD_EXEMPT] if singles else []
-    # the shapes alone are independent of each other: two at a time (numpy lets go of the GIL)
+    # the shapes alone are independent of each other: two at a time (numpy and the compiled
+    # crossing search let go of the GIL)
     with ThreadPoolExecutor(max_workers=2) as pool:
         for name, delta in zip(alone, pool.map(lambda n: mend((n,), shapes), alone)):
             out[name] = out[name] + delta
             if not np.any(delta):
                 known[(name,)] = (out[name],)
-    # the mixes in order, smallest first: each one's correction goes to the shapes it adds to
-    # the mixes before it (those are clean already and stay so).  Then the shapes alone in the
-    # mixes are checked again (a mix's correction may have undone one), and the mixes once more
-    # if that changed anything: the mixes are mended last
-    mixes = [g for g in CHECKED_COMBOS if all(n in out for n in g)]
-    members = sorted({n for g in mixes for n in g if n in moves_lips and n not in UNFOLD_EXEMPT}, key=list(out).index)
+        # the mixes in order, smallest first: each one's correction goes to the shapes it adds to
+        # the mixes before it (those are clean already and stay so).  Then the shapes alone in the
+        # mixes are checked again (a mix's correction may have undone one), and the mixes once more
+        # if that changed anything: the mixes are mended last
+        mixes = [g for g in CHECKED_COMBOS if all(n in out for n in g)]
+        members = sorted({n for g in mixes for n in g if n in moves_lips and n not in UNFOLD_EXEMPT}, key=list(out).index)
 
-    def mend_mixes() -> bool:
-        changed, done = False, []
-        for group in mixes:
-            delta = mend(group, out)
-            if np.any(delta):
-                changed = True
-                inner = max((d for d in done if set(d) < set(group)), key=len, default=())
-                takers = [n for n in group if n not in inner and n in moves_lips] or list(group)
-                for n, w in zip(takers, _shares(out, takers)):
-                    out[n] = out[n] + w[:, None] * delta
-            done.append(group)
-        return changed
+        def mend_mixes() -> bool:
+            changed, done = False, []
+            for group in mixes:
+                delta = mend(group, out)
+                if np.any(delta):
+                    changed = True
+                    inner = max((d for d in done if set(d) < set(group)), key=len, default=())
+                    takers = [n for n in group if n not in inner and n in moves_lips] or list(group)
+                    for n, w in zip(takers, _shares(out, takers)):
+                        out[n] = out[n] + w[:, None] * delta
+                done.append(group)
+            return changed
 
-    mend_mixes()
-    for _ in range(MIX_PASSES):
-        changed = False
-        for name in members:
-            delta = mend((name,), out)
-            if np.any(delta):
-                out[name] = out[name] + delta
-                changed = True
-        if not changed or not mend_mixes():
-            break
+        mend_mixes()
+        for _ in range(MIX_PASSES):
+            changed = False
+            # each shape alone again: independent of each other, two at a time too
+            current = dict(out)
+            for name, delta in zip(members, pool.map(lambda n: mend((n,), current), members)):
+                if np.any(delta):
+                    out[name] = out[name] + delta
+                    changed = True
+            if not changed or not mend_mixes():
+                break
     return out
 
 
