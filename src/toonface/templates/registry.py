@@ -7,8 +7,7 @@ from toonface.errors import TemplateError
 from toonface.templates.base import Template
 from toonface.templates.builtin.template import BuiltinTemplate
 from toonface.templates.ict.template import IctTemplate
-from toonface.templates.makehuman.template import KINDS as MAKEHUMAN_KINDS
-from toonface.templates.makehuman.template import MakeHumanTemplate
+from toonface.templates.makehuman.template import KINDS as MAKEHUMAN_KINDS, MakeHumanTemplate
 
 # name -> (loader taking the text after "NAME:", whether that argument is required (True), not
 # allowed (False) or optional (None), help)

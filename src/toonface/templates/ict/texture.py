@@ -375,13 +375,7 @@ def image_layer(model: FaceModel, pose: Pose, vertices: np.ndarray, uv: np.ndarr
     has = lookup[..., 3] > 0.5
     mapx = np.where(has, lookup[..., 0] - 0.5, -1.0).astype(np.float32)  # pixel centres
     mapy = np.where(has, lookup[..., 1] - 0.5, -1.0).astype(np.float32)
-    region = face_region_mask(obs, model.parts["lm_face_oval"], (h, w)).astype(np.uint8)
-    region = cv2.erode(region, np.ones((3, 3), np.uint8))
-    inside = cv2.remap(region, mapx, mapy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT).astype(bool) & has
-    # no slivers: the visibility and facing tests leave single triangles at the silhouette
-    k = np.ones((3, 3), np.uint8)
-    inside = cv2.dilate(cv2.erode(inside.astype(np.uint8), k, iterations=3), k, iterations=3).astype(bool) & has
-    return mapx, mapy, inside
+    return mapx, mapy, face_texels(model, obs, (h, w), mapx, mapy, has)
 
 
 def build_texture_ict(model: FaceModel, pose: Pose, vertices: np.ndarray, image: np.ndarray,
@@ -504,3 +498,16 @@ def paste_image_layer(atlas: np.ndarray, image: np.ndarray, mapx: np.ndarray, ma
                         borderMode=cv2.BORDER_CONSTANT).astype(np.float32)
     block = atlas[y0:y1, x0:x1].astype(np.float32)
     atlas[y0:y1, x0:x1] = blend_into_base(block, sampled, inside[y0:y1, x0:x1])
+
+
+def face_texels(model: FaceModel, obs: FaceObservation, image_hw: tuple[int, int], mapx: np.ndarray,
+                mapy: np.ndarray, has: np.ndarray) -> np.ndarray:
+    """(rows, cols) bool: the texels whose image pixel (``mapx``/``mapy``) lies inside the
+    face region (the detected oval, eroded a pixel), among those that have one (``has``),
+    opened by 3 texels so the visibility and facing tests leave no single-triangle slivers at
+    the silhouette."""
+    region = face_region_mask(obs, model.parts["lm_face_oval"], image_hw).astype(np.uint8)
+    region = cv2.erode(region, np.ones((3, 3), np.uint8))
+    inside = cv2.remap(region, mapx, mapy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT).astype(bool) & has
+    k = np.ones((3, 3), np.uint8)
+    return cv2.dilate(cv2.erode(inside.astype(np.uint8), k, iterations=3), k, iterations=3).astype(bool) & has

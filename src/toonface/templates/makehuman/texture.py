@@ -21,9 +21,9 @@ import cv2
 import numpy as np
 
 from toonface.fit.coarse import project_orthographic
-from toonface.fit.texture import face_region_mask
 from toonface.templates.ict.texture import (
     MIN_FACING,
+    face_texels,
     pad_across_seams,
     paste_image_layer,
     raster_uv,
@@ -148,12 +148,7 @@ def image_layer(model: FaceModel, pose: Pose, vertices: np.ndarray, obs: FaceObs
     has = lookup[..., 3] > 0.5
     mapx = np.where(has, lookup[..., 0] - 0.5, -1.0).astype(np.float32)
     mapy = np.where(has, lookup[..., 1] - 0.5, -1.0).astype(np.float32)
-    region = face_region_mask(obs, model.parts["lm_face_oval"], (h, w)).astype(np.uint8)
-    region = cv2.erode(region, np.ones((3, 3), np.uint8))
-    inside = cv2.remap(region, mapx, mapy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT).astype(bool) & has
-    k = np.ones((3, 3), np.uint8)
-    inside = cv2.dilate(cv2.erode(inside.astype(np.uint8), k, iterations=3), k, iterations=3).astype(bool) & has
-    return mapx, mapy, inside
+    return mapx, mapy, face_texels(model, obs, (h, w), mapx, mapy, has)
 
 
 # hm08's eyelashes are strips made for an alpha-tested lash texture: drawn opaque they read as
