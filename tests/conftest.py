@@ -1,7 +1,10 @@
 """Shared fixtures: paths to ../shared data, and one sample avatar built once per session."""
 from __future__ import annotations
 
+import json
 import os
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -43,3 +46,30 @@ def sample_avatar():
 
 def read_xy_txt(path: Path) -> np.ndarray:
     return np.loadtxt(path, dtype=np.float64).reshape(-1, 2)
+
+
+VALIDATOR_DIR = REPO / "tools" / "gltf-validator"
+
+
+def validator_command() -> list[str]:
+    """The Khronos glTF validator's command (tools/gltf-validator, which `make test` installs);
+    a loud skip naming what is missing, a failure under CI."""
+    node = shutil.which("node")
+    missing = []
+    if node is None:
+        missing.append("`node` is not on PATH")
+    if not (VALIDATOR_DIR / "node_modules" / "gltf-validator").is_dir():
+        missing.append(f"{VALIDATOR_DIR / 'node_modules'} is missing (run `npm ci` in {VALIDATOR_DIR})")
+    if missing:
+        reason = "Khronos glTF validator unavailable: " + "; ".join(missing)
+        if os.environ.get("CI"):
+            pytest.fail(reason + " (CI is set, so this is an error, not a skip)")
+        pytest.skip(reason)
+    return [node, str(VALIDATOR_DIR / "validate.mjs")]
+
+
+def khronos_report(path, timeout: float = 300) -> dict:
+    """The validator's JSON report on the glb at ``path``."""
+    proc = subprocess.run(validator_command() + [str(path)], capture_output=True, text=True, timeout=timeout)
+    assert proc.stdout, proc.stderr
+    return json.loads(proc.stdout)

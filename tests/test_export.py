@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import numpy as np
 import pygltflib as gl
 import pytest
 import trimesh
+from conftest import validator_command
 
 from toonface.avatar import Avatar
 from toonface.errors import OutputError
@@ -18,8 +18,6 @@ from toonface.io.gltf_write import read_glb_summary, vertex_normals, write_glb
 from toonface.io.obj_write import write_obj
 from toonface.types import Eyeball, Pose, Texture
 
-REPO = Path(__file__).resolve().parents[1]
-VALIDATOR_DIR = REPO / "tools" / "gltf-validator"
 EXPRESSIONS = ("eyeBlinkLeft", "jawOpen", "cheekPuff")  # local (5%), global, all zero
 
 _GLTF_DTYPES = {
@@ -259,24 +257,9 @@ def test_glb_summary_and_no_expressions(tmp_path: Path, glb: Path, avatar: Avata
     assert read_glb_summary(plain)["target_names"] == []
 
 
-def _validator_or_skip() -> list[str]:
-    node = shutil.which("node")
-    missing = []
-    if node is None:
-        missing.append("`node` is not on PATH")
-    if not (VALIDATOR_DIR / "node_modules" / "gltf-validator").is_dir():
-        missing.append(f"{VALIDATOR_DIR / 'node_modules'} is missing (run `npm ci` in {VALIDATOR_DIR})")
-    if missing:
-        reason = "Khronos glTF validator unavailable: " + "; ".join(missing)
-        if os.environ.get("CI"):
-            pytest.fail(reason + " (CI is set, so this is an error, not a skip)")
-        pytest.skip(reason)
-    return [node, str(VALIDATOR_DIR / "validate.mjs")]
-
-
 @pytest.mark.parametrize("with_expressions", [True, False])
 def test_khronos_validator(tmp_path: Path, with_expressions: bool):
-    cmd = _validator_or_skip()
+    cmd = validator_command()
     path = write_glb(make_avatar(expressions=with_expressions), tmp_path / "avatar.glb")
     proc = subprocess.run(cmd + [str(path)], capture_output=True, text=True, timeout=120)
     assert proc.stdout, proc.stderr
@@ -292,7 +275,7 @@ def test_khronos_validator(tmp_path: Path, with_expressions: bool):
 
 
 def test_validator_script_fails_on_bad_file(tmp_path: Path):
-    cmd = _validator_or_skip()
+    cmd = validator_command()
     bad = tmp_path / "bad.glb"
     bad.write_bytes(b"glTF\x02\x00\x00\x00" + b"\x00" * 12)
     proc = subprocess.run(cmd + [str(bad)], capture_output=True, text=True, timeout=120)

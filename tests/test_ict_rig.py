@@ -6,7 +6,6 @@ for the whole module.
 from __future__ import annotations
 
 import json
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -99,17 +98,14 @@ def test_eyeballs_only_turn_for_gaze(built):
 
 
 def test_glb_validates_and_is_small(built, tmp_path):
-    from test_export import _validator_or_skip
+    from conftest import khronos_report
 
     avatar, _ = built
     out = avatar.save(tmp_path / "ict", preview=False)
     glb = out / "avatar.glb"
     size = glb.stat().st_size
     assert size < 25 * 2 ** 20, f"{size / 2 ** 20:.1f} MB"
-    cmd = _validator_or_skip()
-    proc = subprocess.run(cmd + [str(glb)], capture_output=True, text=True, timeout=300)
-    assert proc.stdout, proc.stderr
-    report = json.loads(proc.stdout)
+    report = khronos_report(glb, timeout=300)
     issues = report["issues"]
     problems = [m for m in issues["messages"] if m["severity"] <= 1]
     assert issues["numErrors"] == 0, json.dumps(problems[:20], indent=1)

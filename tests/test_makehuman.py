@@ -7,7 +7,6 @@ detections are the fine stage's targets).
 from __future__ import annotations
 
 import json
-import subprocess
 import time
 
 import numpy as np
@@ -186,16 +185,13 @@ def test_eyeballs_turn(built):
 
 
 def test_glb_validates(built, tmp_path):
-    from test_export import _validator_or_skip
+    from conftest import khronos_report
 
     avatar, _, _, _ = built
     out = avatar.save(tmp_path / "mh", preview=False)
     glb = out / "avatar.glb"
     assert glb.stat().st_size < 20 * 2 ** 20
-    cmd = _validator_or_skip()
-    proc = subprocess.run(cmd + [str(glb)], capture_output=True, text=True, timeout=300)
-    assert proc.stdout, proc.stderr
-    report = json.loads(proc.stdout)
+    report = khronos_report(glb, timeout=300)
     issues = report["issues"]
     problems = [m for m in issues["messages"] if m["severity"] <= 1]
     assert issues["numErrors"] == 0, json.dumps(problems[:20], indent=1)

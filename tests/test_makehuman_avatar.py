@@ -3,12 +3,11 @@ round trip through load_glb)."""
 from __future__ import annotations
 
 import json
-import subprocess
 
 import numpy as np
 import pygltflib as gl
 import pytest
-from test_export import _validator_or_skip
+from conftest import khronos_report
 
 from toonface.avatar_import import load_glb
 from toonface.fit.visemes import VISEME_NAMES, VISEMES, viseme_mixes, viseme_shapes
@@ -132,9 +131,7 @@ def test_skinned_glb_layout(bust_glb):
 
 
 def test_skinned_glb_validates(bust_glb):
-    cmd = _validator_or_skip()
-    proc = subprocess.run(cmd + [str(bust_glb)], capture_output=True, text=True, timeout=120)
-    report = json.loads(proc.stdout)
+    report = khronos_report(bust_glb, timeout=120)
     issues = report["issues"]
     assert issues["numErrors"] == 0, json.dumps(issues["messages"][:20], indent=1)
     # the only warning: skinned meshes under Armature (as TalkingHead's own samples)

@@ -2,7 +2,6 @@
 the 52 morph targets in the glb, and Avatar.pose (Eq. 13)."""
 import json
 import os
-import subprocess
 
 import numpy as np
 import pytest
@@ -270,7 +269,7 @@ def test_gaze_turns_the_eyeballs(sample_avatar):
 
 
 def test_rigged_glb_is_valid_and_small(sample_avatar, tmp_path):
-    from test_export import _validator_or_skip
+    from conftest import khronos_report
 
     from toonface.io.gltf_write import read_glb_summary
 
@@ -284,9 +283,7 @@ def test_rigged_glb_is_valid_and_small(sample_avatar, tmp_path):
     g = pygltflib.GLTF2().load_binary(str(glb))
     eye_mesh = next(m for m in g.meshes if m.name == "eye_left")
     assert set(eye_mesh.extras["targetNames"]) == {"eyeLookUpLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft"}
-    cmd = _validator_or_skip()
-    proc = subprocess.run(cmd + [str(glb)], capture_output=True, text=True, timeout=120)
-    report = json.loads(proc.stdout)
+    report = khronos_report(glb, timeout=120)
     assert report["issues"]["numErrors"] == 0, report["issues"]["messages"][:5]
     assert report["info"]["hasMorphTargets"]
 
