@@ -61,10 +61,7 @@ def validator_command() -> list[str]:
     if not (VALIDATOR_DIR / "node_modules" / "gltf-validator").is_dir():
         missing.append(f"{VALIDATOR_DIR / 'node_modules'} is missing (run `npm ci` in {VALIDATOR_DIR})")
     if missing:
-        reason = "Khronos glTF validator unavailable: " + "; ".join(missing)
-        if os.environ.get("CI"):
-            pytest.fail(reason + " (CI is set, so this is an error, not a skip)")
-        pytest.skip(reason)
+        missing_tool("Khronos glTF validator unavailable: " + "; ".join(missing))
     return [node, str(VALIDATOR_DIR / "validate.mjs")]
 
 
@@ -73,3 +70,25 @@ def khronos_report(path, timeout: float = 300) -> dict:
     proc = subprocess.run(validator_command() + [str(path)], capture_output=True, text=True, timeout=timeout)
     assert proc.stdout, proc.stderr
     return json.loads(proc.stdout)
+
+
+def missing_tool(reason: str) -> None:
+    """A tool `make test` installs is absent: a loud skip here, a failure under CI (CI runs
+    `make test`, so there it means a missing install step)."""
+    if os.environ.get("CI"):
+        pytest.fail(reason + " (CI is set, so this is an error, not a skip)")
+    pytest.skip(reason)
+
+
+def render_available() -> bool:
+    """Whether an OpenGL 3.3 context (EGL) can be had for rendering."""
+    from toonface.render.gl import RenderUnavailable, get_context
+
+    try:
+        get_context()
+        return True
+    except RenderUnavailable:
+        return False
+
+
+needs_gl = pytest.mark.skipif(not render_available(), reason="no OpenGL 3.3 context (EGL) for rendering")

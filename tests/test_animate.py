@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import needs_gl
 
 cv2 = pytest.importorskip("cv2")
 
@@ -30,17 +31,6 @@ EVALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "evaldata"
 CLIP = EVALDATA / "video_vtoonify" / "529_2.mp4"
 
 
-def _render_available() -> bool:
-    from toonface.render.gl import RenderUnavailable, get_context
-
-    try:
-        get_context()
-        return True
-    except RenderUnavailable:
-        return False
-
-
-needs_gl = pytest.mark.skipif(not _render_available(), reason="no OpenGL 3.3 context (EGL) for rendering")
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import needs_gl
 from hardening_helpers import (
     corrupted_video,
     dead_pid,
@@ -327,17 +328,6 @@ def test_corrupted_video_reads_on_past_the_damage(tmp_path):
     assert len(list(clean)) == 29 and clean.frames_damaged == 0
 
 
-def _render_available() -> bool:
-    from toonface.render.gl import RenderUnavailable, get_context
-
-    try:
-        get_context()
-        return True
-    except RenderUnavailable:
-        return False
-
-
-needs_gl = pytest.mark.skipif(not _render_available(), reason="no OpenGL 3.3 context (EGL) for rendering")
 
 
 @needs_gl

@@ -10,7 +10,6 @@ from __future__ import annotations
 import functools
 import http.server
 import json
-import os
 import shutil
 import subprocess
 import threading
@@ -18,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import missing_tool
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
@@ -44,10 +44,7 @@ def _tools_or_skip() -> str:
     if not (TOOLS / "node_modules" / "@met4citizen" / "talkinghead").is_dir():
         missing.append(f"{TOOLS / 'node_modules'} is missing (run `npm ci` in {TOOLS})")
     if missing:
-        reason = "browser test tools unavailable: " + "; ".join(missing)
-        if os.environ.get("CI"):
-            pytest.fail(reason + " (CI is set, so this is an error, not a skip)")
-        pytest.skip(reason)
+        missing_tool("browser test tools unavailable: " + "; ".join(missing))
     return node
 
 
