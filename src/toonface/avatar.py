@@ -31,14 +31,15 @@ def _weight(value, label: str) -> float:
 
 
 def _weights_numbers(weights, label: str) -> np.ndarray:
-    """An array of weights as float64; ValueError for non-numbers (strings, None, bools, complex)."""
+    """An array of weights as a real-number array (the caller's own when it already is one, no
+    copy); ValueError for non-numbers (strings, None, bools, complex)."""
     arr = np.asarray(weights)
     if arr.dtype.kind == "O":
         flat = [_weight(v, f"{label}[{i}]") for i, v in enumerate(arr.reshape(-1))]
         return np.asarray(flat, np.float64).reshape(arr.shape)
     if arr.dtype.kind not in "fiu":
         raise ValueError(f"{label} must hold numbers, got an array of {arr.dtype}")
-    return arr.astype(np.float64)
+    return arr
 
 
 @dataclass
@@ -140,13 +141,15 @@ class Avatar:
             for name, w in weights.items():
                 if name not in index:
                     raise KeyError(f"unknown expression name {name!r} (known: {', '.join(names[:5])}, ...)")
-                beta[index[name]] = _weight(w, f"weight {name!r}")
+                # plain finite floats and ints (nearly every call) skip the full check and its label
+                plain = (type(w) is float or type(w) is int) and math.isfinite(w)
+                beta[index[name]] = w if plain else _weight(w, f"weight {name!r}")
         else:
             beta = _weights_numbers(weights, "weights").reshape(-1)
             if beta.shape[0] != len(names):
                 raise ValueError(f"expected {len(names)} weights, got {beta.shape[0]}")
-            bad = np.flatnonzero(~np.isfinite(beta))
-            if bad.size:
+            if not np.isfinite(beta).all():
+                bad = np.flatnonzero(~np.isfinite(beta))
                 j = int(bad[0])
                 raise ValueError(f"weights[{j}] ({names[j]!r}) is {beta[j]}, not a finite number "
                                  f"({bad.size} such value(s))")
@@ -171,8 +174,8 @@ class Avatar:
         w = _weights_numbers(weights, "weights")
         if w.ndim != 2 or w.shape[1] != len(names):
             raise ValueError(f"expected (m, {len(names)}) weights, got shape {w.shape}")
-        bad = np.argwhere(~np.isfinite(w))
-        if bad.size:
+        if not np.isfinite(w).all():
+            bad = np.argwhere(~np.isfinite(w))
             r, j = (int(x) for x in bad[0])
             raise ValueError(f"weights[{r}, {j}] (row {r}, {names[j]!r}) is {w[r, j]}, not a finite number "
                              f"({len(bad)} such value(s))")
