@@ -39,9 +39,11 @@ def builtin_model():
 
 @pytest.fixture(scope="session")
 def sample_avatar():
+    """The built-in (face-only) template's avatar of the sample portrait; the default
+    template's is ``default_avatar``."""
     import toonface
 
-    return toonface.make_avatar(toonface.sample_portrait(512))
+    return toonface.make_avatar(toonface.sample_portrait(512), template="builtin")
 
 
 def read_xy_txt(path: Path) -> np.ndarray:

@@ -39,7 +39,7 @@ def made(tmp_path_factory):
     import toonface
     from toonface.io.gltf_write import write_glb
 
-    avatar = toonface.make_avatar(toonface.sample_portrait(512), options=toonface.Options(style="none"))
+    avatar = toonface.make_avatar(toonface.sample_portrait(512), options=toonface.Options(style="none", template="builtin"))
     path = tmp_path_factory.mktemp("animate") / "avatar.glb"
     write_glb(avatar, path)
     return avatar, path

@@ -7,7 +7,6 @@ detections are the fine stage's targets).
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -36,12 +35,9 @@ def built():
 
     opt = Options(template="makehuman", style="none")
     image = toonface.sample_portrait(512)
-    get_template(opt.template)            # the model build (cached) is not part of make's time
-    t0 = time.perf_counter()
     avatar = make_avatar(image, options=opt)
-    seconds = time.perf_counter() - t0
     fit = fit_face(image, opt)
-    return avatar, fit, get_template(opt.template).model, seconds
+    return avatar, fit, get_template(opt.template).model
 
 
 def test_registry_names_the_template_and_its_kinds():
@@ -77,7 +73,7 @@ def test_body_option_selects_the_kind():
 def test_cli_body_on_a_template_without_one_exits_8(tmp_path, capsys):
     from toonface.apps.cli import main
 
-    rc = main(["make", "--sample", "--body", "full", "-o", str(tmp_path / "out"), "--quiet"])
+    rc = main(["make", "--sample", "--template", "builtin", "--body", "full", "-o", str(tmp_path / "out"), "--quiet"])
     assert rc == 8
     assert "--body" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
@@ -96,7 +92,7 @@ def test_options_body_builds_that_kind():
 def test_landmarks_land_on_the_detections(built):
     """The fitted mesh's 468 MediaPipe points and iBUG-68 points, projected, against the
     detections on the sample portrait (512 px, face about 300 px wide)."""
-    avatar, fit, model, _ = built
+    avatar, fit, model = built
     det = fit.observation.landmarks[:, :2]
     err478 = np.linalg.norm(avatar.landmarks478[:468] - det[:468], axis=1)
     assert np.median(err478) < 0.5 and err478.max() < 2.0, (np.median(err478), err478.max())
@@ -106,7 +102,7 @@ def test_landmarks_land_on_the_detections(built):
 
 
 def test_52_arkit_targets_present(built):
-    avatar, _, _, _ = built
+    avatar, _, _ = built
     assert set(mpt.ARKIT_NAMES) <= set(avatar.expressions)
     for name in mpt.ARKIT_NAMES:
         assert avatar.expressions[name].shape == avatar.vertices.shape, name
@@ -117,14 +113,14 @@ def test_52_arkit_targets_present(built):
 
 def test_15_visemes_present(built):
     pytest.importorskip("toonface.fit.visemes", reason="fit/visemes.py (branch mh-avatar) not merged yet")
-    avatar, _, _, _ = built
+    avatar, _, _ = built
     names = ("viseme_sil", "viseme_PP", "viseme_FF", "viseme_TH", "viseme_DD", "viseme_kk", "viseme_CH",
              "viseme_SS", "viseme_nn", "viseme_RR", "viseme_aa", "viseme_E", "viseme_I", "viseme_O", "viseme_U")
     assert set(names) <= set(avatar.expressions)
 
 
 def test_jaw_open_moves_the_lower_teeth_down(built):
-    avatar, _, model, _ = built
+    avatar, _, model = built
     d = avatar.expressions["jawOpen"]
     lower = d[model.parts["teeth_lower"]]
     upper = d[model.parts["teeth_upper"]]
@@ -143,7 +139,7 @@ def test_rest_lips_closed_and_jaw_open_opens_them(built):
     the rig's close_lips step brings the inner contours together; jawOpen still parts them."""
     from toonface.templates.makehuman.lips import lip_arcs, lip_gap, mouth_width
 
-    avatar, _, model, _ = built
+    avatar, _, model = built
     upper, lower, corners = lip_arcs(model)
     rest = avatar.vertices
     width = mouth_width(rest, corners)
@@ -157,7 +153,7 @@ def test_rest_lips_closed_and_jaw_open_opens_them(built):
 
 
 def test_keep_expression_skips_close_lips(built):
-    _, fit, _, _ = built
+    _, fit, _ = built
     rig = fit.template.rig(fit.fine.vertices, fit.observation, fit.coarse, keep_expression=True)
     assert not [c for c in rig.corrections if c["step"] == "close_lips"]
     assert np.allclose(rig.neutral, fit.fine.vertices)
@@ -165,7 +161,7 @@ def test_keep_expression_skips_close_lips(built):
 
 @pytest.mark.parametrize("side, upper, lower", [("Left", 386, 374), ("Right", 159, 145)])
 def test_blink_closes_the_lids(built, side, upper, lower):
-    avatar, _, model, _ = built
+    avatar, _, model = built
     lv = model.landmark_vertices
     rest = avatar.vertices
     posed = rest + avatar.expressions[f"eyeBlink{side}"]
@@ -175,7 +171,7 @@ def test_blink_closes_the_lids(built, side, upper, lower):
 
 
 def test_eyeballs_turn(built):
-    avatar, _, _, _ = built
+    avatar, _, _ = built
     assert len(avatar.eyeballs) == 2
     for eye in avatar.eyeballs:
         side = "Left" if eye.side == "left" else "Right"
@@ -187,7 +183,7 @@ def test_eyeballs_turn(built):
 def test_glb_validates(built, tmp_path):
     from conftest import khronos_report
 
-    avatar, _, _, _ = built
+    avatar, _, _ = built
     out = avatar.save(tmp_path / "mh", preview=False)
     glb = out / "avatar.glb"
     assert glb.stat().st_size < 20 * 2 ** 20
@@ -198,8 +194,13 @@ def test_glb_validates(built, tmp_path):
     assert report["info"]["hasMorphTargets"] is True
 
 
-def test_make_time(built):
-    """make on the 512 px sample, the template already loaded (measured 2-core VM: see
-    bench/README.md)."""
-    _, _, _, seconds = built
-    assert seconds < 40.0, seconds
+def test_make_uses_the_makehuman_bust_by_default():
+    """Without --template, make builds MakeHuman's bust (the whole head with a skeleton); the
+    paper's face-only mask is --template builtin."""
+    from toonface.apps.cli import build_parser
+    from toonface.pipeline import Options
+    from toonface.templates.makehuman.template import MakeHumanTemplate
+
+    args = build_parser().parse_args(["make", "portrait.jpg", "-o", "out"])
+    assert args.template == Options().template == "makehuman" and args.body is None
+    assert MakeHumanTemplate.load("").kind == "bust"

@@ -14,7 +14,7 @@ from toonface.fit.visemes import VISEME_NAMES, VISEMES, viseme_mixes, viseme_sha
 from toonface.io.gltf_write import write_glb
 from toonface.landmarks.topology import ARKIT_NAMES
 from toonface.pipeline import neutral_avatar
-from toonface.templates.makehuman.body import KINDS, build_body, hm08_to_metres
+from toonface.templates.makehuman.body import HIPS_POSE_HEIGHT_M, KINDS, build_body, hm08_to_metres
 from toonface.templates.makehuman.data import base_mesh, face_unit
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin, joint_names
 
@@ -38,7 +38,13 @@ def _welded_boundary_edges(body, face_ids) -> int:
 @pytest.mark.parametrize("kind", KINDS)
 def test_body_is_closed_metric_and_on_the_floor(kind):
     body = build_body(kind)
-    assert body.vertices.min(axis=0)[1] == pytest.approx(0.0, abs=3e-3)       # feet / floor marker at y = 0
+    if kind == "full":
+        assert body.vertices.min(axis=0)[1] == pytest.approx(0.0, abs=3e-3)   # feet at y = 0
+    else:  # the floor marker: 1 m under the hips, where TalkingHead's poses put its floor
+        hips_y = body.vertices[body.parts["floor"], 1].max() + HIPS_POSE_HEIGHT_M
+        assert body.vertices.min(axis=0)[1] == body.vertices[body.parts["floor"], 1].min()
+        assert 0.85 < hips_y < 1.0
+        assert body.vertices[body.parts["skin"], 1].min() > 1.0              # the bust itself is above the hips
     assert 1.6 < body.vertices[:, 1].max() < 1.75                             # MakeHuman's mean height, metres
     assert _welded_boundary_edges(body, body.face_parts["skin"]) == 0          # the cut is capped
     assert ((body.uv >= 0) & (body.uv <= 1)).all()

@@ -169,7 +169,7 @@ def test_combinations_on_caricatures_fold_at_most_a_few_corner_triangles():
     c = Context(builtin_template())
     up, lo = c.lips()
     for i in (3, 12):
-        a = toonface.make_avatar(root / f"{i}.jpg", style="none")
+        a = toonface.make_avatar(root / f"{i}.jpg", style="none", template="builtin")
         corner_pts = a.vertices[CORNERS]
         cavity = np.isin(a.faces, builtin_template().parts["mouth_bag"]).all(axis=1)
         for combo in COMBOS:
@@ -226,7 +226,7 @@ def test_transfer_onto_a_sheared_face_is_bounded_and_smooth(builtin_model, shape
 # -- neutralisation and pose -----------------------------------------------------------------
 
 def test_smiling_portrait_gets_a_neutral_rest_pose(sample_avatar):
-    kept = toonface.make_avatar(toonface.sample_portrait(512), keep_expression=True)
+    kept = toonface.make_avatar(toonface.sample_portrait(512), keep_expression=True, template="builtin")
     removed = sample_avatar.report["rig"]["expression_removed"]
     assert removed.get("mouthSmileLeft", 0) > 0.3 and removed.get("mouthSmileRight", 0) > 0.3
 
@@ -296,7 +296,7 @@ def test_mediapipe_reads_our_shapes_on_the_same_side():
     from toonface.render.gl import RenderUnavailable, orbit_view, render_avatar
     from toonface.types import LoadedImage
 
-    a = toonface.make_avatar(toonface.sample_portrait(512), style="none")   # photo texture: easiest to read
+    a = toonface.make_avatar(toonface.sample_portrait(512), style="none", template="builtin")   # photo texture: easiest to read
     view = orbit_view(a.vertices, 0, 0, size=(512, 512))
     for name, twin in (("eyeBlinkLeft", "eyeBlinkRight"), ("eyeBlinkRight", "eyeBlinkLeft"),
                        ("mouthSmileLeft", "mouthSmileRight"), ("mouthLeft", "mouthRight")):
@@ -419,7 +419,7 @@ def combo_avatars(sample_avatar):
 
     def get(which):
         if which not in made:
-            made[which] = toonface.make_avatar(require(EVALDATA / _COMBO_FACES[which]), style="none")
+            made[which] = toonface.make_avatar(require(EVALDATA / _COMBO_FACES[which]), style="none", template="builtin")
         return made[which]
     return get
 
@@ -464,7 +464,7 @@ def test_mending_clears_the_checked_mixes_and_keeps_the_smile(sample_avatar, mon
     model = builtin_template()
     n = len(model.vertices)
     monkeypatch.setattr(rig, "MEND_SHAPES", False)
-    a = toonface.make_avatar(toonface.sample_portrait(512), style="none")
+    a = toonface.make_avatar(toonface.sample_portrait(512), style="none", template="builtin")
     rest = np.asarray(a.vertices[:n], float)
     basis = {k: np.asarray(d[:n], float) for k, d in a.expressions.items()}
     before = {c: len(self_intersections(rest + sum(basis[k] for k in c), model.faces)) for c in CHECKED_COMBOS}

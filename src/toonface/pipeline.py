@@ -25,7 +25,7 @@ from toonface.landmarks.detect import detect_face
 from toonface.stylize.styles import stylize
 from toonface.templates.base import RigOutput, Template
 from toonface.templates.makehuman.neutral import CREDITS as MAKEHUMAN_CREDITS, REST_POSE, neutral_parts
-from toonface.templates.registry import get_template, template_spec
+from toonface.templates.registry import DEFAULT_TEMPLATE, get_template, template_spec
 from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, LoadedImage, Pose
 from toonface.version import __version__
 
@@ -42,7 +42,7 @@ class Options:
     exaggerate: float = 0.5
     rig: bool = True
     keep_expression: bool = False
-    template: str = "builtin"
+    template: str = DEFAULT_TEMPLATE
     body: str | None = None    # body-kind templates (makehuman): head, bust or full; None: the template's default
     eye_refine: bool = False   # measured: helps only some cartoon eyes (docs/EVALUATION.md)
     max_side: int = 2048

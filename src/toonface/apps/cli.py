@@ -29,7 +29,7 @@ from toonface.io.files import atomic_write_bytes, defer_signal
 from toonface.io.samples import sample_portrait
 from toonface.pipeline import Options, make_avatar
 from toonface.stylize.styles import parse_style
-from toonface.templates.registry import template_spec
+from toonface.templates.registry import DEFAULT_TEMPLATE, template_spec
 from toonface.version import __version__
 
 EPILOG_MAKE = """\
@@ -38,10 +38,13 @@ examples:
   toonface make --sample -o out/                # the bundled public-domain sample portrait
   toonface make group.jpg --face-index 1 -o b/  # the second-largest face
   toonface make drawing.png --style none -o c/  # the input is already a cartoon
+  toonface make me.jpg --body full -o d/        # the whole body (default: a bust)
+  toonface make me.jpg --template builtin -o e/ # the paper's face-only mask
 
 outputs (in OUTDIR, written atomically: the folder is complete or untouched):
-  avatar.glb        glTF 2.0 binary: textured face mesh with the 52 ARKit morph targets
-                    (eyeBlinkLeft ... tongueOut) + eyeball nodes with eyeLook* targets
+  avatar.glb        glTF 2.0 binary: the textured head (and bust or body) with the 52 ARKit
+                    morph targets (eyeBlinkLeft ... tongueOut) and 15 Oculus visemes, skinned
+                    to a Mixamo skeleton (root node Armature), eyeballs with eyeLook* targets
   avatar.obj/.mtl   the same geometry as Wavefront OBJ, with avatar_texture.png and eye_*.png
   preview.png       the input beside front and three-quarter renders
   report.json       landmarks68 / landmarks478 (input pixels), timings_s, warnings, model files
@@ -127,10 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--keep-expression", action="store_true",
                    help="keep the portrait's expression in the rest pose (default: neutralise it)")
     m.add_argument("--no-rig", action="store_true", help="no morph targets (a static head)")
-    m.add_argument("--template", default="builtin", metavar="NAME",
-                   help="builtin (default: the paper's face-only model), makehuman[:bust|head|full] (MakeHuman's "
-                        "CC0 body with a Mixamo skeleton, ARKit shapes and visemes; bust by default) or "
-                        "ict:PATH (an ICT-FaceKit checkout)")
+    m.add_argument("--template", default=DEFAULT_TEMPLATE, metavar="NAME",
+                   help="makehuman[:bust|head|full] (default: MakeHuman's CC0 head and body with a Mixamo "
+                        "skeleton, ARKit shapes and visemes; bust by default), builtin (the paper's face-only "
+                        "mask) or ict:PATH (an ICT-FaceKit checkout)")
     m.add_argument("--body", choices=("head", "bust", "full"), default=None,
                    help="makehuman: how much of the body, head, bust (default) or full; "
                         "--template makehuman --body full is --template makehuman:full")

@@ -496,20 +496,23 @@ def _resize_to_height(image: np.ndarray, height: int) -> np.ndarray:
     return np.asarray(Image.fromarray(img).resize((new_w, height), Image.LANCZOS))
 
 
-PREVIEW_BELOW_HEAD_M = 0.25   # a skinned avatar's preview frames its head and shoulders
+PREVIEW_BELOW_HEAD_M = 0.18   # a skinned avatar's preview frames its head, neck and upper chest
+PREVIEW_HALF_WIDTH_M = 0.16   # ... and its shoulders only this far either side of the head
+STRIP_BELOW_HEAD_M = 0.06     # the expression strip frames the head alone
 
 
-def preview_frame(avatar) -> np.ndarray:
+def preview_frame(avatar, below_head_m: float = PREVIEW_BELOW_HEAD_M,
+                  half_width_m: float = PREVIEW_HALF_WIDTH_M) -> np.ndarray:
     """The vertices a preview frames: for an avatar with a skeleton that has a ``Head`` joint
-    (a bust or a whole body), those above ``PREVIEW_BELOW_HEAD_M`` under that joint (a face
-    is a few pixels tall in a full-body frame, and a bust's floor marker at y = 0 shrank it
-    just as much); every vertex otherwise."""
+    (a bust or a whole body), those above ``below_head_m`` under that joint and within
+    ``half_width_m`` of it sideways (a face is a few pixels tall in a full-body frame, and a
+    bust's shoulders or floor marker shrank it just as much); every vertex otherwise."""
     v = np.asarray(avatar.vertices)
     skeleton = getattr(avatar, "skeleton", None)
     if skeleton is None or "Head" not in skeleton.names:
         return v
-    head_y = float(skeleton.positions[skeleton.names.index("Head"), 1])
-    return v[v[:, 1] > head_y - PREVIEW_BELOW_HEAD_M]
+    head = np.asarray(skeleton.positions[skeleton.names.index("Head")], dtype=np.float64)
+    return v[(v[:, 1] > head[1] - below_head_m) & (np.abs(v[:, 0] - head[0]) < half_width_m)]
 
 
 def make_preview(avatar, height: int = 512, yaw_deg: float = 35.0) -> np.ndarray:
@@ -569,7 +572,7 @@ def expression_strip(avatar, width: int, gap: int) -> np.ndarray:
     browInnerUp, mouthPucker; fitted into ``width`` pixels."""
     n = len(PREVIEW_EXPRESSIONS)
     side = max(32, (width - gap * (n - 1)) // n)
-    view = orbit_view(preview_frame(avatar), 0.0, 0.0, size=(side, side), margin=0.06)
+    view = orbit_view(preview_frame(avatar, STRIP_BELOW_HEAD_M), 0.0, 0.0, size=(side, side), margin=0.06)
     tiles = [render_avatar(avatar, view, (side, side), shading="lambert", background=PREVIEW_BACKGROUND,
                            weights=w)[0] for _, w in PREVIEW_EXPRESSIONS]
     return _hstack(tiles, gap)

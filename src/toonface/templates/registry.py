@@ -17,6 +17,11 @@ TEMPLATES = {
     "makehuman": (MakeHumanTemplate.load, None, "MakeHuman CC0 head and body, KIND = bust (default), head or full"),
 }
 
+# what `make` uses without --template: MakeHuman's bust (a whole head, neck and shoulders with a
+# Mixamo skeleton); chosen over the built-in face mask once its alignment matched the built-in's
+# (docs/EVALUATION.md: within 0.02 NME points) at a lower make time (bench/README.md)
+DEFAULT_TEMPLATE = "makehuman"
+
 # templates whose ARGUMENT is a body kind, and the kinds
 BODY_TEMPLATES = {"makehuman": MAKEHUMAN_KINDS}
 

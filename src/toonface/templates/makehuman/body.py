@@ -20,9 +20,12 @@ Kinds:
   with a flat cap (a fan about its centroid, normals pointing out of the body).
 - ``head``: cut by ``y = HEAD_CUT_Y`` (the lower neck, above the shoulders), closed the same way.
 
-Head and bust carry a 1 mm triangle at the floor under the hips (part ``floor``, skinned to Hips):
-TalkingHead lowers the hips by half the bounding box's minimum y every frame, so the box has to
-reach y = 0 for a bust to stay framed in its head view.
+Head and bust carry a 1 mm triangle under the hips (part ``floor``, skinned to Hips), at
+``HIPS_POSE_HEIGHT_M`` below them: TalkingHead's poses put the hips 1 m up and every frame it also
+lowers them by half the bounding box's minimum y, so a bust settles where its lowest point is at
+y = 0.  With the marker 1 m under the hips the two agree and the hips stay at 1 m, as a Ready
+Player Me avatar's do, and the head stays centred in TalkingHead's head view (with the marker at
+the rest floor, 0.91 m under the hips, they settled 4.6 cm low).
 """
 from __future__ import annotations
 
@@ -53,6 +56,7 @@ EYE_JOINT_GROUPS = {"left": "joint-l-eye", "right": "joint-r-eye"}
 EYE_LID_GAP_M = 0.0002      # the eyeball's radius stops this far inside the nearest lid vertex
 EYE_RINGS, EYE_SEGMENTS = 16, 24
 FLOOR_TRIANGLE_M = 0.001    # edge of the floor marker triangle
+HIPS_POSE_HEIGHT_M = 1.0    # the hips' height in TalkingHead's standing poses (Hips.position y)
 
 
 def group_vertex_ids(name: str) -> np.ndarray:
@@ -275,11 +279,11 @@ def build_body(kind: str = "bust") -> BodyMesh:
         m = len(unit)
         b.add(f"eye_{side}", np.full(m, -1), euv, _mean_rows([joint] * m, nh), radius * unit, efaces)
 
-    # floor marker under the hips (keeps TalkingHead's bounding box down to y = 0)
+    # floor marker under the hips (keeps TalkingHead's bounding box down to the posed floor)
     if kind != "full":
         hips = hm08_m[group_vertex_ids("joint-pelvis")].mean(axis=0)
-        s = FLOOR_TRIANGLE_M
-        corners = np.array([[hips[0], 0.0, hips[2]], [hips[0] + s, 0.0, hips[2]], [hips[0], 0.0, hips[2] + s]])
+        s, y = FLOOR_TRIANGLE_M, hips[1] - HIPS_POSE_HEIGHT_M
+        corners = np.array([[hips[0], y, hips[2]], [hips[0] + s, y, hips[2]], [hips[0], y, hips[2] + s]])
         b.add("floor", np.full(3, -1), np.tile(b.uv[0][0], (3, 1)), sp.csr_matrix((3, nh)), corners,
               np.array([[0, 2, 1]]))
 
