@@ -2,10 +2,13 @@
 
     PYTHONPATH=src python bench/bench_intersections.py          # sample + 3 evaldata faces
     PYTHONPATH=src python bench/bench_intersections.py --all    # every evaldata portrait
+    PYTHONPATH=src python bench/bench_intersections.py --template makehuman   # the MakeHuman bust
 
 Counts (edge, triangle) crossings found by ``toonface.geom.intersections.self_intersections`` on
 the sample portrait's avatar and on ../shared/evaldata faces when present, split into the
-visible surface and the mouth cavity + tongue behind the lips.  With ``--all`` it prints one
+visible surface and the interior behind the lips and lids (builtin: the mouth cavity and the
+tongue; makehuman: the mouth and eye cavities, teeth, gums, tongue and the lashes rooted in the lids).  ``--template
+makehuman`` also prints the rest pose of MakeHuman's own mean bust (no photo) for reference.  With ``--all`` it prints one
 line per portrait and a summary per pose: how many avatars are free of crossings, the median
 and the worst count.  Not a timed benchmark: a record of where the surface passes through itself.
 """
@@ -15,6 +18,8 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+
+from toonface.templates.makehuman.lips import INTERIOR_PARTS as MAKEHUMAN_INTERIOR
 
 REPO = Path(__file__).resolve().parents[1]
 EVAL = REPO.parent / "shared" / "evaldata"
@@ -42,15 +47,27 @@ def portraits(all_: bool) -> list[tuple[str, object, str]]:
     return out
 
 
-def count(avatar, model, poses) -> dict[str, tuple[int, int, int]]:
-    """pose name -> (surface crossings, cavity/tongue crossings, folded visible triangles)."""
-    from toonface.geom.intersections import _edges, self_intersections
+# the parts behind the lips and lids (not seen from outside) per template; MakeHuman's eyelashes
+# count here too: their roots are modelled inside the lids, so every lash crosses its lid
+INTERIOR_PARTS = {"builtin": ("mouth_bag",), "makehuman": MAKEHUMAN_INTERIOR}
+
+
+def interior(template: str, model, n: int) -> np.ndarray:
+    """(n,) bool: the avatar's vertices behind the lips and lids (the builtin's tongue, past
+    the model's own vertices, lives in the cavity too)."""
+    mask = np.zeros(n, bool)
+    for part in INTERIOR_PARTS[template]:
+        mask[model.parts[part]] = True
+    mask[len(model.vertices):] = True
+    return mask
+
+
+def count(avatar, cavity: np.ndarray, poses) -> dict[str, tuple[int, int, int]]:
+    """pose name -> (surface crossings, interior crossings, folded visible triangles)."""
+    from toonface.geom.intersections import self_intersections, unique_edges
     from toonface.templates.builtin.rig import flipped_triangles
 
-    cavity = np.zeros(len(avatar.vertices), bool)
-    cavity[model.parts["mouth_bag"]] = True
-    cavity[len(model.vertices):] = True        # the tongue lives in the cavity too
-    edges = _edges(np.asarray(avatar.faces))
+    edges = unique_edges(np.asarray(avatar.faces))
     out = {}
     for name, w in poses.items():
         posed = avatar.pose(w)
@@ -65,29 +82,36 @@ def count(avatar, model, poses) -> dict[str, tuple[int, int, int]]:
 def main() -> None:
     import toonface
     from toonface.errors import ToonfaceError
-    from toonface.templates.builtin.mesh import builtin_template
+    from toonface.pipeline import neutral_avatar
+    from toonface.templates.registry import get_template
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--all", action="store_true", help="every evaldata portrait (a few minutes)")
+    ap.add_argument("--template", choices=tuple(INTERIOR_PARTS), default="builtin")
     args = ap.parse_args()
-    model = builtin_template()
+    model = get_template(args.template).model
     rows = []
+    print(f"{args.template}: surface / interior crossings / folded visible triangles")
     print(f"{'input':<58} " + " ".join(f"{n:>20}" for n in COMBOS))
+    if args.template == "makehuman":
+        n = neutral_avatar("bust")
+        s, k, f = count(n, interior(args.template, model, len(n.vertices)), {"rest": {}})["rest"]
+        print(f"{'MakeHuman mean bust, no photo (rest only)':<58} {f'{s} / {k} / {f}':>20}")
     for label, src, style in portraits(args.all):
         try:
-            a = toonface.make_avatar(src, style=style)
+            a = toonface.make_avatar(src, style=style, template=args.template)
         except ToonfaceError as exc:
             print(f"{label:<58} skipped: {exc.__class__.__name__}")
             continue
-        c = count(a, model, COMBOS)
+        c = count(a, interior(args.template, model, len(a.vertices)), COMBOS)
         rows.append(c)
         print(f"{label:<58} " + " ".join(f"{f'{s} / {k} / {f}':>20}" for s, k, f in c.values()), flush=True)
     if args.all and rows:
-        print(f"\nsummary over {len(rows)} avatars (surface / cavity+tongue crossings, folded triangles):")
+        print(f"\nsummary over {len(rows)} avatars (surface / interior crossings, folded triangles):")
         for name in COMBOS:
             s, k, f = (np.array([r[name][i] for r in rows]) for i in range(3))
             print(f"  {name:<22} clean surface {int((s == 0).sum())}/{len(rows)}, median {np.median(s):.0f}, max {s.max()};"
-                  f"  clean cavity {int((k == 0).sum())}/{len(rows)}, median {np.median(k):.0f}, max {k.max()};"
+                  f"  clean interior {int((k == 0).sum())}/{len(rows)}, median {np.median(k):.0f}, max {k.max()};"
                   f"  no folds {int((f == 0).sum())}/{len(rows)}, median {np.median(f):.0f}, max {f.max()}")
 
 

@@ -156,7 +156,29 @@ def test_keep_expression_skips_close_lips(built):
     _, fit, _ = built
     rig = fit.template.rig(fit.fine.vertices, fit.observation, fit.coarse, keep_expression=True)
     assert not [c for c in rig.corrections if c["step"] == "close_lips"]
-    assert np.allclose(rig.neutral, fit.fine.vertices)
+    # the fitted rest is kept: only untangle_mouth may move the skin, and only about the mouth
+    from toonface.templates.makehuman.lips import UNTANGLE_REGION_M, lip_arcs
+
+    moved = np.linalg.norm(rig.neutral - fit.fine.vertices, axis=1) > 1e-9
+    mouth = fit.fine.vertices[np.concatenate(lip_arcs(fit.template.model))].mean(axis=0)
+    assert (np.linalg.norm(fit.fine.vertices[moved] - mouth, axis=1) < UNTANGLE_REGION_M).all()
+
+
+def test_rest_mouth_does_not_pass_through_itself(built):
+    """Fitting the smiling sample's lips, removing the smile and closing them folds hm08's lip
+    rolls through each other (188 crossings); the rig's untangle_mouth step undoes nearly all,
+    and says so in the report."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.makehuman.lips import UNTANGLE_REGION_M, lip_arcs, visible_faces
+
+    avatar, _, model = built
+    step = next(c for c in avatar.report["rig"]["corrections"] if c["step"] == "untangle_mouth")
+    assert step["crossings_before"] > 50 and step["crossings_after"] <= 0.15 * step["crossings_before"], step
+    v = avatar.vertices
+    faces = visible_faces(model)
+    mouth = v[np.concatenate(lip_arcs(model))].mean(axis=0)
+    near = faces[(np.linalg.norm(v[faces] - mouth, axis=2) < UNTANGLE_REGION_M).any(axis=1)]
+    assert len(self_intersections(v, near)) == step["crossings_after"]
 
 
 @pytest.mark.parametrize("side, upper, lower", [("Left", 386, 374), ("Right", 159, 145)])

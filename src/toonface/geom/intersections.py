@@ -15,7 +15,7 @@ from toonface.geom.crossing_search import crossing_pairs, rows_in_box
 from toonface.geom.laplacian import adjacency, solve_with_fixed
 
 
-def _edges(faces: np.ndarray) -> np.ndarray:
+def unique_edges(faces: np.ndarray) -> np.ndarray:
     """(m, 2) unique sorted vertex pairs of the triangles, in lexicographic order."""
     pairs = np.sort(np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1).astype(np.int64)
     if len(pairs) == 0:
@@ -42,7 +42,7 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     triangle it does not touch.  Edges are the unique sorted vertex pairs of ``faces``, in the
     order ``np.unique`` gives them."""
     f = np.asarray(faces, dtype=np.int64)
-    return _crossings(np.asarray(vertices, dtype=np.float64), _edges(f), f)
+    return _crossings(np.asarray(vertices, dtype=np.float64), unique_edges(f), f)
 
 
 def smoothing_neighbours(n_vertices: int, faces: np.ndarray,
@@ -69,7 +69,7 @@ def untangle_start(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray)
     edge_len = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
     pad = 4.0 * edge_len
     local = f[faces_near(v, f, movable, pad)]
-    local_edges = _edges(local)
+    local_edges = unique_edges(local)
     hits = _crossings(v, local_edges, local)
     return local, local_edges, pad, np.concatenate([local_edges[hits[:, 0]], local[hits[:, 1]]], axis=1)
 
@@ -165,7 +165,7 @@ def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.nd
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     t = np.asarray(template, dtype=np.float64)
-    edges = _edges(f)
+    edges = unique_edges(f)
     hits = _crossings(v, edges, f)
     if len(hits) == 0:
         return v, 0
@@ -187,7 +187,7 @@ def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.nd
         v = t + disp
         # only the region moved: search the triangles near it
         f_cur = f[faces_near(v, f, region & held, pad)]
-        e_cur = _edges(f_cur)
+        e_cur = unique_edges(f_cur)
         hits = _crossings(v, e_cur, f_cur)
         if len(hits) < best_hits:
             best, best_hits = v, len(hits)

@@ -17,7 +17,7 @@ Kinds:
 - ``full``: the whole body (no tights, skirt, hair or genital helpers).
 - ``bust``: head, neck and shoulders, cut by the plane ``y = BUST_CUT_Y`` (hm08 decimetres,
   below the armpits: the trunk and both upper arms leave three cut loops) and each loop closed
-  with a flat cap (a fan about its centroid, normals pointing out of the body).
+  with a flat cap (the cut polygon triangulated by ear clipping, normals pointing out of the body).
 - ``head``: cut by ``y = HEAD_CUT_Y`` (the lower neck, above the shoulders), closed the same way.
 
 Head and bust carry a 1 mm triangle under the hips (part ``floor``, skinned to Hips), at
@@ -33,6 +33,7 @@ from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Mapping
 
+import mapbox_earcut as earcut
 import numpy as np
 import scipy.sparse as sp
 
@@ -227,6 +228,24 @@ def _mean_rows(groups: list[np.ndarray], n_hm08: int) -> sp.csr_matrix:
     return sp.csr_matrix((w, (r, c)), shape=(len(groups), n_hm08))
 
 
+def cap_triangles(ring_xz: np.ndarray) -> np.ndarray:
+    """(k - 2, 3) triangles closing a planar cut: the loop (its (k, 2) x/z positions, in the
+    order the body's faces run along it) triangulated by ear clipping (mapbox_earcut), so a
+    cut that is not convex (the bust's, under the arms) is covered once, with no triangle
+    overlapping another or reaching outside it as a fan about the centroid did.  Each triangle
+    is turned to face out of the body: against the loop's direction (the body's faces run
+    a -> b along it, the cap b -> a)."""
+    ring = np.asarray(ring_xz, dtype=np.float64)
+    tris = earcut.triangulate_float64(ring, np.array([len(ring)], dtype=np.uint32)).reshape(-1, 3).astype(np.int64)
+    x, z = ring[:, 0], ring[:, 1]
+    loop_area = 0.5 * float(np.sum(x * np.roll(z, -1) - np.roll(x, -1) * z))
+    a, b2, c = ring[tris[:, 0]], ring[tris[:, 1]], ring[tris[:, 2]]
+    area = (b2[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b2[:, 1] - a[:, 1])
+    wrong = np.sign(area) == np.sign(loop_area)
+    tris[wrong] = tris[wrong][:, [0, 2, 1]]
+    return tris
+
+
 @lru_cache(maxsize=None)
 def build_body(kind: str = "bust") -> BodyMesh:
     """The avatar mesh of ``kind`` ("head", "bust" or "full") on MakeHuman's mean body (see the
@@ -253,12 +272,8 @@ def build_body(kind: str = "bust") -> BodyMesh:
         k = len(loop)
         front = loop[np.argmax(hm08_m[loop, 2])]
         texel = uv_gl[uvi[np.flatnonzero(src == front)[0]]]
-        ring = np.arange(k)
-        # the body's faces run a -> b along the loop; the cap runs b -> a, so it faces out too
-        fan = np.stack([np.full(k, k), (ring + 1) % k, ring], axis=1)
-        placement = (sp.vstack([_selector(loop, nh), _mean_rows([loop], nh)]) @ snap).tocsr()
-        b.add("cap", np.concatenate([loop, [-1]]), np.tile(texel, (k + 1, 1)), placement,
-              np.zeros((k + 1, 3)), fan)
+        b.add("cap", loop, np.tile(texel, (k, 1)), (_selector(loop, nh) @ snap).tocsr(), np.zeros((k, 3)),
+              cap_triangles(hm08_m[loop][:, [0, 2]]))
         cap_loops.append(loop)
 
     # helpers from base.obj in their own uv regions

@@ -1,4 +1,4 @@
-"""The MakeHuman rig's ``close_lips`` step: lips still apart once the photographed expression is
+"""The MakeHuman rig's ``close_lips`` and ``untangle_mouth`` steps.  ``close_lips``: lips still apart once the photographed expression is
 removed (a portrait showing its teeth) are brought together on the rest head, as the built-in
 rig's :func:`toonface.templates.builtin.rig.close_open_mouth` does for the face-only template.
 
@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from toonface.geom.intersections import self_intersections, untangle
 from toonface.geom.laplacian import adjacency, uniform_laplacian
 from toonface.landmarks import topology as mpt
 from toonface.templates.builtin.rig import LIP_GAP_TO_CLOSE
@@ -116,3 +117,48 @@ def close_lips(model: FaceModel, vertices: np.ndarray, skin: np.ndarray,
               "gap_mm": round(widest * 1000, 2),
               "gap_after_mm": round(float(lip_gap(out, upper, lower).max()) * 1000, 2)}
     return out, record
+
+
+# the parts behind the lips and lids, left out of the mouth's untangling (teeth, gums and tongue
+# are rigid; the cavities are hidden; the lashes are rooted inside the lids by design)
+INTERIOR_PARTS = ("mouth_cavity", "eye_cavity_left", "eye_cavity_right", "gums_tongue", "teeth", "eyelashes")
+UNTANGLE_REGION_M = 0.04   # skin within this of the mouth centre may move to undo crossings
+
+
+def visible_faces(model: FaceModel) -> np.ndarray:
+    """The model's triangles (welded vertex ids) of the outer surface: every part but
+    :data:`INTERIOR_PARTS`."""
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    hidden = np.concatenate([np.asarray(model.parts[p]) for p in INTERIOR_PARTS if p in model.parts])
+    faces = model.faces[~np.isin(model.faces, hidden).any(axis=1)]
+    return weld[faces]
+
+
+def untangle_mouth(model: FaceModel, vertices: np.ndarray) -> tuple[np.ndarray, dict | None]:
+    """The rig's ``untangle_mouth`` step: ``vertices`` (welded) with the lips' crossings undone.
+
+    Fitting the lips to a photo's open or smiling mouth, taking the expression off and closing
+    the lips fold hm08's inner lip rolls through each other (the sample: 188 crossings after
+    ``close_lips``).  The outer-surface vertices within :data:`UNTANGLE_REGION_M` of the mouth
+    that take part in a crossing are smoothed towards their neighbours, round after round,
+    until none is left or no round helps (:func:`toonface.geom.intersections.untangle`).
+    Returns the vertices and the correction record (crossings before and after, vertices
+    moved, the largest move), or None when nothing crossed."""
+    arcs = lip_arcs(model)
+    if arcs is None:
+        return vertices, None
+    upper, lower, corners = arcs
+    faces = visible_faces(model)
+    centre = vertices[np.concatenate([upper, lower, corners])].mean(axis=0)
+    movable = np.zeros(len(vertices), bool)
+    movable[np.unique(faces)] = True
+    movable &= np.linalg.norm(vertices - centre, axis=1) < UNTANGLE_REGION_M
+    near = faces[movable[faces].any(axis=1)]
+    before = len(self_intersections(vertices, near))
+    if before == 0:
+        return vertices, None
+    out, _ = untangle(vertices, faces, movable)
+    after = len(self_intersections(out, near))
+    moved = np.linalg.norm(out - vertices, axis=1)
+    return out, {"step": "untangle_mouth", "crossings_before": before, "crossings_after": after,
+                 "vertices_moved": int((moved > MOVED_M).sum()), "max_move_mm": round(float(moved.max()) * 1e3, 2)}

@@ -55,7 +55,7 @@ from toonface.templates.makehuman import data
 from toonface.templates.makehuman.body import BUST_CUT_Y, HEAD_CUT_Y, BodyMesh, build_body, submesh
 from toonface.types import FaceModel, SurfacePoints
 
-BUILDER_VERSION = 3
+BUILDER_VERSION = 4
 SEGMENTATION = "segmentation/body_parts_segmentation.png"
 SEGMENT_COLOURS = {  # body_parts_segmentation.yaml (RGB), our part names
     "head": (90, 86, 255), "hand_right": (255, 29, 35), "hand_left": (7, 255, 0),

@@ -23,7 +23,7 @@ from toonface.templates.builtin.rig import rig_eyeballs
 from toonface.templates.ict.rig import neutralise, rig_ict, rig_system
 from toonface.templates.makehuman.body import build_body, hm08_to_metres
 from toonface.templates.makehuman.data import CREDIT, base_mesh
-from toonface.templates.makehuman.lips import close_lips
+from toonface.templates.makehuman.lips import close_lips, untangle_mouth
 from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.neutral import CREDITS
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
@@ -84,21 +84,25 @@ class MakeHumanTemplate:
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:
         """The rest head (the coarse fit's expression removed, then the ``close_lips`` step of
-        lips.py unless ``keep_expression``), the face units transferred onto it (ICT's rig) and
-        the visemes."""
+        lips.py unless ``keep_expression``; then its ``untangle_mouth`` step), the face units
+        transferred onto it (ICT's rig) and the visemes."""
         model = self._model
         removed: dict[str, float] = {}
         corrections: list[dict] = []
         rest = np.asarray(vertices, dtype=np.float64)
+        weld = model.weld if model.weld is not None else np.arange(len(rest))
         if not keep_expression:
             coeffs = coarse.expression_coefficients
             rest, removed = neutralise(model, rest, coeffs if coeffs is not None else obs.blendshapes)
-            weld = model.weld if model.weld is not None else np.arange(len(rest))
             system = rig_system(model)
             rest, closed = close_lips(model, rest[weld], system.head.skin, system.skin_faces)
             rest = rest[weld]
             if closed:
                 corrections.append(closed)
+        rest, untangled = untangle_mouth(model, rest[weld])
+        rest = rest[weld]
+        if untangled:
+            corrections.append(untangled)
         rigged = rig_ict(model, rest, obs.blendshapes, keep_expression=True)
         expressions = dict(rigged.expressions)
         expressions.update(viseme_shapes(expressions))
