@@ -164,3 +164,28 @@ def test_skinned_glb_round_trip(bust_glb):
     assert np.array_equal(b.skin.joints[used], a.skin.joints[used])
     assert np.allclose(b.skin.weights, a.skin.weights, atol=1e-6)
     assert b.credits == a.credits
+
+
+def test_neutral_full_body_wears_the_plain_outfit():
+    """MakeHuman's mean body is never bare: chest and thighs are textured in the outfit's
+    colours (shirt, darker trousers), the face and hands in skin."""
+    from toonface.templates.makehuman.neutral import NEUTRAL_SKIN_RGB
+    from toonface.templates.makehuman.texture import DEFAULT_CLOTH_RGB
+
+    a = neutral_avatar("full")
+    img = a.texture.image.astype(float)
+    h, w = img.shape[:2]
+
+    def colour_at(ids):
+        uv = a.texture.uv[ids]
+        px = np.clip((uv * [w, h]).astype(int), 0, [w - 1, h - 1])
+        return np.median(img[px[:, 1], px[:, 0]], axis=0)
+
+    v = a.vertices
+    chest = np.flatnonzero((np.abs(v[:, 1] - 1.25) < 0.03) & (np.abs(v[:, 0]) < 0.08) & (v[:, 2] > 0.05))
+    thigh = np.flatnonzero((np.abs(v[:, 1] - 0.6) < 0.03) & (np.abs(v[:, 0]) < 0.2) & (v[:, 2] > 0.0))
+    face = np.flatnonzero((v[:, 1] > 1.5) & (v[:, 2] > 0.1))
+    skin = np.asarray(NEUTRAL_SKIN_RGB, float)
+    assert np.linalg.norm(colour_at(chest) - np.asarray(DEFAULT_CLOTH_RGB)) < 25, colour_at(chest)
+    assert np.linalg.norm(colour_at(thigh) - skin) > 80 and colour_at(thigh).mean() < colour_at(chest).mean()
+    assert np.linalg.norm(colour_at(face) - skin) < 25, colour_at(face)

@@ -1,5 +1,5 @@
-"""A neutral MakeHuman avatar (no photo): MakeHuman's mean body with a plain skin-coloured
-texture, the 52 ARKit face units and the 15 visemes as morph targets, eyeballs, and the Mixamo
+"""A neutral MakeHuman avatar (no photo): MakeHuman's mean body in a plain outfit (the fitted
+avatars' base colours), the 52 ARKit face units and the 15 visemes as morph targets, eyeballs, and the Mixamo
 skeleton with its skin, as the :class:`~toonface.templates.base.AvatarParts` a template's
 ``finish`` returns.  For tests (``toonface.pipeline.neutral_avatar`` wraps it in an Avatar; the
 layers keep templates below avatar.py) and as pieces the photo fit reuses (it swaps in its own
@@ -9,16 +9,18 @@ from __future__ import annotations
 from dataclasses import replace
 from functools import lru_cache
 
-import cv2
 import numpy as np
 
 from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks.topology import ARKIT_NAMES
 from toonface.templates.base import AvatarParts
 from toonface.templates.builtin.rig import gaze_shapes
+from toonface.templates.ict.texture import pad_across_seams, raster_uv
 from toonface.templates.makehuman.body import BodyMesh, build_body, hm08_to_metres, submesh
 from toonface.templates.makehuman.data import CREDIT, DECIMETRES_TO_METRES, base_mesh, face_unit
+from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
+from toonface.templates.makehuman.texture import PAD_TEXELS, base_colours
 from toonface.types import Eyeball, Skin, Texture
 
 RIG_CREDIT = ("Bone placement and rest frames: TalkingHead's hm08 rig (talkinghead.mpfbskel, MIT, "
@@ -26,30 +28,21 @@ RIG_CREDIT = ("Bone placement and rest frames: TalkingHead's hm08 rig (talkinghe
 CREDITS = (CREDIT, RIG_CREDIT)     # for Avatar.credits (the glb's asset.copyright)
 REST_POSE = "A-pose (MakeHuman's)"
 TEXTURE_SIZE = 512
-# RGB painted over each part's uv triangles, in this order (later parts paint over earlier)
-PART_COLOURS = {
-    "skin": (224, 172, 140),
-    "tongue": (190, 90, 95),
-    "lower_teeth": (236, 232, 218),
-    "upper_teeth": (236, 232, 218),
-    "eyelashes": (60, 42, 34),
-}
+NEUTRAL_SKIN_RGB = (224, 172, 140)
 SCLERA, IRIS, PUPIL = (240, 238, 232), (92, 64, 40), (14, 10, 8)
 IRIS_ANGLE, PUPIL_ANGLE = 0.50, 0.20     # radians from the eyeball's front pole
 
 
-def plain_texture(body: BodyMesh, size: int = TEXTURE_SIZE) -> np.ndarray:
-    """(size, size, 3) uint8 in MakeHuman's UV layout: skin colour everywhere, the helpers'
-    uv triangles painted in :data:`PART_COLOURS` (teeth white, tongue red, lashes dark)."""
-    img = np.empty((size, size, 3), np.uint8)
-    img[:] = PART_COLOURS["skin"]
-    for part, colour in PART_COLOURS.items():
-        faces = body.faces[body.face_parts.get(part, np.zeros(0, np.int64))]
-        if not len(faces):
-            continue
-        tri = np.round(body.uv[faces] * size * 4).astype(np.int32)  # 2 bits of sub-pixel precision
-        cv2.fillPoly(img, list(tri), colour, lineType=cv2.LINE_8, shift=2)
-    return img
+def outfit_texture(kind: str, size: int = TEXTURE_SIZE) -> np.ndarray:
+    """(size, size, 3) uint8 in MakeHuman's UV layout: the fitted avatars' base layer
+    (texture.base_colours) with no photo: :data:`NEUTRAL_SKIN_RGB` skin and the plain outfit
+    in its default colour (a shirt, darker trousers, shoes), so the mean body is never bare;
+    teeth, tongue, mouth and sockets in their colours."""
+    model = makehuman_template(kind)
+    base = base_colours(model, model.vertices, {"skin": np.asarray(NEUTRAL_SKIN_RGB, np.float64)})
+    attr = np.column_stack([base / 255.0, np.ones(len(base))])
+    img = raster_uv(model.uv, model.faces, attr, (size, size), dtype="f1")
+    return pad_across_seams(img[..., :3], img[..., 3] > 127, PAD_TEXELS)
 
 
 def eye_texture(width: int = 256, height: int = 128) -> np.ndarray:
@@ -85,7 +78,7 @@ def eyeballs_of(body: BodyMesh) -> tuple[Eyeball, ...]:
 @lru_cache(maxsize=None)
 def neutral_parts(kind: str = "bust") -> AvatarParts:
     """MakeHuman's mean body of ``kind`` ("head", "bust", "full") as AvatarParts: the body
-    mesh (eyeballs split off into ``eyeballs``), :func:`plain_texture`, the 52 face units then
+    mesh (eyeballs split off into ``eyeballs``), :func:`outfit_texture`, the 52 face units then
     the 15 visemes as expressions (metres), skeleton + skin (A-pose rest).  Credit the data with
     :data:`CREDITS`.  Cached per kind: treat the arrays as read-only."""
     full = build_body(kind)
@@ -95,6 +88,6 @@ def neutral_parts(kind: str = "bust") -> AvatarParts:
     expressions = body_expressions(body)
     expressions.update(viseme_shapes(expressions))
     return AvatarParts(vertices=body.vertices, faces=body.faces,
-                       texture=Texture(uv=body.uv, image=plain_texture(body)), expressions=expressions,
+                       texture=Texture(uv=body.uv, image=outfit_texture(kind)), expressions=expressions,
                        eyeballs=eyeballs_of(full), skeleton=skeleton,
                        skin=Skin(joints=skin_all.joints[kept], weights=skin_all.weights[kept]))
