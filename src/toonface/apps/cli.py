@@ -12,6 +12,7 @@ from pathlib import Path
 from toonface.apps.animate import add_animate_command
 from toonface.apps.evaluate import add_eval_command
 from toonface.apps.progress import Progress
+from toonface.apps.serve.command import add_serve_command
 from toonface.apps.stylize_cmd import add_stylize_command
 from toonface.apps.validate import (
     EXAGGERATE_RANGE,
@@ -160,6 +161,7 @@ def _add_more_commands(sub) -> None:
     add_eval_command(sub)
     add_stylize_command(sub)
     add_animate_command(sub)
+    add_serve_command(sub)
 
 
 SIGNALS = {signal.SIGINT: "interrupted (SIGINT)", signal.SIGTERM: "terminated (SIGTERM)"}
