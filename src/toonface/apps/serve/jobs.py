@@ -179,8 +179,9 @@ class JobManager:
     :meth:`view`, :meth:`delete` from a thread pool; one reader thread per worker applies its
     events; a monitor thread enforces the job timeout."""
 
-    def __init__(self, settings: ServeSettings, store: JobStore | None = None):
+    def __init__(self, settings: ServeSettings, store: JobStore | None = None, command: list[str] | None = None):
         self.settings = settings
+        self.command = command or worker_command()     # another program speaking worker.py's protocol
         self.store = store or JobStore(settings.data_dir)
         self.lock = threading.RLock()
         self.jobs: dict[str, Job] = {}
@@ -256,7 +257,7 @@ class JobManager:
 
     def _spawn(self, index: int) -> None:
         env = dict(os.environ, GLOG_minloglevel=os.environ.get("GLOG_minloglevel", "2"), PYTHONUNBUFFERED="1")
-        proc = subprocess.Popen(worker_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+        proc = subprocess.Popen(self.command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                                 text=True, bufsize=1)
         w = WorkerProcess(index, proc)
         self.workers[index] = w
