@@ -1,7 +1,7 @@
 """``toonface serve`` under load: concurrent uploads on loopback, a server killed in the middle.
 
     PYTHONPATH=src python bench/bench_serve_load.py [--clients 20] [--workers 2] [--queue 8]
-        [--size 512] [--no-rig] [--restart-after 2] [--timeout 1800]
+        [--size 512] [--no-rig] [--template NAME] [--restart-after 2] [--timeout 1800]
 
 Starts ``toonface serve --port 0`` on a fresh --data folder, then CLIENTS threads upload the
 sample portrait (SIZE px JPEG) at the same moment.  Each upload must be accepted (202) or refused
@@ -119,6 +119,7 @@ def main(argv=None) -> int:
     ap.add_argument("--queue", type=int, default=8)
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--no-rig", action="store_true")
+    ap.add_argument("--template", default=None, help="the jobs' template (default: the server's default)")
     ap.add_argument("--restart-after", type=int, default=2, help="kill and restart the server after N jobs are done (0: never)")
     ap.add_argument("--timeout", type=float, default=1800)
     ap.add_argument("--data", default=None, help="the server's --data (default: a new temporary folder)")
@@ -142,7 +143,7 @@ def main(argv=None) -> int:
         with httpx.Client(base_url=url, timeout=120) as c:
             barrier.wait()
             r = c.post("/api/avatars", files={"image": (f"p{i}.jpg", photo, "image/jpeg")},
-                       data={"rig": "false" if args.no_rig else "true"})
+                       data={"rig": "false" if args.no_rig else "true", **({"template": args.template} if args.template else {})})
             try:
                 answers[i] = (r.status_code, r.json())
             except ValueError:
@@ -202,6 +203,7 @@ def main(argv=None) -> int:
     redone = sum(1 for v in done if v["attempts"] > 1)
     result = {
         "clients": args.clients, "workers": args.workers, "queue": args.queue, "rig": not args.no_rig,
+        "template": args.template or "(server default)",
         "size": args.size, "accepted": len(accepted), "refused_429_503": len(refused), "other_answers": len(errors),
         "done": len(done), "failed": len(failed), "lost": lost, "redone_after_restart": redone,
         "restart_at_s": None if restarted_at is None else round(restarted_at, 1),

@@ -44,7 +44,7 @@ class Server:
         self.log = log
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "toonface", "serve", "--port", "0", "--data", str(data), "--workers", "1",
-             "--queue", str(QUEUE), "--max-upload-mb", str(MAX_UPLOAD_MB), "--max-pixels", str(MAX_PIXELS), "-q"],
+             "--queue", str(QUEUE), "--max-upload-mb", str(MAX_UPLOAD_MB), "--max-pixels", str(MAX_PIXELS), "--preload", "builtin", "-q"],
             stdout=subprocess.PIPE, stderr=open(log, "ab"), env=env, text=True)
         line = self.proc.stdout.readline()
         m = re.search(r"http://127\.0\.0\.1:(\d+)/", line)
@@ -107,6 +107,7 @@ def server(data_dir, tmp_path_factory):
 
 def upload(s: Server, data: bytes, name: str = "portrait.jpg", **fields) -> httpx.Response:
     fields.setdefault("rig", "false")
+    fields.setdefault("template", "builtin")     # the face-only template: quick to build and fit
     return s.client.post("/api/avatars", files={"image": (name, data, "application/octet-stream")}, data=fields)
 
 

@@ -34,7 +34,7 @@ from toonface.apps.serve.settings import MAX_PIXELS, ServeSettings
 from toonface.apps.validate import EXAGGERATE_RANGE
 from toonface.errors import TemplateError
 from toonface.io.assets import FACE_LANDMARKER, load_model
-from toonface.templates.registry import BODY_TEMPLATES, TEMPLATES, template_spec
+from toonface.templates.registry import BODY_TEMPLATES, DEFAULT_TEMPLATE, TEMPLATES, template_spec
 from toonface.version import __version__
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -139,7 +139,7 @@ def check_options(style, template, exaggerate, body, rig, keep_expression) -> di
     style = (style or "toon").strip().lower()
     if style not in STYLES:
         raise ApiError(400, f"style={style!r}: one of {', '.join(STYLES)} (model files are not taken over HTTP)")
-    template = (template or "builtin").strip().lower()
+    template = (template or DEFAULT_TEMPLATE).strip().lower()
     name, sep, argument = template.partition(":")
     entry = TEMPLATES.get(name)
     offered = [n for n, e in TEMPLATES.items() if e[1] is not True]
@@ -201,14 +201,15 @@ def _display_name(filename: str | None) -> str:
 
 def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: int = 20_000_000,
                max_pixels: int = MAX_PIXELS, max_side: int = 2048, job_timeout_s: float = 900.0,
-               static_dir: str | os.PathLike | None = None) -> FastAPI:
+               preload: tuple[str, ...] | None = None, static_dir: str | os.PathLike | None = None) -> FastAPI:
     """The server: jobs under ``data_dir`` run by ``workers`` processes, at most ``queue``
     waiting; uploads up to ``max_upload_bytes`` and ``max_pixels``, downscaled to ``max_side``
-    before fitting; a job running longer than ``job_timeout_s`` is stopped.  The workers start
+    before fitting; a job running longer than ``job_timeout_s`` is stopped; each worker loads the
+    templates in ``preload`` (None: the default template) before it takes jobs.  The workers start
     with the app (its lifespan) and stop with it."""
     settings = ServeSettings(data_dir=str(Path(data_dir).resolve()), workers=workers, queue=queue,
                              max_upload_bytes=max_upload_bytes, max_pixels=max_pixels, max_side=max_side,
-                             job_timeout_s=job_timeout_s)
+                             job_timeout_s=job_timeout_s, preload=tuple(preload) if preload else None)
     static = Path(static_dir) if static_dir else STATIC_DIR
     manager = JobManager(settings, JobStore(settings.data_dir))
     landmarker = load_model(FACE_LANDMARKER)            # a missing or damaged model stops the start here
@@ -282,7 +283,7 @@ def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: 
                          415: {"description": "not an image"}, 503: {"description": "the queue is full"}})
     def create_avatar(image: Annotated[UploadFile, File(description="the portrait: JPEG, PNG, WebP, TIFF, BMP or GIF")],
                       style: Annotated[str | None, Form(description="toon (default) or none (already a cartoon)")] = None,
-                      template: Annotated[str | None, Form(description="builtin (default) or makehuman[:head|bust|full]")] = None,
+                      template: Annotated[str | None, Form(description=f"makehuman[:head|bust|full] or builtin (default {DEFAULT_TEMPLATE})")] = None,
                       exaggerate: Annotated[str | None, Form(description="toon style: 0..1 (default 0.5)")] = None,
                       body: Annotated[str | None, Form(description="makehuman: head, bust (default) or full")] = None,
                       rig: Annotated[str | None, Form(description="false: no morph targets (a static head, fast)")] = None,

@@ -28,6 +28,7 @@ from toonface.apps.serve.settings import (
 )
 from toonface.apps.validate import MAX_SIDE_RANGE, check_output, integer, real
 from toonface.errors import ToonfaceError
+from toonface.templates.registry import BODY_TEMPLATES, DEFAULT_TEMPLATE, TEMPLATES
 
 PORT_RANGE = (0, 65535)
 NEEDS = ("fastapi", "uvicorn", "multipart", "fastapi_offline")
@@ -77,8 +78,21 @@ def add_serve_command(sub) -> None:
                    help="downscale larger inputs to this longest side before fitting (default 2048)")
     s.add_argument("--job-timeout", type=real(*JOB_TIMEOUT_RANGE, "S"), default=900.0, metavar="S",
                    help="stop and fail a job running longer than this (default 900 s)")
+    s.add_argument("--preload", action="append", metavar="TEMPLATE", type=_preload_spec,
+                   help=f"a template each worker loads before it takes jobs (repeatable; default {DEFAULT_TEMPLATE}, "
+                        "the default template); any other loads on its first job")
     s.add_argument("-q", "--quiet", action="store_true", help="print the URL and errors only (no request log)")
     s.set_defaults(func=cmd_serve, _parser=s)
+
+
+def _preload_spec(text: str) -> str:
+    """argparse ``type=``: a template the API offers (``builtin``, ``makehuman[:KIND]``)."""
+    name, sep, kind = text.strip().lower().partition(":")
+    entry = TEMPLATES.get(name)
+    if entry is None or entry[1] is True or (sep and kind not in BODY_TEMPLATES.get(name, ())):
+        raise argparse.ArgumentTypeError(f"{text!r}: not a template the server offers "
+                                         f"({', '.join(n for n, e in TEMPLATES.items() if e[1] is not True)})")
+    return text.strip().lower()
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -91,7 +105,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     check_output(data, "dir")
     settings = ServeSettings(data_dir=str(data.resolve()), workers=args.workers, queue=args.queue,
                              max_upload_bytes=int(args.max_upload_mb * 1_000_000), max_pixels=args.max_pixels,
-                             max_side=args.max_side, job_timeout_s=args.job_timeout)
+                             max_side=args.max_side, job_timeout_s=args.job_timeout,
+                             preload=tuple(args.preload) if args.preload else None)
     try:
         sock = socket.create_server((args.host, args.port), family=socket.AF_INET6 if ":" in args.host else socket.AF_INET)
     except OSError as exc:

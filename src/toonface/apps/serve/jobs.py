@@ -170,8 +170,9 @@ class WorkerProcess:
         self.stopping = False
 
 
-def worker_command() -> list[str]:
-    return [sys.executable, "-m", "toonface.apps.serve.worker"]
+def worker_command(preload: tuple[str, ...] | None = None) -> list[str]:
+    """The worker's command line; ``preload``: the template specs it loads before it is ready."""
+    return [sys.executable, "-m", "toonface.apps.serve.worker", *(f"--preload={p}" for p in preload or ())]
 
 
 class JobManager:
@@ -181,7 +182,7 @@ class JobManager:
 
     def __init__(self, settings: ServeSettings, store: JobStore | None = None, command: list[str] | None = None):
         self.settings = settings
-        self.command = command or worker_command()     # another program speaking worker.py's protocol
+        self.command = command or worker_command(settings.preload)   # or a program speaking worker.py's protocol
         self.store = store or JobStore(settings.data_dir)
         self.lock = threading.RLock()
         self.jobs: dict[str, Job] = {}

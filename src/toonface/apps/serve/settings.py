@@ -35,7 +35,8 @@ class ServeSettings:
     """data_dir: jobs live in ``data_dir/<id>/``; workers: pipeline processes; queue: jobs that
     may wait for a worker (more are refused with 503); max_upload_bytes / max_pixels: the
     upload limits (413); max_side: inputs are downscaled to this longest side before fitting;
-    job_timeout_s: a job running longer is stopped and failed."""
+    job_timeout_s: a job running longer is stopped and failed; preload: the templates each worker
+    loads before it takes jobs (None: the default template)."""
 
     data_dir: str
     workers: int = 1
@@ -44,6 +45,7 @@ class ServeSettings:
     max_pixels: int = MAX_PIXELS
     max_side: int = 2048
     job_timeout_s: float = 900.0
+    preload: tuple[str, ...] | None = None
 
     def to_env(self) -> str:
         return json.dumps(asdict(self))
@@ -53,4 +55,7 @@ class ServeSettings:
         text = (environ if environ is not None else os.environ).get(ENV_VAR)
         if not text:
             raise RuntimeError(f"{ENV_VAR} is not set: start the server with `toonface serve`")
-        return cls(**json.loads(text))
+        data = json.loads(text)
+        if data.get("preload") is not None:
+            data["preload"] = tuple(data["preload"])
+        return cls(**data)

@@ -10,8 +10,9 @@ The server starts each worker as a child process and speaks JSON lines with it:
   files answer with: 422 for a face the pipeline could not use, 415 for an input it could not
   decode, 400 for options, 500 for anything unexpected (the traceback goes to stderr).
 
-The models (MediaPipe's landmarker and segmenter, the built-in template) are loaded once, when
-the worker starts, before it says it is ready.  The protocol has its own copy of stdout; fd 1
+The models (MediaPipe's landmarker and segmenter, and the templates given as ``--preload=SPEC``,
+by default the default template) are loaded once, when the worker starts, before it says it is
+ready; another template is loaded on its first job and kept.  The protocol has its own copy of stdout; fd 1
 itself is pointed at stderr so that a native library printing cannot corrupt it.  When stdin
 closes (the server is gone, however it died) the worker exits at once: nothing is left running.
 SIGINT is ignored (a Ctrl-C in the terminal reaches the whole process group; the server stops
@@ -36,7 +37,7 @@ from toonface.io.image import load_image
 from toonface.io.samples import sample_portrait
 from toonface.landmarks.detect import detect_face
 from toonface.pipeline import STAGES, Options, make_avatar
-from toonface.templates.registry import get_template, template_spec
+from toonface.templates.registry import DEFAULT_TEMPLATE, get_template
 
 #: rough share of a job's time per stage (the rig is ~90 % of a rigged job on the sample
 #: portrait); a job without a rig leaves the rig out and spreads the rest
@@ -70,8 +71,9 @@ def error_code(exc: BaseException) -> int:
 
 
 class Worker:
-    def __init__(self, out):
+    def __init__(self, out, preload: tuple[str, ...] = (DEFAULT_TEMPLATE,)):
         self.out = out
+        self.preload = preload
         self.lock = threading.Lock()
 
     def send(self, **event) -> None:
@@ -81,12 +83,13 @@ class Worker:
 
     def warm_up(self) -> None:
         """Load the models once: the landmarker and segmenter (by detecting the sample's face)
-        and the built-in template (built into the cache on first use)."""
+        and the preloaded templates (built into the cache on first use)."""
         t0 = time.perf_counter()
         problem = None
         try:
             detect_face(sample_portrait(256))
-            get_template(template_spec("builtin", None))
+            for spec in self.preload:
+                get_template(spec)
         except Exception as exc:  # every job will say what is wrong; the server reports it too
             problem = f"{type(exc).__name__}: {exc}"
             traceback.print_exc()
@@ -104,7 +107,7 @@ class Worker:
         try:
             options = Options(style=opt.get("style", "toon"), exaggerate=float(opt.get("exaggerate", 0.5)),
                               rig=bool(opt.get("rig", True)), keep_expression=bool(opt.get("keep_expression", False)),
-                              template=opt.get("template", "builtin"), body=opt.get("body"),
+                              template=opt.get("template", DEFAULT_TEMPLATE), body=opt.get("body"),
                               max_side=int(task.get("max_side", 2048)))
             t0 = time.perf_counter()
             progress("load", 1, len(STAGES))
@@ -148,7 +151,8 @@ def main() -> int:
     out = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
     sys.stdout = sys.stderr
-    worker = Worker(out)
+    preload = tuple(a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--preload=")) or (DEFAULT_TEMPLATE,)
+    worker = Worker(out, preload)
     tasks: queue.Queue = queue.Queue()
     threading.Thread(target=_read_tasks, args=(tasks,), daemon=True, name="tasks").start()
     worker.warm_up()
