@@ -233,6 +233,10 @@ def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: 
     async def http_error(request: Request, exc: StarletteHTTPException):
         return _error(exc.status_code, str(exc.detail), getattr(exc, "headers", None))
 
+    @app.exception_handler(Exception)       # anything unexpected: still JSON (and logged by uvicorn)
+    async def internal_error(request: Request, exc: Exception):
+        return _error(500, f"internal error ({type(exc).__name__})")
+
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError):
         parts = []

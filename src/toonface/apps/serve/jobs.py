@@ -337,7 +337,9 @@ class JobManager:
             ready = sum(1 for w in live if w.ready)
             problems = sorted({w.warmup_error for w in live if w.warmup_error})
             gave_up = sum(1 for i, w in enumerate(self.workers) if w is None and self.early_deaths[i] >= RESPAWN_LIMIT)
-            status = "ok" if ready and not problems else ("degraded" if problems or gave_up else "starting")
+            # ok: a worker takes jobs (a template it could not preload is listed in problems and
+            # fails only the jobs that ask for it); degraded: no worker could be started at all
+            status = "ok" if ready else ("degraded" if gave_up == len(self.workers) else "starting")
             counts = {s: 0 for s in STATUSES}
             for j in self.jobs.values():
                 counts[j.status] += 1
