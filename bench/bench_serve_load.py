@@ -37,11 +37,12 @@ from toonface.io.samples import sample_portrait
 REPO = Path(__file__).resolve().parents[1]
 
 
-def rss_kb(pid: int) -> int:
+def rss_kb(pid: int, field: str = "VmRSS") -> int:
+    """A process's resident set (VmRSS) or its peak so far (VmHWM), in kB; 0 when it is gone."""
     try:
         with open(f"/proc/{pid}/status") as fh:
             for line in fh:
-                if line.startswith("VmRSS:"):
+                if line.startswith(field + ":"):
                     return int(line.split()[1])
     except OSError:
         pass
@@ -62,21 +63,26 @@ def children(pid: int) -> list[int]:
 
 
 class Sampler(threading.Thread):
-    """Peak RSS of the current server process, alone and with its children."""
+    """Peak RSS of the current server process, alone and with its children (the sum of their
+    RSS at one moment, sampled every 0.2 s), and each process's own peak (VmHWM)."""
 
     def __init__(self):
         super().__init__(daemon=True)
         self.pid = None
         self.peak_server = self.peak_total = 0
+        self.hwm: dict[int, int] = {}
         self.running = True
 
     def run(self):
         while self.running:
             if self.pid:
                 own = rss_kb(self.pid)
-                total = own + sum(rss_kb(c) for c in children(self.pid))
+                kids = children(self.pid)
+                total = own + sum(rss_kb(c) for c in kids)
                 self.peak_server = max(self.peak_server, own)
                 self.peak_total = max(self.peak_total, total)
+                for p in [self.pid, *kids]:
+                    self.hwm[p] = max(self.hwm.get(p, 0), rss_kb(p, "VmHWM"))
             time.sleep(0.2)
 
 
@@ -135,6 +141,7 @@ def main(argv=None) -> int:
     sampler.start()
     proc, url = start_server(data, args, log)
     sampler.pid = proc.pid
+    servers = {proc.pid}
 
     answers: list[tuple[int, dict]] = [None] * args.clients
     barrier = threading.Barrier(args.clients)
@@ -186,6 +193,7 @@ def main(argv=None) -> int:
             proc.wait()
             proc, url = start_server(data, args, log)
             sampler.pid = proc.pid
+            servers.add(proc.pid)
         time.sleep(0.5)
     wall = time.time() - t0
     health = httpx.get(url + "/healthz", timeout=10).json()
@@ -212,6 +220,7 @@ def main(argv=None) -> int:
         "turnaround_s_p50": round(pct(turnaround, 0.5), 2), "turnaround_s_p95": round(pct(turnaround, 0.95), 2),
         "wall_s": round(wall, 1), "peak_rss_server_mb": round(sampler.peak_server / 1024),
         "peak_rss_server_and_workers_mb": round(sampler.peak_total / 1024),
+        "peak_rss_per_worker_mb": sorted(round(v / 1024) for p, v in sampler.hwm.items() if p not in servers),
         "load_average_before": [round(x, 2) for x in load_before], "load_average_after": [round(x, 2) for x in load_after],
         "failures": [v["error"] for v in failed][:5],
     }

@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 import uuid
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -168,6 +169,11 @@ def test_upload_poll_and_fetch_the_avatar(server, portrait, data_dir):
     assert report["rig"]["morph_targets"] == 0                 # rig=false was applied
     assert server.client.get(files["preview.png"]).content[:8] == b"\x89PNG\r\n\x1a\n"
     assert server.client.get(files["avatar.obj"]).text.lstrip().startswith(("#", "mtllib", "o ", "v "))
+    with zipfile.ZipFile(io.BytesIO(server.client.get(files["avatar_obj.zip"]).content)) as zf:
+        names = set(zf.namelist())
+        mtl = zf.read("avatar.mtl").decode()
+    assert {"avatar.obj", "avatar.mtl"} <= names and "preview.png" not in names
+    assert all(line.split()[1] in names for line in mtl.splitlines() if line.startswith("map_Kd"))
     on_disk = json.loads((data_dir / body["id"] / "job.json").read_text())
     assert on_disk["status"] == "done" and on_disk["id"] == body["id"]
     server.done_id = body["id"]

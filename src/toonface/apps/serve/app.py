@@ -12,9 +12,11 @@
 
 Every error is JSON ``{"error": message}``.  Nothing is fetched from anywhere but this server.
 """
+import io
 import os
 import shutil
 import tempfile
+import zipfile
 from contextlib import asynccontextmanager
 from dataclasses import asdict
 from importlib import resources
@@ -24,7 +26,7 @@ from typing import Annotated
 from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from PIL import Image, UnidentifiedImageError
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -47,6 +49,8 @@ DRAIN_LIMIT = 128 * 1024 * 1024
 #: formats that call out to external programs
 IMAGE_FORMATS = ("JPEG", "PNG", "WEBP", "AVIF", "TIFF", "BMP", "GIF")   # JPEG covers MPO
 STYLES = ("toon", "none")
+#: a file made on request: the OBJ with its .mtl and textures in one download
+OBJ_ZIP = "avatar_obj.zip"
 DOCS_STATIC = "/docs-assets"
 MEDIA_TYPES = {".glb": "model/gltf-binary", ".obj": "text/plain", ".mtl": "text/plain",
                ".png": "image/png", ".json": "application/json"}
@@ -199,6 +203,19 @@ def _display_name(filename: str | None) -> str:
     return clean or "upload"
 
 
+def _obj_zip(folder: Path, names: list[str]) -> Response:
+    """avatar.obj, avatar.mtl and the textures (not the preview) zipped in memory (a few MB)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for name in names:
+            if name.endswith((".obj", ".mtl")):
+                zf.write(folder / name, name, compress_type=zipfile.ZIP_DEFLATED)
+            elif name.endswith(".png") and name != "preview.png":
+                zf.write(folder / name, name, compress_type=zipfile.ZIP_STORED)
+    return Response(buf.getvalue(), media_type="application/zip",
+                    headers={"Content-Disposition": f'attachment; filename="{OBJ_ZIP}"'})
+
+
 def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: int = 20_000_000,
                max_pixels: int = MAX_PIXELS, max_side: int = 2048, job_timeout_s: float = 900.0,
                preload: tuple[str, ...] | None = None, static_dir: str | os.PathLike | None = None) -> FastAPI:
@@ -318,7 +335,8 @@ def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: 
             view = manager.view(job_id)
         except UnknownJob:
             raise ApiError(404, "no such avatar") from None
-        view["files"] = {name: f"{UPLOAD_PATH}/{job_id}/{name}" for name in view["files"]}
+        names = view["files"] + ([OBJ_ZIP] if "avatar.obj" in view["files"] else [])
+        view["files"] = {name: f"{UPLOAD_PATH}/{job_id}/{name}" for name in names}
         return view
 
     @app.get(UPLOAD_PATH + "/{job_id}", summary="A job's status",
@@ -326,7 +344,9 @@ def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: 
     def avatar_status(job_id: str):
         return JSONResponse(_view(job_id), headers={"Cache-Control": "no-store"})
 
-    @app.get(UPLOAD_PATH + "/{job_id}/{name}", summary="A result file: avatar.glb, avatar.obj, preview.png, report.json, ...",
+    @app.get(UPLOAD_PATH + "/{job_id}/{name}",
+             summary="A result file: avatar.glb, avatar.obj, preview.png, report.json, ..., avatar_obj.zip (the OBJ, "
+                     "its .mtl and textures)",
              responses={404: {"description": "unknown id or file"}, 409: {"description": "not finished yet"},
                         415: {"description": "the job failed: the upload was not a decodable image"},
                         422: {"description": "the job failed: the face could not be used"}})
@@ -336,6 +356,8 @@ def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: 
             raise ApiError(view["error_code"] or 500, view["error"] or "the job failed")
         if view["status"] != "done":
             raise ApiError(409, f"not finished yet ({view['status']})")
+        if name == OBJ_ZIP and name in view["files"]:
+            return _obj_zip(manager.store.result_dir(job_id), [n for n in view["files"] if n != OBJ_ZIP])
         if not FILE_RE.fullmatch(name) or name not in view["files"]:
             raise ApiError(404, f"{name}: no such file (this avatar has {', '.join(view['files'])})")
         path = manager.store.result_dir(job_id) / name
