@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from toonface.apps.cli import build_parser
 from toonface.apps.serve.jobs import RESPAWN_LIMIT, JobManager, QueueFull, UnknownJob, job_dir
 from toonface.apps.serve.settings import MAX_ATTEMPTS, ServeSettings
 
@@ -217,3 +218,17 @@ def test_only_server_made_ids_name_a_folder(tmp_path, bad):
     with pytest.raises(UnknownJob):
         job_dir(tmp_path, bad)
     assert job_dir(tmp_path, "0" * 32) == tmp_path / ("0" * 32)
+
+
+@pytest.mark.parametrize("argv", [["--workers", "0"], ["--port", "70000"], ["--queue", "nan"],
+                                  ["--max-upload-mb", "0"], ["--preload", "ict:/somewhere"], ["--preload", "nope"]])
+def test_serve_options_out_of_range_are_exit_2(capsys, argv):
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(["serve", *argv])
+    assert exc.value.code == 2 and f"argument {argv[0]}" in capsys.readouterr().err
+
+
+def test_serve_defaults():
+    args = build_parser().parse_args(["serve", "--preload", "builtin", "--preload", "makehuman:full"])
+    assert (args.host, args.port, args.workers, args.queue) == ("127.0.0.1", 8000, 1, 8)
+    assert args.max_upload_mb == 20 and args.preload == ["builtin", "makehuman:full"]
