@@ -41,11 +41,16 @@ class Server:
     """`python -m toonface serve --port 0 ...` in a subprocess; its URL read from its first line."""
 
     def __init__(self, data: Path, log: Path):
+        self.data, self.log = data, log
+        self.start()
+
+    def start(self) -> None:
         env = dict(os.environ, PYTHONPATH=str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        self.log = log
+        log = self.log
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "toonface", "serve", "--port", "0", "--data", str(data), "--workers", "1",
-             "--queue", str(QUEUE), "--max-upload-mb", str(MAX_UPLOAD_MB), "--max-pixels", str(MAX_PIXELS), "--preload", "builtin", "-q"],
+            [sys.executable, "-m", "toonface", "serve", "--port", "0", "--data", str(self.data), "--workers", "1",
+             "--queue", str(QUEUE), "--max-upload-mb", str(MAX_UPLOAD_MB), "--max-pixels", str(MAX_PIXELS),
+             "--preload", "builtin", "-q"],
             stdout=subprocess.PIPE, stderr=open(log, "ab"), env=env, text=True)
         line = self.proc.stdout.readline()
         m = re.search(r"http://127\.0\.0\.1:(\d+)/", line)
@@ -100,6 +105,7 @@ def data_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def server(data_dir, tmp_path_factory):
+    """One server for the module: the restart test kills it and starts it again in place."""
     s = Server(data_dir, tmp_path_factory.mktemp("serve-log") / "server.log")
     yield s
     if s.proc.poll() is None:
@@ -250,24 +256,6 @@ def test_unknown_ids_and_paths_outside_data_are_404(server, data_dir):
     assert (data_dir / done / "job.json").is_file()
 
 
-def test_a_full_queue_is_503_and_delete_stops_jobs(server, portrait, data_dir):
-    before = server.client.get("/healthz").json()["worker_pids"]
-    answers = [upload(server, portrait) for _ in range(QUEUE + 3)]
-    codes = [a.status_code for a in answers]
-    accepted = [a.json()["id"] for a in answers if a.status_code == 202]
-    assert set(codes) == {202, 503} and len(accepted) <= QUEUE + 1, codes
-    refused = next(a for a in answers if a.status_code == 503)
-    assert "queue is full" in refused.json()["error"] and refused.headers["retry-after"]
-    running = wait_for(server, accepted[0], until=("running", "done"))[0]
-    assert running["status"] == "running"
-    for job_id in accepted:                      # the running one (its worker is stopped) and the queued
-        assert server.client.delete(f"/api/avatars/{job_id}").status_code == 200
-        assert server.client.get(f"/api/avatars/{job_id}").status_code == 404
-        assert not (data_dir / job_id).exists()
-    health = server.wait_ready()                 # a new worker replaced the stopped one
-    assert health["worker_pids"] != before and health["jobs"]["queued"] == health["jobs"]["running"] == 0
-
-
 def _fake_running_job(data_dir: Path, portrait: bytes, attempts: int) -> str:
     job_id = uuid.uuid4().hex
     folder = data_dir / job_id
@@ -280,7 +268,7 @@ def _fake_running_job(data_dir: Path, portrait: bytes, attempts: int) -> str:
     return job_id
 
 
-def test_jobs_survive_a_killed_server(server, portrait, data_dir, tmp_path_factory):
+def test_jobs_survive_a_killed_server(server, portrait, data_dir):
     r = upload(server, portrait)
     assert r.status_code == 202
     cut = r.json()["id"]
@@ -295,25 +283,49 @@ def test_jobs_survive_a_killed_server(server, portrait, data_dir, tmp_path_facto
     ghost = data_dir / uuid.uuid4().hex          # an upload never accepted: no job.json
     ghost.mkdir()
 
-    again = Server(data_dir, tmp_path_factory.mktemp("serve-log2") / "server.log")
-    try:
-        first = again.client.get(f"/api/avatars/{cut}").json()
-        assert first["status"] in ("queued", "running", "done")
-        assert first["status"] != "running" or first["attempts"] == 2     # never the dead server's run
-        failed = again.client.get(f"/api/avatars/{exhausted}").json()
-        assert failed["status"] == "failed" and "server restarted" in failed["error"]
-        old = again.client.get(f"/api/avatars/{server.done_id}").json()    # done before: still there
-        assert old["status"] == "done"
-        assert again.client.get(old["files"]["avatar.glb"]).content[:4] == b"glTF"
-        view, _ = wait_for(again, cut)
-        assert view["status"] == "done" and view["attempts"] == 2, view
-        assert not ghost.exists()
-        health = again.client.get("/healthz").json()
-        assert health["recovered"] == {"requeued": 1, "failed": 1}
-        pids = health["worker_pids"]
-    finally:
-        code = again.stop(signal.SIGINT)         # Ctrl-C: a clean stop
-    assert code in (0, 130), code
+    server.start()                               # the same --data; the rest of the module uses it
+    first = server.client.get(f"/api/avatars/{cut}").json()
+    assert first["status"] in ("queued", "running", "done")
+    assert first["status"] != "running" or first["attempts"] == 2     # never the dead server's run
+    failed = server.client.get(f"/api/avatars/{exhausted}").json()
+    assert failed["status"] == "failed" and "server restarted" in failed["error"]
+    old = server.client.get(f"/api/avatars/{server.done_id}").json()   # done before: still there
+    assert old["status"] == "done"
+    assert server.client.get(old["files"]["avatar.glb"]).content[:4] == b"glTF"
+    view, _ = wait_for(server, cut)
+    assert view["status"] == "done" and view["attempts"] == 2, view
+    assert not ghost.exists()
+    assert server.client.get("/healthz").json()["recovered"] == {"requeued": 1, "failed": 1}
+
+
+def test_a_full_queue_is_503_and_delete_stops_jobs(server, portrait, data_dir):
+    before = server.client.get("/healthz").json()["worker_pids"]
+    answers = [upload(server, portrait) for _ in range(QUEUE + 3)]
+    codes = [a.status_code for a in answers]
+    accepted = [a.json()["id"] for a in answers if a.status_code == 202]
+    assert set(codes) == {202, 503} and len(accepted) <= QUEUE + 1, codes
+    refused = next(a for a in answers if a.status_code == 503)
+    assert "queue is full" in refused.json()["error"] and refused.headers["retry-after"]
+    running = wait_for(server, accepted[0], until=("running", "done"))[0]
+    assert running["status"] == "running"
+    for job_id in accepted:                      # the running one (its worker is stopped) and the queued
+        assert server.client.delete(f"/api/avatars/{job_id}").status_code == 200
+        assert server.client.get(f"/api/avatars/{job_id}").status_code == 404
+        assert not (data_dir / job_id).exists()
+    health = server.client.get("/healthz").json()
+    assert health["jobs"]["queued"] == health["jobs"]["running"] == 0
+    end = time.monotonic() + 20                  # a new worker replaces the stopped one
+    while time.monotonic() < end and server.client.get("/healthz").json()["worker_pids"] in ([], before):
+        time.sleep(0.05)
+    assert server.client.get("/healthz").json()["worker_pids"] not in ([], before)
+
+
+def test_ctrl_c_stops_the_server_and_its_workers(server):
+    pids = server.client.get("/healthz").json()["worker_pids"]
+    assert server.stop(signal.SIGINT) in (0, 130)     # 130: the CLI's exit code for SIGINT
+    end = time.monotonic() + 10
+    while time.monotonic() < end and any(_alive(p) for p in pids):
+        time.sleep(0.05)
     assert not any(_alive(p) for p in pids)
 
 
