@@ -51,8 +51,8 @@ API (all errors are JSON {"error": message}):
   GET    /healthz                workers and queue
 
 jobs live in DATA/<id>/ (job.json, the upload, result/); after a restart, jobs that were waiting
-wait again and a job that was running is started again (once: a job running at two restarts is
-marked failed, "server restarted")
+wait again and a job that was running is started again (once: a job running both times the
+server died is marked failed, "server restarted"; Ctrl-C puts a running job back uncounted)
 """
 
 
