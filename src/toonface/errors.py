@@ -60,6 +60,12 @@ class InvalidWeightsError(ToonfaceError):
     exit_code = 10
 
 
+class BatchFailedError(ToonfaceError):
+    """``toonface batch`` finished, but some items failed (OUT_DIR/manifest.jsonl says why)."""
+
+    exit_code = 11
+
+
 class Interrupted(KeyboardInterrupt):
     """SIGINT or SIGTERM arrived (the CLI turns them into this): temporaries are removed on the
     way out and the process exits ``128 + signal`` (130 for SIGINT, 143 for SIGTERM)."""
@@ -83,6 +89,7 @@ EXIT_CODES = {
     TemplateError.exit_code: "template not usable",
     InvalidAvatarError.exit_code: "avatar file (.glb) not usable",
     InvalidWeightsError.exit_code: "weights file (CSV / JSON) not usable",
+    BatchFailedError.exit_code: "batch: some items failed (OUT_DIR/manifest.jsonl says which and why)",
     130: "interrupted (SIGINT, Ctrl-C); nothing left behind",
     143: "terminated (SIGTERM); nothing left behind",
 }

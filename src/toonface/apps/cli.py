@@ -2,34 +2,22 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import sys
-import time
 from pathlib import Path
 
 from toonface.apps.animate import add_animate_command
+from toonface.apps.batch import add_batch_command
 from toonface.apps.evaluate import add_eval_command
+from toonface.apps.make_options import add_make_options, check_make_options, options_from_args, write_result
 from toonface.apps.progress import Progress
 from toonface.apps.stylize_cmd import add_stylize_command
-from toonface.apps.validate import (
-    EXAGGERATE_RANGE,
-    FACE_INDEX_RANGE,
-    MAX_SIDE_RANGE,
-    SAMPLE_SIZE_RANGE,
-    check_input_file,
-    check_model_file,
-    check_output,
-    integer,
-    real,
-)
+from toonface.apps.validate import SAMPLE_SIZE_RANGE, check_input_file, check_output, integer
 from toonface.errors import Interrupted, OutputError, ToonfaceError, exit_codes_text
-from toonface.io.files import atomic_write_bytes, defer_signal
+from toonface.io.files import defer_signal
 from toonface.io.samples import sample_portrait
-from toonface.pipeline import Options, make_avatar
-from toonface.stylize.styles import parse_style
-from toonface.templates.registry import template_spec
+from toonface.pipeline import make_avatar
 from toonface.version import __version__
 
 EPILOG_MAKE = """\
@@ -70,27 +58,16 @@ def cmd_make(args: argparse.Namespace) -> int:
     # everything is checked before any work: the input, the models, the style, the output
     if args.image:
         check_input_file(args.image, "image")
-    check_model_file(args.landmarker_model, "--landmarker-model")
-    check_model_file(args.segmenter_model, "--segmenter-model")
-    parse_style(args.style)
-    template_spec(args.template, args.body)      # a --body the template takes no body for: exit 8 now
+    check_make_options(args)
     outdir = Path(args.output)
     check_output(outdir, "dir")
     _check_outdir(outdir, args.force)
     progress = Progress.for_command(args.quiet, args.progress)
-    opts = Options(face_index=args.face_index, eye_refine=args.eye_refine, max_side=args.max_side,
-                   style=args.style, exaggerate=args.exaggerate, rig=not args.no_rig,
-                   keep_expression=args.keep_expression,
-                   landmarker_model=args.landmarker_model, segmenter_model=args.segmenter_model,
-                   template=args.template, body=args.body, detector_response=not args.geometric_landmarks)
+    opts = options_from_args(args)
     source = sample_portrait(args.sample_size) if args.sample else args.image
     avatar = make_avatar(source, options=opts, progress=progress)
     progress("export", 0, 0)
-    t0 = time.perf_counter()
-    avatar.report["timings_s"]["export"] = 0.0
-    avatar.save(outdir, preview=not args.no_preview)
-    avatar.report["timings_s"]["export"] = time.perf_counter() - t0
-    atomic_write_bytes(outdir / "report.json", json.dumps(avatar.report, indent=1).encode())
+    write_result(avatar, outdir, preview=not args.no_preview)
     if not args.quiet:
         for w in avatar.report.get("warnings", []):
             print(f"toonface: warning: {w}", file=sys.stderr)
@@ -117,35 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
     m.add_argument("--sample", action="store_true", help="use the bundled sample portrait instead of IMAGE")
     m.add_argument("--sample-size", type=integer(*SAMPLE_SIZE_RANGE, "PX"), default=1024, help=argparse.SUPPRESS)
-    m.add_argument("--face-index", type=integer(*FACE_INDEX_RANGE), default=0, metavar="N",
-                   help="which face when there are several, largest first (default 0)")
-    m.add_argument("--style", default="toon", metavar="STYLE",
-                   help="toon (default: cartoon-stylize a photo), none (the input is already a cartoon), "
-                        "or onnx:MODEL.onnx[,size=512,order=rgb,range=-1..1,layout=nchw]")
-    m.add_argument("--exaggerate", type=real(*EXAGGERATE_RANGE), default=0.5, metavar="X",
-                   help="toon style: how much to enlarge the eyes and shrink nose and chin, 0..1 (default 0.5)")
-    m.add_argument("--keep-expression", action="store_true",
-                   help="keep the portrait's expression in the rest pose (default: neutralise it)")
-    m.add_argument("--no-rig", action="store_true", help="no morph targets (a static head)")
-    m.add_argument("--template", default="builtin", metavar="NAME",
-                   help="builtin (default: the paper's face-only model), makehuman[:bust|head|full] (MakeHuman's "
-                        "CC0 body with a Mixamo skeleton, ARKit shapes and visemes; bust by default) or "
-                        "ict:PATH (an ICT-FaceKit checkout)")
-    m.add_argument("--body", choices=("head", "bust", "full"), default=None,
-                   help="makehuman: how much of the body, head, bust (default) or full; "
-                        "--template makehuman --body full is --template makehuman:full")
-    m.add_argument("--geometric-landmarks", action="store_true",
-                   help="ict: fit the landmarks through the registered canonical mesh instead of "
-                        "MediaPipe's response to the template, measured on renders once (~1 min) and cached")
-    m.add_argument("--eye-refine", action="store_true",
-                   help="snap the eye-contour landmarks to the segmented eye boundary (paper 3.2.1); "
-                        "off by default: on our evaluation it helps some drawn eyes and hurts photos")
-    m.add_argument("--max-side", type=integer(*MAX_SIDE_RANGE, "PX"), default=2048, metavar="PX",
-                   help=f"downscale larger inputs to this longest side, {MAX_SIDE_RANGE[0]}..{MAX_SIDE_RANGE[1]} "
-                        "(default 2048)")
-    m.add_argument("--landmarker-model", metavar="PATH", help="another face_landmarker.task")
-    m.add_argument("--segmenter-model", metavar="PATH", help="another selfie_segmenter.tflite")
-    m.add_argument("--no-preview", action="store_true", help="do not render preview.png")
+    add_make_options(m)
     m.add_argument("-f", "--force", action="store_true", help="replace OUTDIR even if it holds other files")
     m.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     m.add_argument("--progress", action="store_true", help="show progress even when stderr is not a terminal")
@@ -160,6 +109,7 @@ def _add_more_commands(sub) -> None:
     add_eval_command(sub)
     add_stylize_command(sub)
     add_animate_command(sub)
+    add_batch_command(sub)
 
 
 SIGNALS = {signal.SIGINT: "interrupted (SIGINT)", signal.SIGTERM: "terminated (SIGTERM)"}
