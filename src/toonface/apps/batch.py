@@ -485,6 +485,8 @@ def _run(items, out_dir: Path, manifest: Manifest, opt: Options, preview: bool, 
                      input_sha256=task["input_sha256"], status=result["status"], attempt=task["attempt"],
                      error=result.get("error"), seconds=result.get("seconds", {}),
                      warnings=result.get("warnings", []), worker=result.get("worker"))
+        if (result.get("error") or {}).get("class") == "WorkerDied":
+            summary.stale_removed += len(remove_stale_temporaries(task["output"]))   # its half-written folder
         if result["status"] == "failed" and result.get("transient") and task["attempt"] < 1 + retries:
             summary.retried += 1
             progress.note(f"retrying {task['item']} ({rec['error']['class']}: {rec['error']['message']})")
