@@ -10,12 +10,17 @@ Each configuration runs ``--repeats`` times into a fresh OUT_DIR; the wall time 
 starting the workers (and Ray).  Printed: medians over the repeats of the wall time,
 portraits per minute, wall seconds per portrait, and the median item time the workers report
 (manifest ``seconds.total``); for ``make``, one process per image, run one after another.
+Also the CPU seconds (user + system, this process and its reaped descendants) per portrait:
+on a machine shared with other work the wall times mostly measure the others (with Linux's
+scheduler autogroups, all the processes of one session share one session's CPU share, so more
+local workers cannot win CPU from other sessions), the CPU time much less.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -50,6 +55,13 @@ def inputs(folder: Path, n: int) -> list[Path]:
         for i in range(n):
             Image.fromarray(img.pixels).save(folder / f"sample_{i}.png")
     return sorted(folder.iterdir())
+
+
+def cpu_s() -> float:
+    """User + system seconds of this process and of every reaped descendant (workers, make
+    processes, Ray's processes once shut down)."""
+    return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                  resource.getrusage(resource.RUSAGE_CHILDREN)))
 
 
 def median_item_s(out: Path) -> float:
@@ -108,11 +120,13 @@ def main(argv=None) -> int:
         for r in range(args.repeats):
             for c in configs:
                 out = tmp / f"out-{c}-{r}"
+                c0 = cpu_s()
                 if c == "make":
                     res = run_make_processes(images, out, cli)
                 else:
                     engine, workers = ("ray", int(c[3:])) if c.startswith("ray") else ("local", int(c[5:]))
                     res = run_batch(tmp / "in", out, engine, workers, options)
+                res["cpu"] = cpu_s() - c0
                 results[c].append(res)
                 print(f"  repeat {r + 1} {c:<7} {res['wall']:7.1f}s for {res['made']} "
                       f"({60 * res['made'] / res['wall']:5.1f}/min)", flush=True)
@@ -124,14 +138,16 @@ def main(argv=None) -> int:
           f"medians of {args.repeats} repeats")
     print(f"machine: {machine()}  (os.getloadavg at the end: "
           f"{', '.join(f'{x:.1f}' for x in os.getloadavg())})")
-    print(f"{'configuration':<28} {'wall s':>8} {'portraits/min':>14} {'wall s/portrait':>16} {'item s (worker)':>16}")
+    print(f"{'configuration':<28} {'wall s':>8} {'portraits/min':>14} {'wall s/portrait':>16} "
+          f"{'item s (worker)':>16} {'CPU s/portrait':>15}")
     for c in configs:
         rs = results[c]
         wall = statistics.median(r["wall"] for r in rs)
         per_min = statistics.median(60 * r["made"] / r["wall"] for r in rs)
         per = statistics.median(r["wall"] / r["made"] for r in rs)
         item = statistics.median(r["item"] for r in rs)
-        print(f"{label[c]:<28} {wall:8.1f} {per_min:14.1f} {per:16.2f} {item:16.2f}")
+        cpu = statistics.median(r["cpu"] / r["made"] for r in rs)
+        print(f"{label[c]:<28} {wall:8.1f} {per_min:14.1f} {per:16.2f} {item:16.2f} {cpu:15.2f}")
     return 0
 
 

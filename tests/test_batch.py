@@ -65,7 +65,7 @@ def folder(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def first_run(folder, tmp_path_factory):
-    """One batch on 2 local workers; the worker given VICTIM is SIGKILLed half a second later."""
+    """One batch on 2 local workers; the worker given VICTIM is SIGKILLed 0.3 s later."""
     out = tmp_path_factory.mktemp("batch-out") / "avatars"
     events, killed = [], []
 
@@ -75,7 +75,7 @@ def first_run(folder, tmp_path_factory):
             def kill():
                 os.kill(ev["pid"], signal.SIGKILL)
                 killed.append(ev["pid"])
-            threading.Timer(0.5, kill).start()
+            threading.Timer(0.3, kill).start()
 
     summary = toonface.batch(folder, out, workers=2, retries=1, on_event=on_event, **FAST)
     return summary, out, events, killed

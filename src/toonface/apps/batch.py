@@ -44,7 +44,7 @@ from toonface.apps.make_options import add_make_options, check_make_options, opt
 from toonface.apps.progress import Progress
 from toonface.apps.validate import check_input_file, check_output, integer
 from toonface.errors import BatchFailedError, InputNotFoundError, OutputError, exit_codes_text
-from toonface.io.files import remove_stale_temporaries
+from toonface.io.files import TEMP_NAME_CHARS, remove_stale_temporaries
 from toonface.pipeline import Options
 from toonface.version import __version__
 
@@ -153,6 +153,7 @@ class Manifest:
     def __init__(self, path: Path):
         self.path = path
         self.lines: list[dict] = []
+        self._by_key: dict[tuple, list[dict]] = {}   # (item, key) -> its lines, oldest first
         self.unreadable = 0
         if path.exists():
             with open(path, "rb") as f:
@@ -163,7 +164,7 @@ class Manifest:
                         self.unreadable += 1
                         continue
                     if isinstance(rec, dict):
-                        self.lines.append(rec)
+                        self._add(rec)
         try:
             self._fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
             size = os.fstat(self._fd).st_size
@@ -175,16 +176,16 @@ class Manifest:
         except OSError as exc:
             raise OutputError(f"{path}: cannot write ({exc.strerror or exc})") from None
 
-    def history(self, name: str, key: str) -> tuple[bool, int]:
-        """(whether a ``done`` line with this key exists, failed attempts with this key)."""
-        done, failed = False, 0
-        for rec in self.lines:
-            if rec.get("item") == name and rec.get("key") == key:
-                if rec.get("status") == "done":
-                    done = True
-                elif rec.get("status") == "failed":
-                    failed += 1
-        return done, failed
+    def _add(self, rec: dict) -> None:
+        self.lines.append(rec)
+        self._by_key.setdefault((rec.get("item"), rec.get("key")), []).append(rec)
+
+    def history(self, name: str, key: str) -> tuple[bool, int, dict | None]:
+        """(whether a ``done`` line with this key exists, how many ``failed`` ones, the last
+        of those)."""
+        recs = self._by_key.get((name, key), [])
+        failed = [r for r in recs if r.get("status") == "failed"]
+        return any(r.get("status") == "done" for r in recs), len(failed), failed[-1] if failed else None
 
     def append(self, rec: dict) -> None:
         data = (json.dumps(rec, separators=(",", ":"), default=str) + "\n").encode()
@@ -193,7 +194,7 @@ class Manifest:
             os.fsync(self._fd)
         except OSError as exc:
             raise OutputError(f"{self.path}: cannot write ({exc.strerror or exc})") from None
-        self.lines.append(rec)
+        self._add(rec)
 
     def close(self) -> None:
         try:
@@ -269,7 +270,7 @@ def _remove_stale(out_dir: Path, items: Sequence[Item]) -> int:
         if not hidden:
             continue
         for out in outs:
-            stem = f".{out.name[:40]}."
+            stem = f".{out.name[:TEMP_NAME_CHARS]}."     # how io.files names a temporary of ``out``
             if any(h.startswith(stem) for h in hidden):
                 removed += len(remove_stale_temporaries(out))
     return removed
@@ -420,7 +421,7 @@ def _run(items, out_dir: Path, manifest: Manifest, opt: Options, preview: bool, 
     opt_sha = settings_sha256(settings)
     run_id = f"{datetime.now(timezone.utc):%Y%m%dT%H%M%S}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
     n_workers = workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
-    summary = BatchSummary(out_dir, engine, n_workers if engine == "local" or workers else 0, 0.0)
+    summary = BatchSummary(out_dir, engine, 0, 0.0)
     summary.stale_removed = _remove_stale(out_dir, items)
     final: dict[str, dict] = {}
     base = {"toonface_version": __version__, "options": settings, "options_sha256": opt_sha}
@@ -447,7 +448,7 @@ def _run(items, out_dir: Path, manifest: Manifest, opt: Options, preview: bool, 
             continue
         key = hashlib.sha256(f"{in_sha}:{opt_sha}".encode()).hexdigest()
         common.update(key=key, input_sha256=in_sha)
-        done, failed = manifest.history(it.name, key)
+        done, failed, last = manifest.history(it.name, key)
         folder = out_dir / it.name
         if done and (folder / "report.json").is_file():
             record(it.name, **common, status="skipped", final="done", reason="done earlier (same input and options)",
@@ -459,8 +460,6 @@ def _run(items, out_dir: Path, manifest: Manifest, opt: Options, preview: bool, 
                    reason="found complete on disk (an earlier run stopped before recording it)")
             summary.done_earlier += 1
         elif failed >= 1 + retries:
-            last = next((r for r in reversed(manifest.lines) if r.get("item") == it.name and r.get("key") == key
-                         and r.get("status") == "failed"), {})
             record(it.name, **common, status="skipped", final="failed", attempts=failed, error=last.get("error"),
                    reason=f"failed {failed} time(s) earlier, no retries left (--retries {retries})",
                    seconds={}, worker="driver")

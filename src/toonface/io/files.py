@@ -177,7 +177,11 @@ def _pid_alive(pid: int) -> bool:
         return False
     except OSError:  # another user's process (EPERM): alive
         return True
-    return True
+    try:  # a killed process nobody has reaped yet (a zombie) writes nothing any more
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[-1].split()[:1] != [b"Z"]
+    except OSError:
+        return True
 
 
 def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
