@@ -213,3 +213,13 @@ def test_list_file_names_and_bad_arguments(tmp_path, capsys):
         main(["batch", str(listing), "--ray-address", "x:1"])
     assert exc.value.code == 2
     assert "--ray-address needs --engine ray" in capsys.readouterr().err
+
+
+def test_ray_engine_without_ray_says_how_to_install_it(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)       # import ray now fails
+    with pytest.raises(SystemExit) as exc:
+        main(["batch", str(tmp_path), "--engine", "ray"])
+    assert exc.value.code == 2 and "pip install 'toonface[ray]'" in capsys.readouterr().err
+    with pytest.raises(ImportError, match=r"toonface\[ray\]"):
+        toonface.batch(tmp_path, tmp_path / "out", engine="ray")
+    assert not (tmp_path / "out").exists()              # refused before anything was written
