@@ -19,7 +19,7 @@ import pytest
 from PIL import Image
 
 import toonface
-from toonface.apps.batch import MANIFEST, collect_items
+from toonface.apps.batch import MANIFEST, OutDirLock, collect_items
 from toonface.apps.cli import main
 from toonface.errors import BatchFailedError, OutputError
 
@@ -209,6 +209,13 @@ def test_list_file_names_and_bad_arguments(tmp_path, capsys):
     assert summary.workers_started == 0 and summary.failed == 1
     assert summary.items[0]["error"]["class"] == "InputNotFoundError"
     assert "/elsewhere/y.jpg" in summary.items[0]["error"]["message"]
+    # a second driver on the same OUT_DIR is refused while the first holds it
+    held = OutDirLock(tmp_path / "out")
+    try:
+        with pytest.raises(OutputError, match="another toonface batch"):
+            toonface.batch(missing, tmp_path / "out", workers=1, **FAST)
+    finally:
+        held.release()
     with pytest.raises(SystemExit) as exc:
         main(["batch", str(listing), "--ray-address", "x:1"])
     assert exc.value.code == 2

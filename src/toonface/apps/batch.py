@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import fcntl
 import hashlib
 import json
 import os
@@ -38,6 +37,11 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from PIL import Image
+
+try:
+    import fcntl
+except ImportError:   # not POSIX: no OUT_DIR lock
+    fcntl = None
 
 from toonface.apps.batch_workers import import_ray, run_local, run_ray
 from toonface.apps.make_options import add_make_options, check_make_options, options_from_args
@@ -213,6 +217,8 @@ class OutDirLock:
             self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
         except OSError as exc:
             raise OutputError(f"{out_dir}: cannot write ({exc.strerror or exc})") from None
+        if fcntl is None:
+            return
         try:
             fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
