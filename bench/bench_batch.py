@@ -1,12 +1,12 @@
 """``toonface batch`` throughput: portraits per minute with 1 and 2 local workers and with Ray
 (2 actors on a private local Ray), against a fresh ``toonface make`` process per image.
 
-    PYTHONPATH=src python bench/bench_batch.py [--images 8] [--repeats 3] [--rig] [--preview]
+    PYTHONPATH=src python bench/bench_batch.py [--images 8] [--repeats 3] [--rig] [--preview] [--template T]
 
 Inputs: the first N portraits of ../shared/evaldata/real_300w_helen_test (else copies of the
-sample portrait).  Options: ``--max-side 512`` and, unless ``--rig`` / ``--preview``, no rig
-and no preview (the rig is 2-10 s an item and would swamp the per-process costs this measures).
-Each configuration runs ``--repeats`` times into a fresh OUT_DIR; the wall time includes
+sample portrait).  Options: ``--max-side 512``, ``--template builtin`` (see ``--template``) and,
+unless ``--rig`` / ``--preview``, no rig and no preview (the rig's 2-10 s an item would swamp
+the per-process costs this measures).  Each configuration runs ``--repeats`` times into a fresh OUT_DIR; the wall time includes
 starting the workers (and Ray).  Printed: medians over the repeats of the wall time,
 portraits per minute, wall seconds per portrait, and the median item time the workers report
 (manifest ``seconds.total``); for ``make``, one process per image, run one after another.
@@ -96,14 +96,16 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--rig", action="store_true", help="with the rig (make's default)")
     ap.add_argument("--preview", action="store_true", help="with preview.png (make's default)")
+    ap.add_argument("--template", default="builtin", help="make's --template (default builtin)")
     ap.add_argument("--configs", default="make,local1,local2,ray2",
                     help="which of make, local1, local2, ray2 (comma-separated)")
     args = ap.parse_args(argv)
 
     import toonface
 
-    options = {"max_side": 512, "rig": args.rig, "preview": args.preview}
-    cli = ["--max-side", "512"] + ([] if args.rig else ["--no-rig"]) + ([] if args.preview else ["--no-preview"])
+    options = {"max_side": 512, "rig": args.rig, "preview": args.preview, "template": args.template}
+    cli = ["--max-side", "512", "--template", args.template]
+    cli += ([] if args.rig else ["--no-rig"]) + ([] if args.preview else ["--no-preview"])
     configs = args.configs.split(",")
     if "ray2" in configs:
         try:
@@ -116,7 +118,7 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         os.environ.setdefault("TOONFACE_CACHE_DIR", str(tmp / "cache"))
         images = inputs(tmp / "in", args.images)
-        toonface.make_avatar(images[0], max_side=512, rig=False)     # the template cache, built once
+        toonface.make_avatar(images[0], max_side=512, rig=False, template=args.template)   # the template cache
         for r in range(args.repeats):
             for c in configs:
                 out = tmp / f"out-{c}-{r}"

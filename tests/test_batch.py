@@ -1,6 +1,7 @@
 """toonface batch: a folder of portraits -> one make folder each, the manifest, reruns, killed
-drivers and workers, the Ray engine.  The runs use the fastest make options (no rig, no style, no preview,
-512 px): these tests are about the bookkeeping; test_cli / test_pipeline check the avatars."""
+drivers and workers, the Ray engine.  The runs use the fastest make options (the built-in
+template, no rig, no style, no preview, 512 px): these tests are about the bookkeeping;
+test_cli / test_pipeline check the avatars."""
 from __future__ import annotations
 
 import json
@@ -28,8 +29,8 @@ from conftest import EVALDATA, REPO, missing_tool, require
 HELEN = EVALDATA / "real_300w_helen_test"
 # six HELEN test portraits under 1000 px (one or two faces: the largest is made)
 PORTRAITS = ["296814969_3", "3038488195_1", "30427236_2", "3052817324_1", "3213270807_4", "3214115970_3"]
-FAST = dict(max_side=512, rig=False, style="none", preview=False)
-FAST_CLI = ["--max-side", "512", "--no-rig", "--style", "none", "--no-preview"]
+FAST = dict(max_side=512, rig=False, style="none", template="builtin", preview=False)
+FAST_CLI = ["--max-side", "512", "--no-rig", "--style", "none", "--template", "builtin", "--no-preview"]
 VICTIM = "30427236_2"          # its first worker is killed while it makes it
 MADE_FILES = {"avatar.glb", "avatar.obj", "avatar.mtl", "avatar_texture.png", "report.json"}
 

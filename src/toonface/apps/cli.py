@@ -26,10 +26,13 @@ examples:
   toonface make --sample -o out/                # the bundled public-domain sample portrait
   toonface make group.jpg --face-index 1 -o b/  # the second-largest face
   toonface make drawing.png --style none -o c/  # the input is already a cartoon
+  toonface make me.jpg --body full -o d/        # the whole body (default: a bust)
+  toonface make me.jpg --template builtin -o e/ # the paper's face-only mask
 
 outputs (in OUTDIR, written atomically: the folder is complete or untouched):
-  avatar.glb        glTF 2.0 binary: textured face mesh with the 52 ARKit morph targets
-                    (eyeBlinkLeft ... tongueOut) + eyeball nodes with eyeLook* targets
+  avatar.glb        glTF 2.0 binary: the textured head (and bust or body) with the 52 ARKit
+                    morph targets (eyeBlinkLeft ... tongueOut) and 15 Oculus visemes, skinned
+                    to a Mixamo skeleton (root node Armature), eyeballs with eyeLook* targets
   avatar.obj/.mtl   the same geometry as Wavefront OBJ, with avatar_texture.png and eye_*.png
   preview.png       the input beside front and three-quarter renders
   report.json       landmarks68 / landmarks478 (input pixels), timings_s, warnings, model files

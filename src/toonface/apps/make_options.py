@@ -13,7 +13,7 @@ from toonface.avatar import Avatar
 from toonface.io.files import atomic_write_bytes
 from toonface.pipeline import Options
 from toonface.stylize.styles import parse_style
-from toonface.templates.registry import template_spec
+from toonface.templates.registry import DEFAULT_TEMPLATE, template_spec
 
 #: the files a finished output folder holds (``Avatar.save``; preview.png unless --no-preview)
 OUTPUT_FILES = "avatar.glb, avatar.obj, preview.png, report.json"
@@ -31,10 +31,10 @@ def add_make_options(m: argparse.ArgumentParser) -> None:
     m.add_argument("--keep-expression", action="store_true",
                    help="keep the portrait's expression in the rest pose (default: neutralise it)")
     m.add_argument("--no-rig", action="store_true", help="no morph targets (a static head)")
-    m.add_argument("--template", default="builtin", metavar="NAME",
-                   help="builtin (default: the paper's face-only model), makehuman[:bust|head|full] (MakeHuman's "
-                        "CC0 body with a Mixamo skeleton, ARKit shapes and visemes; bust by default) or "
-                        "ict:PATH (an ICT-FaceKit checkout)")
+    m.add_argument("--template", default=DEFAULT_TEMPLATE, metavar="NAME",
+                   help="makehuman[:bust|head|full] (default: MakeHuman's CC0 head and body with a Mixamo "
+                        "skeleton, ARKit shapes and visemes; bust by default), builtin (the paper's face-only "
+                        "mask) or ict:PATH (an ICT-FaceKit checkout)")
     m.add_argument("--body", choices=("head", "bust", "full"), default=None,
                    help="makehuman: how much of the body, head, bust (default) or full; "
                         "--template makehuman --body full is --template makehuman:full")

@@ -17,12 +17,15 @@ Kinds:
 - ``full``: the whole body (no tights, skirt, hair or genital helpers).
 - ``bust``: head, neck and shoulders, cut by the plane ``y = BUST_CUT_Y`` (hm08 decimetres,
   below the armpits: the trunk and both upper arms leave three cut loops) and each loop closed
-  with a flat cap (a fan about its centroid, normals pointing out of the body).
+  with a flat cap (the cut polygon triangulated by ear clipping, normals pointing out of the body).
 - ``head``: cut by ``y = HEAD_CUT_Y`` (the lower neck, above the shoulders), closed the same way.
 
-Head and bust carry a 1 mm triangle at the floor under the hips (part ``floor``, skinned to Hips):
-TalkingHead lowers the hips by half the bounding box's minimum y every frame, so the box has to
-reach y = 0 for a bust to stay framed in its head view.
+Head and bust carry a 1 mm triangle under the hips (part ``floor``, skinned to Hips), at
+``HIPS_POSE_HEIGHT_M`` below them: TalkingHead's poses put the hips 1 m up and every frame it also
+lowers them by half the bounding box's minimum y, so a bust settles where its lowest point is at
+y = 0.  With the marker 1 m under the hips the two agree and the hips stay at 1 m, as a Ready
+Player Me avatar's do, and the head stays centred in TalkingHead's head view (with the marker at
+the rest floor, 0.91 m under the hips, they settled 4.6 cm low).
 """
 from __future__ import annotations
 
@@ -30,6 +33,7 @@ from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Mapping
 
+import mapbox_earcut as earcut
 import numpy as np
 import scipy.sparse as sp
 
@@ -53,6 +57,7 @@ EYE_JOINT_GROUPS = {"left": "joint-l-eye", "right": "joint-r-eye"}
 EYE_LID_GAP_M = 0.0002      # the eyeball's radius stops this far inside the nearest lid vertex
 EYE_RINGS, EYE_SEGMENTS = 16, 24
 FLOOR_TRIANGLE_M = 0.001    # edge of the floor marker triangle
+HIPS_POSE_HEIGHT_M = 1.0    # the hips' height in TalkingHead's standing poses (Hips.position y)
 
 
 def group_vertex_ids(name: str) -> np.ndarray:
@@ -223,6 +228,24 @@ def _mean_rows(groups: list[np.ndarray], n_hm08: int) -> sp.csr_matrix:
     return sp.csr_matrix((w, (r, c)), shape=(len(groups), n_hm08))
 
 
+def cap_triangles(ring_xz: np.ndarray) -> np.ndarray:
+    """(k - 2, 3) triangles closing a planar cut: the loop (its (k, 2) x/z positions, in the
+    order the body's faces run along it) triangulated by ear clipping (mapbox_earcut), so a
+    cut that is not convex (the bust's, under the arms) is covered once, with no triangle
+    overlapping another or reaching outside it as a fan about the centroid did.  Each triangle
+    is turned to face out of the body: against the loop's direction (the body's faces run
+    a -> b along it, the cap b -> a)."""
+    ring = np.asarray(ring_xz, dtype=np.float64)
+    tris = earcut.triangulate_float64(ring, np.array([len(ring)], dtype=np.uint32)).reshape(-1, 3).astype(np.int64)
+    x, z = ring[:, 0], ring[:, 1]
+    loop_area = 0.5 * float(np.sum(x * np.roll(z, -1) - np.roll(x, -1) * z))
+    a, b2, c = ring[tris[:, 0]], ring[tris[:, 1]], ring[tris[:, 2]]
+    area = (b2[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b2[:, 1] - a[:, 1])
+    wrong = np.sign(area) == np.sign(loop_area)
+    tris[wrong] = tris[wrong][:, [0, 2, 1]]
+    return tris
+
+
 @lru_cache(maxsize=None)
 def build_body(kind: str = "bust") -> BodyMesh:
     """The avatar mesh of ``kind`` ("head", "bust" or "full") on MakeHuman's mean body (see the
@@ -249,12 +272,8 @@ def build_body(kind: str = "bust") -> BodyMesh:
         k = len(loop)
         front = loop[np.argmax(hm08_m[loop, 2])]
         texel = uv_gl[uvi[np.flatnonzero(src == front)[0]]]
-        ring = np.arange(k)
-        # the body's faces run a -> b along the loop; the cap runs b -> a, so it faces out too
-        fan = np.stack([np.full(k, k), (ring + 1) % k, ring], axis=1)
-        placement = (sp.vstack([_selector(loop, nh), _mean_rows([loop], nh)]) @ snap).tocsr()
-        b.add("cap", np.concatenate([loop, [-1]]), np.tile(texel, (k + 1, 1)), placement,
-              np.zeros((k + 1, 3)), fan)
+        b.add("cap", loop, np.tile(texel, (k, 1)), (_selector(loop, nh) @ snap).tocsr(), np.zeros((k, 3)),
+              cap_triangles(hm08_m[loop][:, [0, 2]]))
         cap_loops.append(loop)
 
     # helpers from base.obj in their own uv regions
@@ -275,11 +294,11 @@ def build_body(kind: str = "bust") -> BodyMesh:
         m = len(unit)
         b.add(f"eye_{side}", np.full(m, -1), euv, _mean_rows([joint] * m, nh), radius * unit, efaces)
 
-    # floor marker under the hips (keeps TalkingHead's bounding box down to y = 0)
+    # floor marker under the hips (keeps TalkingHead's bounding box down to the posed floor)
     if kind != "full":
         hips = hm08_m[group_vertex_ids("joint-pelvis")].mean(axis=0)
-        s = FLOOR_TRIANGLE_M
-        corners = np.array([[hips[0], 0.0, hips[2]], [hips[0] + s, 0.0, hips[2]], [hips[0], 0.0, hips[2] + s]])
+        s, y = FLOOR_TRIANGLE_M, hips[1] - HIPS_POSE_HEIGHT_M
+        corners = np.array([[hips[0], y, hips[2]], [hips[0] + s, y, hips[2]], [hips[0], y, hips[2] + s]])
         b.add("floor", np.full(3, -1), np.tile(b.uv[0][0], (3, 1)), sp.csr_matrix((3, nh)), corners,
               np.array([[0, 2, 1]]))
 
