@@ -142,6 +142,14 @@ def test_reruns_retry_failures_then_do_nothing(first_run, folder):
     assert {p: p.stat().st_mtime_ns for p in out.rglob("report.json")} == made
     done = Counter(r["item"] for r in lines(out) if r["status"] == "done")
     assert set(done.values()) == {1} and len(done) == 6
+    # a folder made but never recorded (the driver died between the rename and its line) is
+    # recorded as done from its report.json's key, not made again
+    kept = [x for x in (out / MANIFEST).read_text().splitlines() if json.loads(x)["item"] != "sub/3213270807_4"]
+    (out / MANIFEST).write_text("\n".join(kept) + "\n")
+    fourth = toonface.batch(folder, out, workers=1, retries=1, **FAST)
+    assert fourth.workers_started == 0 and fourth.done_earlier == 6
+    rec = final_status(out)["sub/3213270807_4"]
+    assert rec["status"] == "done" and rec["recovered"] and "detect" in rec["seconds"]
 
 
 def run_cli(*args, **kw):
