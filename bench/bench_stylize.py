@@ -3,11 +3,14 @@
     PYTHONPATH=src python bench/bench_stylize.py [--repeats 15] [--size 1024] [--exaggerate 0.5]
 
 Prints the median total and the median of each internal stage (warp, smooth, palette, outline).
-Landmarks are detected once on the photo (not timed), as the pipeline does.
+Landmarks and the person mask are found once on the photo (not timed), as the pipeline does;
+the mask is passed only to a stylize that takes it (so the script also times older trees:
+PYTHONPATH=/old/tree/src).
 """
 from __future__ import annotations
 
 import argparse
+import inspect
 import time
 
 import numpy as np
@@ -23,17 +26,20 @@ def main() -> None:
     import cv2
 
     from toonface import sample_portrait
-    from toonface.landmarks.detect import detect_faces
+    from toonface.landmarks.detect import detect_faces, person_mask
     from toonface.stylize.styles import stylize
 
     image = sample_portrait(args.size)
     faces = detect_faces(image)
     landmarks = faces[0].landmarks if faces else None
-    stylize(image.pixels, landmarks, "toon", args.exaggerate)           # warm-up (caches, LUT grid)
+    extra = {}
+    if "person_mask" in inspect.signature(stylize).parameters:
+        extra["person_mask"] = person_mask(image.pixels)
+    stylize(image.pixels, landmarks, "toon", args.exaggerate, **extra)   # warm-up (caches, LUT grid)
     totals, stages = [], {}
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        res = stylize(image.pixels, landmarks, "toon", args.exaggerate)
+        res = stylize(image.pixels, landmarks, "toon", args.exaggerate, **extra)
         totals.append(time.perf_counter() - t0)
         for k, v in res.timings.items():
             stages.setdefault(k, []).append(v)

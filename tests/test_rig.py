@@ -362,13 +362,13 @@ def test_rest_face_surface_does_not_pass_through_itself(sample_avatar):
 def _crossings(avatar, weights):
     """(surface, cavity) crossing counts of a posed avatar: those touching the mouth cavity or
     the tongue (hidden behind the lips) apart from the visible surface's."""
-    from toonface.geom.intersections import _edges, self_intersections
+    from toonface.geom.intersections import self_intersections, unique_edges
 
     model = builtin_template()
     hidden = np.zeros(len(avatar.vertices), bool)
     hidden[model.parts["mouth_bag"]] = True
     hidden[len(model.vertices):] = True
-    edges = _edges(np.asarray(avatar.faces))
+    edges = unique_edges(np.asarray(avatar.faces))
     hits = self_intersections(avatar.pose(weights), avatar.faces)
     inner = hidden[edges[hits[:, 0]]].any(axis=1) | hidden[avatar.faces[hits[:, 1]]].any(axis=1)
     return int((~inner).sum()), int(inner.sum())
@@ -377,11 +377,11 @@ def _crossings(avatar, weights):
 def test_tongue_stays_inside_the_mouth_cavity(sample_avatar):
     """The tongue is made from the cavity's floor and moves with it: it passes through nothing
     at rest, with the jaw open, or in the common combinations."""
-    from toonface.geom.intersections import _edges, self_intersections
+    from toonface.geom.intersections import self_intersections, unique_edges
 
     a = sample_avatar
     n_face = len(builtin_template().vertices)
-    edges = _edges(np.asarray(a.faces))
+    edges = unique_edges(np.asarray(a.faces))
     for w in ({}, {"jawOpen": 1.0}, *COMBOS):
         hits = self_intersections(a.pose(w), a.faces)
         tongue = (edges[hits[:, 0]] >= n_face).any(axis=1) | (a.faces[hits[:, 1]] >= n_face).any(axis=1)

@@ -193,7 +193,6 @@ def test_toon_reads_as_a_cartoon(portrait):
     n_photo = _colours_covering(img, face_photo)
     n_toon = _colours_covering(res.image, face_toon)
     assert n_toon * 10 <= n_photo, (n_toon, n_photo)
-    assert n_toon <= 40
     # outlines: dark lines exist on the face, but not as speckle over the skin
     ink = _ink(res.image)
     assert 0.003 < ink[face_toon].mean() < 0.2

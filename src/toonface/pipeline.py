@@ -50,6 +50,7 @@ class Options:
     segmenter_model: str | None = None
     person_mask: bool = True
     detector_response: bool = True   # morphable templates: fit MediaPipe's measured response (detector_response.py)
+    look: str = "cartoon"     # texture: "cartoon" (unseen skin flat from the image's skin) or "photo" (the paper's)
 
 
 @dataclass
@@ -117,11 +118,14 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
     pixels = image.pixels
     with timer.stage("stylize"):
         if opt.style != "none":
-            styled = stylize(image.pixels, obs.landmarks, opt.style, exaggerate=opt.exaggerate)
+            styled = stylize(image.pixels, obs.landmarks, opt.style, exaggerate=opt.exaggerate,
+                             person_mask=obs.person_mask)
             pixels = styled.image
             warnings += list(styled.notes)
             if styled.landmarks is not None:
                 obs = replace(obs, landmarks=styled.landmarks)
+            if styled.person_mask is not None and obs.person_mask is not None:
+                obs = replace(obs, person_mask=styled.person_mask)   # moved with the image by the warp
     with timer.stage("template"):
         template = get_template(template_spec(opt.template, opt.body))
     with timer.stage("coarse"):
@@ -147,7 +151,7 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
     warnings = list(fit.warnings)
     pixels = fit.pixels if fit.pixels is not None else image.pixels
     with timer.stage("texture"):
-        texture = template.build_texture(coarse.pose, fine.vertices, pixels, obs)
+        texture = template.build_texture(coarse.pose, fine.vertices, pixels, obs, look=opt.look)
     lm68, lm478 = mesh_landmarks(model, fine, coarse, obs)
     with timer.stage("rig"):
         if opt.rig:
@@ -171,7 +175,8 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
         "fit": {"coarse_residual_px": coarse.residual_px * inv, "fine_residual_px": fine.residual_px * inv,
                 "eye_landmarks_snapped": int(len(fine.eye_snapped))},
         "expression_scores": {k: round(v, 4) for k, v in obs.blendshapes.items()},
-        "style": {"name": opt.style, "exaggerate": opt.exaggerate if opt.style == "toon" else None},
+        "style": {"name": opt.style, "exaggerate": opt.exaggerate if opt.style == "toon" else None,
+                  "look": opt.look},
         "rig": {"morph_targets": len(parts.expressions),
                 "expression_removed": {k: round(v, 4) for k, v in removed.items()},
                 "kept_expression": bool(opt.keep_expression), "corrections": list(rig.corrections)},

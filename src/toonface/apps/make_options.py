@@ -28,6 +28,9 @@ def add_make_options(m: argparse.ArgumentParser) -> None:
                         "or onnx:MODEL.onnx[,size=512,order=rgb,range=-1..1,layout=nchw]")
     m.add_argument("--exaggerate", type=real(*EXAGGERATE_RANGE), default=0.5, metavar="X",
                    help="toon style: how much to enlarge the eyes and shrink nose and chin, 0..1 (default 0.5)")
+    m.add_argument("--look", choices=("cartoon", "photo"), default="cartoon",
+                   help="texture: cartoon (default: the unseen skin flat in the image's skin colour) or photo "
+                        "(the image projected, the rest diffused from it as the paper does)")
     m.add_argument("--keep-expression", action="store_true",
                    help="keep the portrait's expression in the rest pose (default: neutralise it)")
     m.add_argument("--no-rig", action="store_true", help="no morph targets (a static head)")
@@ -66,7 +69,8 @@ def options_from_args(args: argparse.Namespace) -> Options:
                    style=args.style, exaggerate=args.exaggerate, rig=not args.no_rig,
                    keep_expression=args.keep_expression,
                    landmarker_model=args.landmarker_model, segmenter_model=args.segmenter_model,
-                   template=args.template, body=args.body, detector_response=not args.geometric_landmarks)
+                   template=args.template, body=args.body, detector_response=not args.geometric_landmarks,
+                   look=getattr(args, "look", "cartoon"))
 
 
 def write_result(avatar: Avatar, outdir: str | Path, preview: bool = True) -> Path:

@@ -8,10 +8,14 @@ import numpy as np
 from scipy import ndimage
 
 from toonface.fit.coarse import project_orthographic
+from toonface.landmarks import topology as mpt
 from toonface.types import FaceModel, FaceObservation, Pose, Texture
 
 TEXTURE_SIZE = 1024
 CROP_MARGIN = 0.12
+LOOKS = ("cartoon", "photo")
+CARTOON_EDGE_INSET = 0.035    # look cartoon: the image layer stops this many face widths inside the oval
+CARTOON_FEATHER = 0.03        # ... and fades into the flat skin over this many face widths
 
 
 def project_uv(pose: Pose, vertices: np.ndarray, crop: tuple[float, float, float, float]) -> np.ndarray:
@@ -72,6 +76,44 @@ def face_region_mask(obs: FaceObservation, face_oval: np.ndarray, shape: tuple[i
     return inside
 
 
+def check_look(look: str) -> str:
+    """``look`` if it is one of :data:`LOOKS`, else a ValueError naming it."""
+    if look not in LOOKS:
+        raise ValueError(f"look {look!r}: choose one of {', '.join(LOOKS)}")
+    return look
+
+
+def skin_colour(image: np.ndarray, obs: FaceObservation) -> np.ndarray | None:
+    """(3,) float RGB: the robust median of the face's skin in ``image`` (inside the landmark
+    face oval, eroded, minus the brows, eyes and lips, dilated; then the median of the pixels
+    within 2.5 MADs of a first median), or None when too little skin shows.  On the ``toon``
+    cartoon this is the skin region's flat colour, shading and outlines left out."""
+    lm = obs.landmarks[:, :2]
+    h, w = image.shape[:2]
+    x0, y0, x1, y1 = (int(v) for v in obs.bbox)
+    x0, y0, x1, y1 = max(x0 - 2, 0), max(y0 - 2, 0), min(x1 + 3, w), min(y1 + 3, h)
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return None
+    off = np.array([x0, y0], np.float64)
+    face = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.fillPoly(face, [np.round(lm[mpt.FACE_OVAL] - off).astype(np.int32)], 1)
+    feats = np.zeros_like(face)
+    for grp in (mpt.RIGHT_EYE, mpt.LEFT_EYE, mpt.OUTER_LIPS, mpt.RIGHT_BROW, mpt.LEFT_BROW):
+        cv2.fillPoly(feats, [np.round(lm[grp] - off).astype(np.int32)], 1)
+    k = max(3, int(0.06 * (x1 - x0)) | 1)
+    ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    sel = cv2.erode(face, ker).astype(bool) & ~cv2.dilate(feats, ker).astype(bool)
+    if obs.person_mask is not None:
+        sel &= obs.person_mask[y0:y1, x0:x1] > 0.5
+    px = image[y0:y1, x0:x1][sel].reshape(-1, 3).astype(np.float64)
+    if len(px) < 32:
+        return None
+    med = np.median(px, axis=0)
+    dev = np.abs(px - med).max(axis=1)
+    close = px[dev <= 2.5 * max(np.median(dev), 2.0)]
+    return np.median(close, axis=0) if len(close) >= 16 else med
+
+
 def texture_crop(obs: FaceObservation, margin: float = CROP_MARGIN) -> tuple[int, int, int, int]:
     """Square crop around the face, clipped to the image: (x0, y0, x1, y1)."""
     x0, y0, x1, y1 = obs.bbox
@@ -83,9 +125,15 @@ def texture_crop(obs: FaceObservation, margin: float = CROP_MARGIN) -> tuple[int
 
 
 def build_texture(model: FaceModel, pose: Pose, vertices: np.ndarray, image: np.ndarray,
-                  obs: FaceObservation, size: int = TEXTURE_SIZE) -> Texture:
+                  obs: FaceObservation, size: int = TEXTURE_SIZE, look: str = "photo") -> Texture:
     """UVs by Eq. 12 plus the face crop with non-face pixels diffused from the face, resized to
-    ``size`` x ``size`` (the crop is square unless clipped by the image border)."""
+    ``size`` x ``size`` (the crop is square unless clipped by the image border).
+
+    look : ``"photo"`` (the paper's breadth-first diffusion of the face's edge colours) or
+        ``"cartoon"``: outside the face the flat skin colour (:func:`skin_colour`), the image
+        stopping a little inside the oval (the cartoon's jaw line and hairline stay off the
+        unseen skin) and fading into it, so there are no streaks or blotches."""
+    check_look(look)
     crop = texture_crop(obs)
     x0, y0, x1, y1 = crop
     region = face_region_mask(obs, model.parts["lm_face_oval"], image.shape[:2])
@@ -97,7 +145,15 @@ def build_texture(model: FaceModel, pose: Pose, vertices: np.ndarray, image: np.
                        interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_CUBIC)
     known_small = cv2.resize(known.astype(np.uint8), (small.shape[1], small.shape[0]),
                              interpolation=cv2.INTER_NEAREST).astype(bool)
-    filled = bfs_diffuse(small, known_small)
+    flat = skin_colour(image, obs) if look == "cartoon" else None
+    if flat is None:
+        filled = bfs_diffuse(small, known_small)
+    else:
+        face_w = float(np.ptp(obs.landmarks[model.parts["lm_face_oval"], 0])) * scale
+        dist = cv2.distanceTransform(known_small.astype(np.uint8), cv2.DIST_L2, 5)
+        t = np.clip((dist - CARTOON_EDGE_INSET * face_w) / max(CARTOON_FEATHER * face_w, 1.0), 0.0, 1.0)
+        a = (t * t * (3.0 - 2.0 * t))[..., None]
+        filled = small.astype(np.float32) * a + flat.astype(np.float32) * (1.0 - a)
     tex = np.clip(np.rint(filled), 0, 255).astype(np.uint8)
     uv = project_uv(pose, vertices, crop)
     if "mouth_bag" in model.parts:

@@ -14,11 +14,14 @@ package registry ships such weights and we run on a CPU, so three styles are off
        landmarks move by ``D`` exactly; the image is resampled with the inverse map, found by a
        fixed-point iteration ``x <- y - D(x)`` on a coarse grid and upsampled.  Detectors lose
        accuracy on cartoons, so the cartoon's landmarks are the warped photo landmarks.
-    2. *Cartoon look*: bilateral smoothing, extra skin smoothing inside the face oval (eyes,
-       brows and lips excluded), a palette of a few colours from k-means in CIELAB (samples
-       weighted towards the face) applied through an RGB lookup table, dark outlines from a
-       difference of Gaussians of the smoothed lightness (small specks removed, weaker edges
-       suppressed on skin), inked upper eyelids and flat irises with a catch light.
+    2. *Cartoon look* (stylize/cartoon.py): semantic regions (skin, hair, clothes and
+       background from the person mask, warped with the image, and colour; brows, eyes, lips,
+       mouth and teeth from the landmarks), each filled with one clean colour from the photo
+       (a robust median) times a soft low-frequency tone (no posterization bands), ink lines on
+       the features and where the regions meet (the silhouette), flat irises with a catch light.
+       Without landmarks no region can be told: the image is posterized instead (bilateral
+       smoothing, a k-means CIELAB palette through an RGB lookup table, difference-of-Gaussian
+       outlines).
 
 ``onnx:PATH[,size=N|WxH,order=rgb|bgr,range=-1..1|0..1|0..255,layout=nchw|nhwc]``
     A user-supplied image-to-image ONNX model (an AnimeGANv2 or Toonify export, say) run with
@@ -42,6 +45,8 @@ import numpy as np
 
 from toonface.errors import ModelFileError, ToonfaceError
 from toonface.landmarks import topology as mpt
+from toonface.landmarks.detect import person_mask as detect_person_mask
+from toonface.stylize.cartoon import cartoon
 
 STYLES = ("toon", "none", "onnx:PATH")
 EYE_GAIN = 0.35      # eye contour scale is 1 + EYE_GAIN * exaggerate
@@ -66,7 +71,10 @@ class StyleResult:
         with the image for ``toon``); None when no landmarks were given.
     style : the style that ran (``"toon"``, ``"none"`` or ``"onnx:PATH"``).
     notes : human readable notes (warp skipped, model size used, ...).
-    timings : seconds per internal stage (``warp``, ``smooth``, ``palette``, ``outline``, ...).
+    timings : seconds per internal stage (``warp``, ``regions``, ``fill``, ``outline``, ...).
+    person_mask : (h, w) float32 the person mask moved with the image (``toon`` with landmarks
+        and a mask), else None.
+    regions : (h, w) uint8 region labels of ``toon`` (stylize/cartoon.py ``REGION_NAMES``), or None.
     """
 
     image: np.ndarray
@@ -74,6 +82,8 @@ class StyleResult:
     style: str
     notes: tuple[str, ...] = ()
     timings: dict = field(default_factory=dict, compare=False)
+    person_mask: np.ndarray | None = field(default=None, compare=False)
+    regions: np.ndarray | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -167,7 +177,7 @@ class StyleSpecError(ToonfaceError, ValueError):
 
 
 def stylize(pixels, landmarks: np.ndarray | None = None, spec: str | StyleSpec = "toon",
-            exaggerate: float = 0.5) -> StyleResult:
+            exaggerate: float = 0.5, person_mask: np.ndarray | None = None) -> StyleResult:
     """Stylize one image.
 
     Parameters
@@ -177,6 +187,9 @@ def stylize(pixels, landmarks: np.ndarray | None = None, spec: str | StyleSpec =
         With ``toon`` they drive the exaggeration warp and are returned warped.
     spec : ``'toon'``, ``'none'``, ``'onnx:PATH[,...]'`` or a :class:`StyleSpec`.
     exaggerate : 0..1, strength of the geometric exaggeration (``toon`` only; 0 = none).
+    person_mask : (h, w) float person probability (the selfie segmenter's, as the detector
+        gives it); ``toon`` with landmarks runs the segmenter itself when it is None (and treats
+        the whole image as the person when the segmenter model is missing).
 
     Returns
     -------
@@ -199,7 +212,7 @@ def stylize(pixels, landmarks: np.ndarray | None = None, spec: str | StyleSpec =
         if lms is not None:
             notes = notes + ("landmarks carried through unchanged (the model is assumed to keep the geometry)",)
         return StyleResult(out, None if lms is None else lms.copy(), f"onnx:{s.path}", notes)
-    return _stylize_toon(img, lms, float(exaggerate))
+    return _stylize_toon(img, lms, float(exaggerate), person_mask)
 
 
 # =========================================================================== exaggeration warp
@@ -400,30 +413,6 @@ def exaggeration_warp(landmarks: np.ndarray, exaggerate: float = 0.5) -> FaceWar
 # =========================================================================== cartoon look
 
 
-def _poly(mask, pts, scale, value=255):
-    cv2.fillPoly(mask, [np.round(pts * scale * 8).astype(np.int32)], value, lineType=cv2.LINE_AA, shift=3)
-
-
-def _face_masks(lms: np.ndarray, shape: tuple[int, int], scale: float):
-    """(skin, face) float32 masks at working scale: face = inside the oval; skin = face minus the
-    eyes, brows and lips (dilated), feathered."""
-    h, w = shape
-    face = np.zeros((h, w), np.uint8)
-    _poly(face, lms[mpt.FACE_OVAL, :2], scale)
-    feats = np.zeros((h, w), np.uint8)
-    eye_w = np.linalg.norm(lms[mpt.RIGHT_EYE_OUTER, :2] - lms[mpt.RIGHT_EYE_INNER, :2]) * scale
-    for grp in (mpt.RIGHT_EYE, mpt.LEFT_EYE, mpt.OUTER_LIPS):
-        _poly(feats, lms[grp, :2], scale)
-    for grp in (mpt.RIGHT_BROW, mpt.LEFT_BROW):
-        _poly(feats, cv2.convexHull(lms[grp, :2].astype(np.float32))[:, 0, :], scale)
-    k = max(3, int(round(eye_w * 0.35)) | 1)
-    feats = cv2.dilate(feats, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    k2 = max(3, int(round(eye_w * 0.25)) | 1)
-    face_in = cv2.erode(face, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k2, k2)))
-    skin = cv2.subtract(face_in, feats)
-    sig = max(1.0, eye_w * 0.12)
-    skin = cv2.GaussianBlur(skin, (0, 0), sig).astype(np.float32) / 255.0
-    return skin, face.astype(np.float32) / 255.0
 
 
 def kmeans_centres(x: np.ndarray, k: int, iters: int = 12, seed: int = 0) -> np.ndarray:
@@ -511,122 +500,65 @@ def _outline_strength(gray: np.ndarray, skin: np.ndarray | None, scale_px: float
     return ink
 
 
-def _ink_features(lms: np.ndarray, shape: tuple[int, int], scale: float) -> np.ndarray:
-    """Landmark-drawn ink (float32 0..1 at full size): upper eyelids and the mouth line."""
-    h, w = shape
-    m = np.zeros((h, w), np.uint8)
-    eye_w = np.linalg.norm(lms[mpt.RIGHT_EYE_OUTER, :2] - lms[mpt.RIGHT_EYE_INNER, :2])
-    th = max(1, int(round(eye_w * 0.09)))
-    for upper in (mpt.RIGHT_EYE_UPPER, mpt.LEFT_EYE_UPPER):
-        p = np.round(lms[upper, :2] * 8).astype(np.int32)
-        cv2.polylines(m, [p], False, 255, th, cv2.LINE_AA, shift=3)
-    # mouth: where the lips meet (upper edge of the inner lip loop)
-    inner = mpt.INNER_LIPS
-    upper_inner = np.concatenate([inner[10:], inner[:1]])   # 308 .. 78 along the top
-    p = np.round(lms[upper_inner, :2] * 8).astype(np.int32)
-    cv2.polylines(m, [p], False, 255, max(1, th // 2 + 1), cv2.LINE_AA, shift=3)
-    return m.astype(np.float32) / 255.0
 
 
-def _paint_eyes(img: np.ndarray, lms: np.ndarray) -> None:
-    """Flat cartoon irises with a pupil and a catch light, clipped to each eye opening (in place)."""
-    h, w = img.shape[:2]
-    if lms.shape[0] < 478:
-        return
-    for contour, centre, ring in ((mpt.RIGHT_EYE, mpt.RIGHT_IRIS_CENTER, mpt.RIGHT_IRIS),
-                                  (mpt.LEFT_EYE, mpt.LEFT_IRIS_CENTER, mpt.LEFT_IRIS)):
-        c = lms[centre, :2]
-        r = float(np.linalg.norm(lms[ring, :2] - c, axis=1).mean())
-        if r < 2.0:
-            continue
-        x0, y0 = np.floor(c - 2 * r).astype(int)
-        x1, y1 = np.ceil(c + 2 * r).astype(int)
-        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
-        if x1 <= x0 or y1 <= y0:
-            continue
-        patch = img[y0:y1, x0:x1]
-        off = np.array([x0, y0], np.float64)
-        eye = np.zeros(patch.shape[:2], np.uint8)
-        cv2.fillPoly(eye, [np.round((lms[contour, :2] - off) * 8).astype(np.int32)], 255, cv2.LINE_AA, 3)
-        iris = np.zeros_like(eye)
-        cc = tuple(np.round((c - off) * 8).astype(int))
-        cv2.circle(iris, cc, int(round(r * 8)), 255, -1, cv2.LINE_AA, 3)
-        pupil = np.zeros_like(eye)
-        cv2.circle(pupil, cc, int(round(r * 0.45 * 8)), 255, -1, cv2.LINE_AA, 3)
-        glint = np.zeros_like(eye)
-        gc = tuple(np.round((c - off + np.array([0.35 * r, -0.4 * r])) * 8).astype(int))
-        cv2.circle(glint, gc, int(round(max(1.0, r * 0.28) * 8)), 255, -1, cv2.LINE_AA, 3)
-        e = eye.astype(np.float32) / 255
-        a_iris = (iris.astype(np.float32) / 255 * e)[..., None]
-        a_pupil = (pupil.astype(np.float32) / 255 * e)[..., None]
-        a_glint = (glint.astype(np.float32) / 255 * e)[..., None]
-        p = patch.astype(np.float32)
-        inside = iris > 127
-        base = np.median(p[inside & (eye > 127)], axis=0) if np.any(inside & (eye > 127)) else np.array([70, 50, 40.0])
-        iris_col = np.clip(base * 0.8, 0, 255)
-        # eye white: brighten the sclera a little
-        a_white = (e * (1 - iris.astype(np.float32) / 255))[..., None]
-        p = p * (1 - 0.5 * a_white) + 0.5 * a_white * np.maximum(p, 235.0)
-        p = p * (1 - a_iris) + iris_col * a_iris
-        p = p * (1 - a_pupil) + np.array([18.0, 14.0, 14.0]) * a_pupil
-        p = p * (1 - a_glint) + 255.0 * a_glint
-        patch[:] = np.clip(p + 0.5, 0, 255).astype(np.uint8)
-
-
-def _stylize_toon(img: np.ndarray, lms: np.ndarray | None, exaggerate: float) -> StyleResult:
+def _stylize_toon(img: np.ndarray, lms: np.ndarray | None, exaggerate: float,
+                  person: np.ndarray | None = None) -> StyleResult:
     timings: dict[str, float] = {}
     notes: list[str] = []
     t0 = time.perf_counter()
     h, w = img.shape[:2]
-    out_lms = None
-    warped = img
     if lms is None:
-        notes.append("no landmarks: exaggeration warp and feature inking skipped")
-    else:
-        warp = exaggeration_warp(lms, exaggerate)
-        if warp is None:
-            out_lms = lms.copy()
-        else:
-            warped = warp.apply(img)
-            out_lms = warp.forward(lms)
+        notes.append("no landmarks: exaggeration warp and feature drawing skipped (posterized look)")
+        return StyleResult(_palette_look(img, timings), None, "toon", tuple(notes), timings)
+    if person is None:
+        try:
+            person = detect_person_mask(img)
+        except ToonfaceError:
+            notes.append("no person mask (selfie segmenter unavailable): the whole image is taken as the person")
+    elif person.shape[:2] != (h, w):
+        raise ValueError(f"stylize: person_mask must be {(h, w)}, got {person.shape}")
+    warp = exaggeration_warp(lms, exaggerate)
+    warped, out_lms, out_person = img, lms.copy(), person
+    if warp is not None:
+        mx, my = warp.backward_maps((w, h))
+        warped = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out_lms = warp.forward(lms)
+        if person is not None:
+            out_person = cv2.remap(np.asarray(person, np.float32), mx, my, cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_REPLICATE)
     timings["warp"] = time.perf_counter() - t0
+    result, regions = cartoon(warped, out_lms, out_person, timings)
+    return StyleResult(result, out_lms, "toon", tuple(notes), timings,
+                       None if out_person is None else np.asarray(out_person, np.float32), regions)
 
-    # working scale for smoothing, palette and outlines: longest side about 512 px
+
+def _palette_look(img: np.ndarray, timings: dict) -> np.ndarray:
+    """The look without landmarks: bilateral smoothing, a k-means palette, difference-of-Gaussian
+    outlines (no regions can be told without the face)."""
+    h, w = img.shape[:2]
     t0 = time.perf_counter()
     scale = min(1.0, 512.0 / max(h, w))
     sw, sh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
-    small = cv2.resize(warped, (sw, sh), interpolation=cv2.INTER_AREA) if scale < 1 else warped.copy()
+    small = cv2.resize(img, (sw, sh), interpolation=cv2.INTER_AREA) if scale < 1 else img.copy()
     sm = cv2.bilateralFilter(small, 7, 40, 4)
     sm = cv2.bilateralFilter(sm, 7, 32, 4)
     sm = cv2.bilateralFilter(sm, 9, 26, 6)
-    skin = face = None
-    if out_lms is not None:
-        skin, face = _face_masks(out_lms, (sh, sw), scale)
-        skin_sm = cv2.bilateralFilter(sm, 11, 20, 8)
-        skin_sm = cv2.GaussianBlur(skin_sm, (0, 0), 3.0)
-        sm = cv2.blendLinear(sm, skin_sm, 1.0 - skin, skin)
     timings["smooth"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
-    palette, centres = _palette(sm, face, 12)
+    palette, centres = _palette(sm, None, 12)
     flat = cv2.medianBlur(_apply_palette(sm, centres, palette), 5)
     timings["palette"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
-    gray = cv2.cvtColor(sm, cv2.COLOR_RGB2GRAY)
-    ink = _outline_strength(gray, skin, 1.0)
+    ink = _outline_strength(cv2.cvtColor(sm, cv2.COLOR_RGB2GRAY), None, 1.0)
     if scale < 1:
         flat = cv2.resize(flat, (w, h), interpolation=cv2.INTER_LINEAR)
         ink = cv2.resize(ink, (w, h), interpolation=cv2.INTER_LINEAR)
-        ink = np.clip((ink - 0.2) * 1.6, 0, 1)  # crisp edges on the upsampled lines
-    if out_lms is not None:
-        ink = np.maximum(ink, _ink_features(out_lms, (h, w), 1.0))
-        _paint_eyes(flat, out_lms)
+        ink = np.clip((ink - 0.2) * 1.6, 0, 1)
     line = cv2.convertScaleAbs(flat, alpha=0.22, beta=8.0)
     a = (0.92 * ink).astype(np.float32)
-    result = cv2.blendLinear(flat, line, 1.0 - a, a)
     timings["outline"] = time.perf_counter() - t0
-    return StyleResult(result, out_lms, "toon", tuple(notes), timings)
+    return cv2.blendLinear(flat, line, 1.0 - a, a)
 
 
 # =========================================================================== ONNX models

@@ -94,8 +94,9 @@ class Template(Protocol):
         """Paper 3.2.2: the coarse shape deformed onto the (478, 2) pixel targets."""
 
     def build_texture(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
-                      obs: FaceObservation) -> TextureResult:
-        """Paper 3.2.3: the texture seen through ``pose`` in ``image``."""
+                      obs: FaceObservation, look: str = "cartoon") -> TextureResult:
+        """Paper 3.2.3: the texture seen through ``pose`` in ``image``; ``look`` "cartoon"
+        colours the unseen skin flat from the image's skin, "photo" as the paper does."""
 
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:

@@ -37,8 +37,8 @@ class BuiltinTemplate:
         return fit_fine(self._model, coarse, targets2d, eye_snapped)
 
     def build_texture(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
-                      obs: FaceObservation) -> TextureResult:
-        return TextureResult(build_texture(self._model, pose, vertices, image, obs), self._model.faces)
+                      obs: FaceObservation, look: str = "cartoon") -> TextureResult:
+        return TextureResult(build_texture(self._model, pose, vertices, image, obs, look=look), self._model.faces)
 
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:

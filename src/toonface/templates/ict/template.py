@@ -41,8 +41,9 @@ class IctTemplate:
         return fit_fine_head(self._model, coarse, targets2d, eye_snapped)
 
     def build_texture(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
-                      obs: FaceObservation) -> TextureResult:
-        return TextureResult(build_texture_ict(self._model, pose, vertices, image, obs), drawn_faces(self._model))
+                      obs: FaceObservation, look: str = "cartoon") -> TextureResult:
+        return TextureResult(build_texture_ict(self._model, pose, vertices, image, obs, look=look),
+                             drawn_faces(self._model))
 
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:

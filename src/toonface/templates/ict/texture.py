@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from toonface.fit.coarse import project_orthographic
-from toonface.fit.texture import face_region_mask
+from toonface.fit.texture import check_look, face_region_mask, skin_colour
 from toonface.landmarks import topology as mpt
 from toonface.render.gl import get_context, gl_lock, image_view
 from toonface.templates.ict.mesh import ATLAS_COLUMNS, ATLAS_ROWS
@@ -379,15 +379,21 @@ def image_layer(model: FaceModel, pose: Pose, vertices: np.ndarray, uv: np.ndarr
 
 
 def build_texture_ict(model: FaceModel, pose: Pose, vertices: np.ndarray, image: np.ndarray,
-                      obs: FaceObservation, height: int = ATLAS_HEIGHT) -> Texture:
+                      obs: FaceObservation, height: int = ATLAS_HEIGHT, look: str = "photo") -> Texture:
     """The ICT atlas texture for the fitted head ``vertices`` (model frame) seen in ``image``
     through ``pose``.  Returns ``Texture(uv, image=(height, 2 * height, 3) uint8)`` with ``uv`` =
-    ``model.uv`` except the eyeballs (:func:`eyeball_uv`)."""
+    ``model.uv`` except the eyeballs (:func:`eyeball_uv`).  ``look`` "cartoon": the base skin is
+    the image's flat skin colour (fit.texture.skin_colour) and the image layer stops short of
+    the face oval's outline (:func:`inset_outer`)."""
+    check_look(look)
     h, w = image.shape[:2]
     size = (2 * height, height)
     uv = eyeball_uv(model)
     faces = model.faces
     colours = sample_colours(image, obs)
+    flat = skin_colour(image, obs) if look == "cartoon" else None
+    if flat is not None:
+        colours["skin"] = flat
     base = base_colours(model, vertices, colours)
     attr = np.column_stack([base / 255.0, np.ones(len(base))])
     base_img = raster_uv(uv, faces, attr, size, dtype="f1")
@@ -395,6 +401,8 @@ def build_texture_ict(model: FaceModel, pose: Pose, vertices: np.ndarray, image:
     atlas = pad_across_seams(base_img[..., :3], covered, PAD_TEXELS)
 
     mapx, mapy, inside = image_layer(model, pose, vertices, uv, obs, (w, h), size)
+    if look == "cartoon":
+        inside = inset_outer(inside)
     paste_image_layer(atlas, image, mapx, mapy, inside, (size[0] // 2, size[1] // 2))
     _paint_eyes(atlas, iris_colour(colours["iris"]))
     return Texture(uv=uv, image=np.ascontiguousarray(atlas))
@@ -451,6 +459,23 @@ def blend_into_base(base: np.ndarray, image: np.ndarray, inside: np.ndarray,
         # lip corners): coloured from around it, not the flat base colour (it shows in a blink)
         out = cv2.inpaint(np.ascontiguousarray(out), holes.astype(np.uint8), 3, cv2.INPAINT_TELEA)
     return out
+
+
+CARTOON_INSET = 0.03    # look cartoon: the image layer's outer edge moves in this fraction of its width
+
+
+def inset_outer(inside: np.ndarray, fraction: float = CARTOON_INSET) -> np.ndarray:
+    """``inside`` (h, w) bool eroded from its outer edge only (by ``fraction`` of its bounding
+    box width; its holes, the eye and mouth openings, keep their size): the cartoon's jaw line and
+    hairline ink stay off the head, whose skin there is the flat base colour."""
+    if not inside.any():
+        return inside
+    xs = np.flatnonzero(inside.any(axis=0))
+    n = int(round(fraction * (xs[-1] - xs[0] + 1)))
+    if n < 1:
+        return inside
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * n + 1, 2 * n + 1))
+    return inside & cv2.erode(_fill_holes(inside).astype(np.uint8), k).astype(bool)
 
 
 def _fade(d: np.ndarray, length: float) -> np.ndarray:

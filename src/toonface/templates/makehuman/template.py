@@ -74,12 +74,13 @@ class MakeHumanTemplate:
         return fit_fine_head(self._model, coarse, targets2d, eye_snapped)
 
     def build_texture_at(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
-                         obs: FaceObservation) -> TextureResult:
-        return TextureResult(build_texture_makehuman(self._model, pose, vertices, image, obs), drawn_faces(self._model))
+                         obs: FaceObservation, look: str = "photo") -> TextureResult:
+        return TextureResult(build_texture_makehuman(self._model, pose, vertices, image, obs, look=look),
+                             drawn_faces(self._model))
 
     def build_texture(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
-                      obs: FaceObservation) -> TextureResult:
-        return self.build_texture_at(pose, vertices, image, obs)
+                      obs: FaceObservation, look: str = "cartoon") -> TextureResult:
+        return self.build_texture_at(pose, vertices, image, obs, look=look)
 
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:

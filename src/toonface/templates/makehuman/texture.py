@@ -21,9 +21,11 @@ import cv2
 import numpy as np
 
 from toonface.fit.coarse import project_orthographic
+from toonface.fit.texture import check_look, skin_colour
 from toonface.templates.ict.texture import (
     MIN_FACING,
     face_texels,
+    inset_outer,
     pad_across_seams,
     paste_image_layer,
     raster_uv,
@@ -164,14 +166,21 @@ def drawn_faces(model: FaceModel) -> np.ndarray:
 
 
 def build_texture_makehuman(model: FaceModel, pose: Pose, vertices: np.ndarray, image: np.ndarray,
-                            obs: FaceObservation, size: int = ATLAS_SIZE) -> Texture:
+                            obs: FaceObservation, size: int = ATLAS_SIZE, look: str = "photo") -> Texture:
     """The atlas for the fitted ``vertices`` (model frame) seen in ``image`` through ``pose``:
-    ``Texture(model.uv, (size, size, 3) uint8)``."""
+    ``Texture(model.uv, (size, size, 3) uint8)``.  ``look`` "cartoon": the skin everywhere
+    else is the image's flat skin colour (fit.texture.skin_colour: the cartoon's skin region)
+    and the image layer stops short of the face oval's outline (ICT's ``inset_outer``)."""
+    check_look(look)
     h, w = image.shape[:2]
     colours = sample_colours(image, obs)
     colours["cloth"] = clothing_colour(image, obs)
     mapx, mapy, inside = image_layer(model, pose, vertices, obs, (w, h), size)
-    if inside.sum() > 100:
+    flat = skin_colour(image, obs) if look == "cartoon" else None
+    if flat is not None:
+        colours["skin"] = flat
+        inside = inset_outer(inside)
+    elif inside.sum() > 100:
         # the skin elsewhere is the face's own median colour as the atlas shows it (the cheek
         # sample alone left the image layer's edge far from the base: a seam where the head's
         # UV island meets the body's, which the edge matching cannot reach)
