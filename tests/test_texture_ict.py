@@ -57,7 +57,7 @@ def test_holes_take_the_colour_around_them_not_the_base():
 
 
 def test_dark_irises_are_lifted_and_coloured_ones_kept():
-    from toonface.templates.ict.texture import IRIS_MIN_LIGHTNESS, iris_colour
+    from toonface.fit.eyes import IRIS_MIN_LIGHTNESS, iris_colour
 
     def lightness(rgb):
         return cv2.cvtColor(np.asarray(rgb, np.float32).reshape(1, 1, 3) / 255.0, cv2.COLOR_RGB2LAB)[0, 0, 0]

@@ -5,6 +5,13 @@ landmarks predict with colour cues: a skin colour model is taken from the cheek 
 eye, and pixels far from it in CIELAB (sclera, iris, lash line) form the eye.  Each contour
 landmark is then snapped to the nearest point of the segmented boundary, within a bounded
 distance, when the segmentation is plausible.
+
+The eyeballs' textures are painted (:func:`paint_eye`), never cut from the image: the detected
+iris gives its colour (:func:`measure_iris`, lifted to a readable lightness by
+:func:`iris_colour`), its size on the ball (:func:`iris_angle_on_ball`) and its centre
+(:func:`gaze_on_ball`); sclera, pupil, limbal ring, fibres and catchlight are drawn.  Cut from a
+photo, the texture carried the lash line and lid skin, which crossed the white as a dark
+stroke when the eye turned.
 """
 from __future__ import annotations
 
@@ -14,7 +21,6 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from toonface.fit.coarse import project_orthographic
 from toonface.landmarks import topology as mpt
 from toonface.types import Eyeball, FaceModel, FaceObservation, Pose
 
@@ -171,52 +177,143 @@ def fit_eyeball_sphere(opening: np.ndarray, eye_width: float) -> tuple[np.ndarra
     return centre, radius, n
 
 
-def _inside_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    """(..., 2) points -> bool mask of those inside the (k, 2) polygon (rasterised test)."""
-    x0, y0 = np.floor(polygon.min(axis=0)).astype(int) - 1
-    x1, y1 = np.ceil(polygon.max(axis=0)).astype(int) + 2
-    raster = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    cv2.fillPoly(raster, [np.round((polygon - (x0, y0)) * 4).astype(np.int32)], 1, shift=2)
-    ix = np.round(points[..., 0] - x0).astype(int)
-    iy = np.round(points[..., 1] - y0).astype(int)
-    ok = (ix >= 0) & (iy >= 0) & (ix < raster.shape[1]) & (iy < raster.shape[0])
-    out = np.zeros(points.shape[:-1], bool)
-    out[ok] = raster[iy[ok], ix[ok]].astype(bool)
-    return out
+IRIS_MIN_LIGHTNESS = 32.0     # CIELAB L*: a drawn or stylized iris is often near black
+DEFAULT_IRIS_RGB = (92, 64, 44)
+SCLERA_RGB = (240, 238, 232)
+PUPIL_RGB = (14, 11, 11)
+PUPIL_FRACTION = 0.42         # pupil radius / iris radius
+LIMBUS_FRACTION = 0.8         # the iris darkens from here (of its radius) to the limbal ring at its rim
+LIMBUS_DARKEN = 0.5
+CATCHLIGHT = (0.38, 0.38, 0.2)   # (right, up) offset and radius in iris radii; +right = the subject's left
+IRIS_ANGLE_RANGE = (0.15, 0.9)   # radians: the iris disc's half-angle on the ball, clipped to this
+MAX_GAZE_OFFSET_DEG = 15.0       # the painted iris centre within this of the eyeball's axis
+EYE_TEXTURE_SIZE = (512, 256)    # lat-long (w, h)
 
 
-def eyeball_texture(image: np.ndarray, sphere_px: np.ndarray, front: np.ndarray, theta: np.ndarray,
-                   theta_iris: float, eye_polygon: np.ndarray) -> np.ndarray:
-    """Lat-long eyeball texture (h, w, 3) uint8 from the photo.
+def iris_colour(rgb) -> np.ndarray:
+    """The measured iris colour with its CIELAB lightness raised to at least
+    ``IRIS_MIN_LIGHTNESS`` (hue and chroma kept; a grey one takes brown's), so the pupil still
+    reads against it."""
+    lab = cv2.cvtColor(np.asarray(rgb, np.float32).reshape(1, 1, 3) / 255.0, cv2.COLOR_RGB2LAB)
+    if lab[0, 0, 0] < IRIS_MIN_LIGHTNESS:
+        lab[..., 0] = IRIS_MIN_LIGHTNESS
+        chroma = float(np.hypot(lab[0, 0, 1], lab[0, 0, 2]))
+        if chroma < 10.0:   # a near-black iris has no hue to keep: the commonest, brown
+            brown = cv2.cvtColor(np.asarray(DEFAULT_IRIS_RGB, np.float32).reshape(1, 1, 3) / 255.0,
+                                 cv2.COLOR_RGB2LAB)
+            lab[..., 1:] = brown[..., 1:]
+    return np.clip(cv2.cvtColor(lab, cv2.COLOR_LAB2RGB).reshape(3) * 255.0, 0, 255)
 
-    sphere_px : (h, w, 2) image position of each texel's point on the sphere (orthographic, the
-    fitted pose); front : (h, w) bool, texel faces the camera; theta : (h, w) polar angle from the
-    eye's axis.  Texels that project inside the eye opening take the photo's pixels (so the rest
-    pose reproduces the photo's eye); the rest of the iris disc (``theta < theta_iris``) takes the
-    mean iris colour, and everything else the sclera colour seen in the photo.
-    """
-    sampled = cv2.remap(image, sphere_px[..., 0].astype(np.float32), sphere_px[..., 1].astype(np.float32),
-                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    visible = front & _inside_polygon(sphere_px, eye_polygon)
-    iris_zone = theta < theta_iris
-    seen_iris = visible & iris_zone
-    mean_iris = sampled[seen_iris].mean(axis=0) if seen_iris.sum() > 4 else np.array([70.0, 50.0, 35.0])
-    seen_sclera = visible & ~iris_zone
-    sclera = np.array([236.0, 234.0, 228.0])
-    if seen_sclera.sum() > 4:
-        bright = sampled[seen_sclera]
-        bright = bright[bright.sum(axis=1) >= np.percentile(bright.sum(axis=1), 60)]
-        sclera = 0.5 * sclera + 0.5 * bright.mean(axis=0)
-    tex = np.empty(theta.shape + (3,), np.float32)
-    tex[:] = sclera
-    tex[iris_zone] = mean_iris
-    tex[visible] = sampled[visible]
-    return np.clip(tex, 0, 255).astype(np.uint8)
+
+def measure_iris(image: np.ndarray, centre_px: np.ndarray, ring_px: np.ndarray) -> tuple[np.ndarray | None, float]:
+    """The detected iris's colour and radius in ``image``: RGB (3,) float, the median of an
+    annulus from 0.5 to 0.85 of the radius below the upper lid's usual reach (its top quarter
+    left out; inside 0.5 sit the pupil and a drawn catchlight), or None when too few pixels;
+    radius in px (the mean distance of MediaPipe's 4 ring points from the centre)."""
+    c = np.asarray(centre_px, np.float64)
+    r = float(np.mean(np.linalg.norm(np.asarray(ring_px, np.float64) - c, axis=1)))
+    h, w = image.shape[:2]
+    x0, y0 = (max(0, int(np.floor(v - r - 1))) for v in c)
+    x1, y1 = min(w, int(np.ceil(c[0] + r + 1))), min(h, int(np.ceil(c[1] + r + 1)))
+    if r < 1.0 or x1 <= x0 or y1 <= y0:
+        return None, r
+    yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float64) + 0.5
+    d = np.hypot(xx - c[0], yy - c[1]) / r
+    sel = (d > 0.5) & (d < 0.85) & (yy - c[1] > -0.5 * r)
+    if sel.sum() < 6:
+        return None, r
+    return np.median(image[y0:y1, x0:x1][sel].reshape(-1, 3).astype(np.float64), axis=0), r
+
+
+def _smoothstep(edge: float, x: np.ndarray, width: float) -> np.ndarray:
+    """0 below ``edge - width / 2``, 1 above ``edge + width / 2``, smooth in between."""
+    t = np.clip((x - edge) / max(width, 1e-9) + 0.5, 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def paint_eye(directions: np.ndarray, iris_rgb, iris_angle: float,
+              iris_direction=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Procedural eyeball colours, never sampled from a photo: for each unit ``directions``
+    (..., 3) from the ball's centre in the eye's frame (x = the subject's left, y = up, z = the
+    eye's axis), a clean sclera, an iris disc of half-angle ``iris_angle`` (radians) about
+    ``iris_direction`` in ``iris_rgb`` with radial fibres (a few azimuthal frequencies of fixed
+    phase), lighter round the pupil and darkening to a limbal ring at its rim, a dark pupil, and
+    one catchlight up and to the subject's left (the same on both eyes, as from one light).
+    Returns (..., 3) uint8."""
+    d = np.asarray(directions, np.float64)
+    a = np.asarray(iris_direction, np.float64)
+    a = a / np.linalg.norm(a)
+    ex = np.cross([0.0, 1.0, 0.0], a)
+    ex = ex / max(np.linalg.norm(ex), 1e-12)
+    ey = np.cross(a, ex)
+    ang = np.arccos(np.clip(d @ a, -1.0, 1.0))
+    rho = ang / iris_angle                          # 1 = the iris's rim
+    psi = np.arctan2(d @ ey, d @ ex)                # azimuth round the iris
+    edge = 0.04                                     # soft edges, in iris radii
+    iris = np.asarray(iris_rgb, np.float64)
+    fibres = (0.10 * np.sin(23 * psi + 0.7) + 0.07 * np.sin(37 * psi + 2.1) + 0.05 * np.sin(61 * psi + 4.0)) \
+        * _smoothstep(PUPIL_FRACTION + 0.05, rho, 0.1)
+    collarette = 0.18 * (1 - _smoothstep(PUPIL_FRACTION + 0.15, rho, 0.2))
+    limbus = LIMBUS_DARKEN * _smoothstep(0.5 * (LIMBUS_FRACTION + 1), rho, 1 - LIMBUS_FRACTION)
+    shade = (1.0 + fibres + collarette) * (1.0 - limbus)
+    col = np.clip(iris * shade[..., None], 0, 255)
+    in_iris = (1 - _smoothstep(1.0, rho, edge))[..., None]
+    in_pupil = (1 - _smoothstep(PUPIL_FRACTION, rho, edge))[..., None]
+    out = (1 - in_iris) * np.asarray(SCLERA_RGB, np.float64) + in_iris * col
+    out = (1 - in_pupil) * out + in_pupil * np.asarray(PUPIL_RGB, np.float64)
+    gx, gy, gr = CATCHLIGHT
+    g = np.hypot(np.sin(ang) * np.cos(psi) - gx * np.sin(iris_angle),
+                 np.sin(ang) * np.sin(psi) - gy * np.sin(iris_angle)) / (gr * np.sin(iris_angle))
+    glint = ((1 - _smoothstep(1.0, g, 0.3)) * (d @ a > 0))[..., None]
+    out = (1 - glint) * out + glint * np.array([252.0, 252.0, 248.0])
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def latlong_directions(size: tuple[int, int] = EYE_TEXTURE_SIZE) -> np.ndarray:
+    """(h, w, 3) unit directions of a lat-long texture's texel centres in :func:`uv_sphere`'s
+    layout (row = polar angle from the front pole +z, column = azimuth from +x)."""
+    w, h = size
+    theta = (np.arange(h) + 0.5) / h * np.pi
+    phi = (np.arange(w) + 0.5) / w * 2 * np.pi
+    T, P = np.meshgrid(theta, phi, indexing="ij")
+    return np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], axis=-1)
+
+
+def iris_angle_on_ball(iris_radius_px: float, pose: Pose, radius: float) -> float:
+    """Half-angle (radians) of an iris ``iris_radius_px`` wide in the image on a ball of
+    ``radius`` metres seen through ``pose``: arcsin of their ratio, clipped to ``IRIS_ANGLE_RANGE``."""
+    s = iris_radius_px / max(pose.scale * radius, 1e-12)
+    return float(np.clip(np.arcsin(np.clip(s, 0.0, 1.0)), *IRIS_ANGLE_RANGE))
+
+
+def gaze_on_ball(centre: np.ndarray, radius: float, frame: np.ndarray, pose: Pose,
+                 iris_centre_px: np.ndarray) -> np.ndarray:
+    """Unit direction in the eye's frame (rows of ``frame``: its x, y, axis in model
+    coordinates) of the ball's front point that projects onto the detected iris centre,
+    within ``MAX_GAZE_OFFSET_DEG`` of the axis; the axis when the ray misses the ball."""
+    R = np.asarray(pose.rotation, np.float64)
+    cam_c = pose.to_camera(np.asarray(centre, np.float64)[None])[0]
+    target = np.array([iris_centre_px[0], -iris_centre_px[1]])
+    off = (target - cam_c[:2]) / (pose.scale * radius)     # in ball radii, camera x / y
+    if np.hypot(*off) >= 1.0:
+        return np.array([0.0, 0.0, 1.0])
+    local_cam = np.array([off[0], off[1], np.sqrt(1.0 - off @ off)])
+    direction = R.T @ local_cam                           # model frame (R orthonormal)
+    local = frame @ direction
+    lim = np.radians(MAX_GAZE_OFFSET_DEG)
+    tilt = np.arccos(np.clip(local[2], -1, 1))
+    if tilt > lim:
+        side = local[:2] / max(np.linalg.norm(local[:2]), 1e-12)
+        local = np.array([np.sin(lim) * side[0], np.sin(lim) * side[1], np.cos(lim)])
+    return local / np.linalg.norm(local)
 
 
 def build_eyeball(side: str, opening: np.ndarray, eye_width: float, pose: Pose, image: np.ndarray,
                   iris_center_px: np.ndarray, iris_ring_px: np.ndarray, eye_polygon_px: np.ndarray) -> Eyeball:
-    """One textured eyeball (model frame) behind a fitted eye opening."""
+    """One eyeball (model frame) behind a fitted eye opening, its lat-long texture painted
+    (:func:`paint_eye`) from the detected iris's colour, size and centre: nothing is cut from
+    the image, so no lid or lash shows on the white in any gaze.  ``eye_polygon_px`` is kept
+    for the callers' signature (the eye's contour in the image)."""
     centre, radius, axis = fit_eyeball_sphere(opening, eye_width)
     ex = np.array([1.0, 0, 0]) - axis * axis[0]
     ex /= np.linalg.norm(ex)
@@ -224,17 +321,11 @@ def build_eyeball(side: str, opening: np.ndarray, eye_width: float, pose: Pose, 
     unit, faces, uv, _ = uv_sphere()
     frame = np.stack([ex, ey, axis])  # rows: local axes in model coordinates
     verts = centre + radius * unit @ frame
-    iris_r_px = float(np.mean(np.linalg.norm(iris_ring_px - iris_center_px, axis=1)))
-    theta_iris = float(np.arcsin(np.clip(iris_r_px / (pose.scale * radius), 0.05, 0.95)))
-    tw, th_ = 256, 128
-    theta = (np.arange(th_) + 0.5) / th_ * np.pi
-    phi = (np.arange(tw) + 0.5) / tw * 2 * np.pi
-    T, P = np.meshgrid(theta, phi, indexing="ij")
-    local = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], axis=-1)
-    points = centre + radius * local.reshape(-1, 3) @ frame
-    px = project_orthographic(pose, points).reshape(th_, tw, 2)
-    front = ((local.reshape(-1, 3) @ frame) @ pose.rotation.T)[:, 2].reshape(th_, tw) > 0
-    tex = eyeball_texture(image, px, front, T, theta_iris, eye_polygon_px)
+    rgb, iris_r_px = measure_iris(image, iris_center_px, iris_ring_px)
+    colour = iris_colour(DEFAULT_IRIS_RGB if rgb is None else rgb)
+    angle = iris_angle_on_ball(iris_r_px, pose, radius)
+    gaze = gaze_on_ball(centre, radius, frame, pose, np.asarray(iris_center_px, np.float64))
+    tex = paint_eye(latlong_directions(), colour, angle, gaze)
     return Eyeball(side, centre, radius, verts, faces, uv, tex)
 
 

@@ -7,8 +7,8 @@ Two layers, both rasterised in UV space on the GPU context of :mod:`toonface.ren
    head and neck, blended into hair colour on the scalp (the image's colour in a band above the
    face oval, when that band is on the person and differs from the skin; else skin), dark red in
    the mouth socket, dark pink in the eye sockets and lacrimal strips, pink gums, a redder
-   tongue, off-white teeth, dark lashes; eyeballs: white sclera, the iris colour measured inside
-   the detected irises, a dark pupil.
+   tongue, off-white teeth, dark lashes; eyeballs: painted by fit.eyes.paint_eye from the
+   detected irises' colour and size (sclera, fibred iris, limbal ring, pupil, catchlight).
 2. **image colours**: for every triangle of the skin that is front-facing (normal towards the
    camera by more than ``MIN_FACING``) and unoccluded (its id is seen in an id-buffer render of
    the fitted head in the input camera) and lies inside the detected face oval, the per-pixel
@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from toonface.fit.coarse import project_orthographic
+from toonface.fit.eyes import iris_angle_on_ball, iris_colour, measure_iris, paint_eye
 from toonface.fit.texture import face_region_mask
 from toonface.landmarks import topology as mpt
 from toonface.render.gl import get_context, gl_lock, image_view
@@ -50,7 +51,6 @@ EYE_SOCKET_RGB = (214, 196, 190)   # near-white: a fitted eye opening wider than
 LACRIMAL_RGB = (196, 132, 126)
 LASH_RGB = (34, 26, 22)
 SCLERA_RGB = (238, 236, 230)
-PUPIL_RGB = (12, 10, 10)
 DEFAULT_IRIS_RGB = (92, 64, 44)
 SKIN_PARTS = ("face", "head_neck")
 
@@ -211,16 +211,16 @@ def sample_colours(image: np.ndarray, obs: FaceObservation) -> dict[str, np.ndar
     hair = _median_in_polygon(image, band, person)
     if hair is not None and np.linalg.norm(hair - out["skin"]) > 30.0:
         out["hair"] = hair
-    iris = []
+    iris, radii = [], []
     for centre, ring in ((mpt.RIGHT_IRIS_CENTER, mpt.RIGHT_IRIS), (mpt.LEFT_IRIS_CENTER, mpt.LEFT_IRIS)):
         if obs.landmarks.shape[0] <= max(ring):
             continue
-        c = lm[centre]
-        r = 0.5 * np.mean(np.linalg.norm(lm[ring] - c, axis=1))   # the inner half: no lid, no sclera
-        ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
-        med = _median_in_polygon(image, c + r * np.column_stack([np.cos(ang), np.sin(ang)]))
+        med, radius = measure_iris(image, lm[centre], lm[ring])
+        radii.append(radius)
         if med is not None:
             iris.append(med)
+    if radii:
+        out["iris_radius_px"] = np.array(np.mean(radii))
     out["iris"] = np.mean(iris, axis=0) if iris else np.array(DEFAULT_IRIS_RGB, float)
     return out
 
@@ -269,7 +269,6 @@ def base_colours(model: FaceModel, vertices: np.ndarray, colours: dict[str, np.n
 
 EYE_CELL = 4
 IRIS_FRACTION = 0.52     # iris radius / eyeball radius in the eyeballs' front projection
-PUPIL_FRACTION = 0.2
 
 
 def eyeball_uv(model: FaceModel) -> np.ndarray:
@@ -293,45 +292,31 @@ def eyeball_uv(model: FaceModel) -> np.ndarray:
     return uv
 
 
-IRIS_MIN_LIGHTNESS = 32.0   # CIELAB L*: a drawn or stylized iris is often near black
-CATCHLIGHT = (0.3, -0.3, 0.11)   # (x, y) offset and radius, in iris radii; +x the subject's left, -y up
-
-
-def iris_colour(rgb) -> np.ndarray:
-    """The measured iris colour with its CIELAB lightness raised to at least
-    ``IRIS_MIN_LIGHTNESS`` (hue and chroma kept; a grey one takes brown's), so the pupil still
-    reads against it."""
-    lab = cv2.cvtColor(np.asarray(rgb, np.float32).reshape(1, 1, 3) / 255.0, cv2.COLOR_RGB2LAB)
-    if lab[0, 0, 0] < IRIS_MIN_LIGHTNESS:
-        lab[..., 0] = IRIS_MIN_LIGHTNESS
-        chroma = float(np.hypot(lab[0, 0, 1], lab[0, 0, 2]))
-        if chroma < 10.0:   # a near-black iris has no hue to keep: the commonest, brown
-            brown = cv2.cvtColor(np.asarray(DEFAULT_IRIS_RGB, np.float32).reshape(1, 1, 3) / 255.0,
-                                 cv2.COLOR_RGB2LAB)
-            lab[..., 1:] = brown[..., 1:]
-    return np.clip(cv2.cvtColor(lab, cv2.COLOR_LAB2RGB).reshape(3) * 255.0, 0, 255)
-
-
-def _paint_eyes(atlas: np.ndarray, iris_rgb: np.ndarray) -> None:
-    """Paint the eyeball cell in place: sclera, iris (darker towards the limbus), pupil and a
-    small catchlight (the same for both eyes, as from one light)."""
+def _paint_eyes(atlas: np.ndarray, iris_rgb: np.ndarray, iris_angle: float) -> None:
+    """Paint the eyeball cell in place with fit.eyes.paint_eye (sclera, iris with fibres and a
+    limbal ring, pupil, catchlight; one cell for both eyes): each texel's direction is the
+    front-projected point of the unit ball under it (:func:`eyeball_uv`)."""
 
     h, w = atlas.shape[:2]
     cw, ch = w // ATLAS_COLUMNS, h // ATLAS_ROWS
     x0, y0 = (EYE_CELL % ATLAS_COLUMNS) * cw, (EYE_CELL // ATLAS_COLUMNS) * ch
-    yy, xx = np.mgrid[0:ch, 0:cw].astype(np.float32)
-    r = np.hypot((xx + 0.5) / cw - 0.5, (yy + 0.5) / ch - 0.5) / 0.48      # 1 = the eyeball's rim
-    iris = np.clip((IRIS_FRACTION - r) / 0.02 + 0.5, 0, 1)[..., None]
-    pupil = np.clip((PUPIL_FRACTION - r) / 0.02 + 0.5, 0, 1)[..., None]
-    limbus = np.clip((r - 0.7 * IRIS_FRACTION) / (0.3 * IRIS_FRACTION), 0, 1)[..., None]
-    ic = np.asarray(iris_rgb, np.float32) * (1.0 - 0.45 * limbus)
-    col = (1 - iris) * np.array(SCLERA_RGB, np.float32) + iris * ic
-    col = (1 - pupil) * col + pupil * np.array(PUPIL_RGB, np.float32)
-    cx, cy, cr = (c * IRIS_FRACTION * 0.48 for c in CATCHLIGHT)
-    rc = np.hypot((xx + 0.5) / cw - 0.5 - cx, (yy + 0.5) / ch - 0.5 - cy)
-    glint = np.clip((cr - rc) / (0.3 * cr) + 0.5, 0, 1)[..., None]
-    col = (1 - glint) * col + glint * np.array((250, 250, 246), np.float32)
-    atlas[y0:y0 + ch, x0:x0 + cw] = np.clip(np.rint(col), 0, 255).astype(np.uint8)
+    yy, xx = np.mgrid[0:ch, 0:cw].astype(np.float64)
+    x = ((xx + 0.5) / cw - 0.5) / 0.48
+    y = -((yy + 0.5) / ch - 0.5) / 0.48
+    z = np.sqrt(np.clip(1.0 - x * x - y * y, 0.0, 1.0))
+    d = np.stack([x, y, z], axis=-1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    atlas[y0:y0 + ch, x0:x0 + cw] = paint_eye(d, iris_rgb, iris_angle)
+
+
+def eye_iris_angle(model: FaceModel, vertices: np.ndarray, pose: Pose, radius_px: float | None) -> float:
+    """The iris's half-angle on the fitted eyeballs: the detected iris radius over the fitted
+    sclera's sphere radius (:func:`toonface.fit.eyes.iris_angle_on_ball`); ICT's own
+    ``IRIS_FRACTION`` when no iris was detected."""
+    radii = [sphere_centre(vertices[model.parts[p]])[1] for p in ("sclera_left", "sclera_right") if p in model.parts]
+    if radius_px is None or not radii:
+        return float(np.arcsin(IRIS_FRACTION))
+    return iris_angle_on_ball(float(radius_px), pose, float(np.mean(radii)))
 
 
 def pad_across_seams(img: np.ndarray, covered: np.ndarray, texels: int) -> np.ndarray:
@@ -396,7 +381,8 @@ def build_texture_ict(model: FaceModel, pose: Pose, vertices: np.ndarray, image:
 
     mapx, mapy, inside = image_layer(model, pose, vertices, uv, obs, (w, h), size)
     paste_image_layer(atlas, image, mapx, mapy, inside, (size[0] // 2, size[1] // 2))
-    _paint_eyes(atlas, iris_colour(colours["iris"]))
+    _paint_eyes(atlas, iris_colour(colours["iris"]),
+                eye_iris_angle(model, vertices, pose, colours.get("iris_radius_px")))
     return Texture(uv=uv, image=np.ascontiguousarray(atlas))
 
 

@@ -12,6 +12,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from toonface.fit.eyes import latlong_directions, paint_eye
 from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks.topology import ARKIT_NAMES
 from toonface.templates.base import AvatarParts
@@ -34,8 +35,8 @@ PART_COLOURS = {
     "upper_teeth": (236, 232, 218),
     "eyelashes": (60, 42, 34),
 }
-SCLERA, IRIS, PUPIL = (240, 238, 232), (92, 64, 40), (14, 10, 8)
-IRIS_ANGLE, PUPIL_ANGLE = 0.50, 0.20     # radians from the eyeball's front pole
+IRIS = (92, 64, 40)
+IRIS_ANGLE = 0.50     # radians from the eyeball's front pole
 
 
 def plain_texture(body: BodyMesh, size: int = TEXTURE_SIZE) -> np.ndarray:
@@ -54,13 +55,9 @@ def plain_texture(body: BodyMesh, size: int = TEXTURE_SIZE) -> np.ndarray:
 
 def eye_texture(width: int = 256, height: int = 128) -> np.ndarray:
     """(height, width, 3) uint8 lat-long eyeball texture (``fit.eyes.uv_sphere`` layout: row =
-    polar angle from the front pole): pupil, iris, sclera."""
-    theta = (np.arange(height) + 0.5) / height * np.pi
-    img = np.empty((height, width, 3), np.uint8)
-    img[:] = SCLERA
-    img[theta < IRIS_ANGLE] = IRIS
-    img[theta < PUPIL_ANGLE] = PUPIL
-    return img
+    polar angle from the front pole), painted as every template's eyes are
+    (``fit.eyes.paint_eye``: sclera, fibred iris with a limbal ring, pupil, catchlight)."""
+    return paint_eye(latlong_directions((width, height)), IRIS, IRIS_ANGLE)
 
 
 def body_expressions(body: BodyMesh) -> dict[str, np.ndarray]:
