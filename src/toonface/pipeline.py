@@ -19,6 +19,7 @@ import numpy as np
 from toonface.avatar import Avatar
 from toonface.fit.coarse import project_orthographic
 from toonface.fit.eyes import refine_eye_landmarks
+from toonface.fit.mirror import head_yaw_deg, mirror_hidden_half, turned_away
 from toonface.io.assets import FACE_LANDMARKER, SELFIE_SEGMENTER, load_model
 from toonface.io.image import load_image
 from toonface.landmarks.detect import detect_face
@@ -148,6 +149,11 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
     pixels = fit.pixels if fit.pixels is not None else image.pixels
     with timer.stage("texture"):
         texture = template.build_texture(coarse.pose, fine.vertices, pixels, obs)
+        turned, mirrored = turned_away(obs, coarse.pose), None
+        if turned is not None:   # yaw beyond fit/mirror.YAW_WARN_DEG: the hidden half mirrored
+            tex, mirrored = mirror_hidden_half(texture.texture, model.vertices, template.mirror_map(), turned)
+            texture = replace(texture, texture=tex)
+            warnings.append(turned.warning)
     lm68, lm478 = mesh_landmarks(model, fine, coarse, obs)
     with timer.stage("rig"):
         if opt.rig:
@@ -167,7 +173,8 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
         "face": {"index": obs.face_index, "faces_found": obs.num_faces,
                  "bbox_px": [round(v * inv, 2) for v in obs.bbox]},
         "pose": {"rotation": np.round(coarse.pose.rotation, 6).tolist(), "scale_px_per_m": coarse.pose.scale * inv,
-                 "translation_px": np.round(coarse.pose.translation * inv, 3).tolist()},
+                 "translation_px": np.round(coarse.pose.translation * inv, 3).tolist(),
+                 "yaw_deg": round(head_yaw_deg(obs, coarse.pose), 2), "texture_mirrored": mirrored},
         "fit": {"coarse_residual_px": coarse.residual_px * inv, "fine_residual_px": fine.residual_px * inv,
                 "eye_landmarks_snapped": int(len(fine.eye_snapped))},
         "expression_scores": {k: round(v, 4) for k, v in obs.blendshapes.items()},

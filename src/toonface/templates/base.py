@@ -97,6 +97,10 @@ class Template(Protocol):
                       obs: FaceObservation) -> TextureResult:
         """Paper 3.2.3: the texture seen through ``pose`` in ``image``."""
 
+    def mirror_map(self) -> np.ndarray:
+        """(n,) int: each vertex's left-right mirror on the rest mesh (itself for parts whose
+        texture is not mirrored), for the texture stage's hidden-half step (fit/mirror.py)."""
+
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:
         """Paper 3.3: the expression shapes on this face and its rest pose."""

@@ -7,6 +7,7 @@ import numpy as np
 from toonface.fit.coarse import fit_coarse
 from toonface.fit.eyes import build_eyeballs
 from toonface.fit.fine import fit_fine
+from toonface.fit.mirror import mirror_vertex_map
 from toonface.fit.texture import build_texture
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
 from toonface.templates.builtin.mesh import builtin_template
@@ -39,6 +40,10 @@ class BuiltinTemplate:
     def build_texture(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
                       obs: FaceObservation) -> TextureResult:
         return TextureResult(build_texture(self._model, pose, vertices, image, obs), self._model.faces)
+
+    def mirror_map(self) -> np.ndarray:
+        """The rest mesh's left-right map (fit/mirror.py)."""
+        return mirror_vertex_map(self._model)
 
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:

@@ -6,6 +6,7 @@ import numpy as np
 
 from toonface.fit.coarse_morphable import fit_coarse_morphable
 from toonface.fit.fine_head import fit_fine_head
+from toonface.fit.mirror import mirror_vertex_map
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
 from toonface.templates.ict.mesh import load_ict_template
 from toonface.templates.ict.rig import rig_ict
@@ -43,6 +44,14 @@ class IctTemplate:
     def build_texture(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
                       obs: FaceObservation) -> TextureResult:
         return TextureResult(build_texture_ict(self._model, pose, vertices, image, obs), drawn_faces(self._model))
+
+    def mirror_map(self) -> np.ndarray:
+        """The rest mesh's left-right map (fit/mirror.py), the eyeballs and lashes kept: both
+        eyeballs share one painted cell (mirrored, the catchlight would flip), and the lashes'
+        overlapping strands have no one-to-one mirror (their colour is flat anyway)."""
+        keep = ("eyeball_left", "eyeball_right", "eyelashes_left", "eyelashes_right")
+        ids = [self._model.parts[p] for p in keep if p in self._model.parts]
+        return mirror_vertex_map(self._model, np.concatenate(ids) if ids else None)
 
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:

@@ -16,6 +16,7 @@ from toonface.errors import TemplateError
 from toonface.fit.coarse_morphable import fit_coarse_morphable
 from toonface.fit.eyes import build_eyeball
 from toonface.fit.fine_head import fit_fine_head
+from toonface.fit.mirror import mirror_vertex_map
 from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks import topology as mpt
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
@@ -80,6 +81,10 @@ class MakeHumanTemplate:
     def build_texture(self, pose: Pose, vertices: np.ndarray, image: np.ndarray,
                       obs: FaceObservation) -> TextureResult:
         return self.build_texture_at(pose, vertices, image, obs)
+
+    def mirror_map(self) -> np.ndarray:
+        """The rest mesh's left-right map (fit/mirror.py)."""
+        return mirror_vertex_map(self._model)
 
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:
