@@ -18,6 +18,7 @@ import numpy as np
 
 from toonface.avatar import Avatar
 from toonface.fit.coarse import project_orthographic
+from toonface.fit.exaggerate import exaggerate_coarse
 from toonface.fit.eyes import refine_eye_landmarks
 from toonface.fit.mirror import head_yaw_deg, mirror_hidden_half, turned_away
 from toonface.io.assets import FACE_LANDMARKER, SELFIE_SEGMENTER, load_model
@@ -99,6 +100,7 @@ class FitResult:
     warnings: tuple[str, ...]
     pixels: np.ndarray | None = None     # the image fitted: the stylized one when a style is used
     template: Template | None = None     # the template that fitted it (its texture and rig stages follow)
+    exaggerated: dict | None = None      # what fit/exaggerate.py changed in the coarse shape
 
 
 def landmarks68_px(model: FaceModel, vertices: np.ndarray, pose) -> np.ndarray:
@@ -129,6 +131,9 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
         result = template.fit_coarse(obs, detector_response=opt.detector_response, note=timer.note)
         coarse = result.fit
         warnings += list(result.warnings)
+        shaped = None
+        if opt.style == "toon":   # --exaggerate on the shape too (fit/exaggerate.py)
+            coarse, shaped = exaggerate_coarse(template.model, coarse, opt.exaggerate)
     with timer.stage("fine"):
         targets = obs.landmarks[:, :2]
         snapped = np.zeros(0, np.int64)
@@ -136,7 +141,7 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
             targets, snapped, notes = refine_eye_landmarks(pixels, targets)
             warnings += notes
         fine = template.fit_fine(coarse, targets, snapped)
-    return FitResult(template.model, obs, coarse, fine, tuple(warnings), pixels, template)
+    return FitResult(template.model, obs, coarse, fine, tuple(warnings), pixels, template, shaped)
 
 
 def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer | None = None) -> Avatar:
@@ -178,7 +183,8 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
         "fit": {"coarse_residual_px": coarse.residual_px * inv, "fine_residual_px": fine.residual_px * inv,
                 "eye_landmarks_snapped": int(len(fine.eye_snapped))},
         "expression_scores": {k: round(v, 4) for k, v in obs.blendshapes.items()},
-        "style": {"name": opt.style, "exaggerate": opt.exaggerate if opt.style == "toon" else None},
+        "style": {"name": opt.style, "exaggerate": opt.exaggerate if opt.style == "toon" else None,
+                  "shape": fit.exaggerated},
         "rig": {"morph_targets": len(parts.expressions),
                 "expression_removed": {k: round(v, 4) for k, v in removed.items()},
                 "kept_expression": bool(opt.keep_expression), "corrections": list(rig.corrections)},
