@@ -123,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="toon (default: cartoon-stylize a photo), none (the input is already a cartoon), "
                         "or onnx:MODEL.onnx[,size=512,order=rgb,range=-1..1,layout=nchw]")
     m.add_argument("--exaggerate", type=real(*EXAGGERATE_RANGE), default=0.5, metavar="X",
-                   help="toon style: how much to enlarge the eyes and shrink nose and chin, 0..1 (default 0.5)")
+                   help="toon style: how much to enlarge the eyes and shrink nose and chin in the image, "
+                        "and to caricature the 3D shape (larger eyes, rounder head), 0..1 (default 0.5)")
     m.add_argument("--keep-expression", action="store_true",
                    help="keep the portrait's expression in the rest pose (default: neutralise it)")
     m.add_argument("--no-rig", action="store_true", help="no morph targets (a static head)")
