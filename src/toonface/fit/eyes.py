@@ -16,6 +16,7 @@ stroke when the eye turned.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -246,9 +247,14 @@ def paint_eye(directions: np.ndarray, iris_rgb, iris_angle: float,
     ex = np.cross([0.0, 1.0, 0.0], a)
     ex = ex / max(np.linalg.norm(ex), 1e-12)
     ey = np.cross(a, ex)
-    ang = np.arccos(np.clip(d @ a, -1.0, 1.0))
+    out = np.empty(d.shape[:-1] + (3,), np.float64)
+    out[:] = SCLERA_RGB
+    cos_a = d @ a
+    near = cos_a > np.cos(min(np.pi, 1.1 * iris_angle))      # only the iris disc and its rim differ
+    dn = d[near]
+    ang = np.arccos(np.clip(cos_a[near], -1.0, 1.0))
     rho = ang / iris_angle                          # 1 = the iris's rim
-    psi = np.arctan2(d @ ey, d @ ex)                # azimuth round the iris
+    psi = np.arctan2(dn @ ey, dn @ ex)              # azimuth round the iris
     edge = 0.04                                     # soft edges, in iris radii
     iris = np.asarray(iris_rgb, np.float64)
     fibres = (0.10 * np.sin(23 * psi + 0.7) + 0.07 * np.sin(37 * psi + 2.1) + 0.05 * np.sin(61 * psi + 4.0)) \
@@ -256,27 +262,32 @@ def paint_eye(directions: np.ndarray, iris_rgb, iris_angle: float,
     collarette = 0.18 * (1 - _smoothstep(PUPIL_FRACTION + 0.15, rho, 0.2))
     limbus = LIMBUS_DARKEN * _smoothstep(0.5 * (LIMBUS_FRACTION + 1), rho, 1 - LIMBUS_FRACTION)
     shade = (1.0 + fibres + collarette) * (1.0 - limbus)
-    col = np.clip(iris * shade[..., None], 0, 255)
-    in_iris = (1 - _smoothstep(1.0, rho, edge))[..., None]
-    in_pupil = (1 - _smoothstep(PUPIL_FRACTION, rho, edge))[..., None]
-    out = (1 - in_iris) * np.asarray(SCLERA_RGB, np.float64) + in_iris * col
-    out = (1 - in_pupil) * out + in_pupil * np.asarray(PUPIL_RGB, np.float64)
+    col = np.clip(iris * shade[:, None], 0, 255)
+    in_iris = (1 - _smoothstep(1.0, rho, edge))[:, None]
+    in_pupil = (1 - _smoothstep(PUPIL_FRACTION, rho, edge))[:, None]
+    o = (1 - in_iris) * np.asarray(SCLERA_RGB, np.float64) + in_iris * col
+    o = (1 - in_pupil) * o + in_pupil * np.asarray(PUPIL_RGB, np.float64)
     gx, gy, gr = CATCHLIGHT
     g = np.hypot(np.sin(ang) * np.cos(psi) - gx * np.sin(iris_angle),
                  np.sin(ang) * np.sin(psi) - gy * np.sin(iris_angle)) / (gr * np.sin(iris_angle))
-    glint = ((1 - _smoothstep(1.0, g, 0.3)) * (d @ a > 0))[..., None]
-    out = (1 - glint) * out + glint * np.array([252.0, 252.0, 248.0])
+    glint = (1 - _smoothstep(1.0, g, 0.3))[:, None]
+    o = (1 - glint) * o + glint * np.array([252.0, 252.0, 248.0])
+    out[near] = o
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
+@lru_cache(maxsize=4)
 def latlong_directions(size: tuple[int, int] = EYE_TEXTURE_SIZE) -> np.ndarray:
     """(h, w, 3) unit directions of a lat-long texture's texel centres in :func:`uv_sphere`'s
-    layout (row = polar angle from the front pole +z, column = azimuth from +x)."""
+    layout (row = polar angle from the front pole +z, column = azimuth from +x).  Cached:
+    read-only."""
     w, h = size
     theta = (np.arange(h) + 0.5) / h * np.pi
     phi = (np.arange(w) + 0.5) / w * 2 * np.pi
     T, P = np.meshgrid(theta, phi, indexing="ij")
-    return np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], axis=-1)
+    out = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], axis=-1)
+    out.setflags(write=False)
+    return out
 
 
 def iris_angle_on_ball(iris_radius_px: float, pose: Pose, radius: float) -> float:
