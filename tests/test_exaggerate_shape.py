@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import toonface
-from toonface.fit.exaggerate import DEVIATION_GAIN, exaggerate_coarse
+from toonface.fit.exaggerate import DEVIATION_GAIN, MOUTH_KEEP, exaggerate_coarse
 from toonface.landmarks import topology as mpt
 from toonface.landmarks.detect import detect_face
 from toonface.pipeline import Options, fit_face
@@ -52,12 +52,16 @@ def test_coarse_shape_gets_cartoon_proportions(fit0, builtin_model):
     dz1 = np.abs(out.vertices[:, 2] - model.vertices[:, 2])
     assert np.median(dz1) > 1.2 * np.median(dz0)
     assert 0 < report["max_move_mm"] < 15
+    # the mouth stays as fitted (the rig's lip steps work on it)
+    lips = coarse.vertices[model.landmark_vertices[mpt.INNER_LIPS]]
+    near = np.linalg.norm(coarse.vertices - lips.mean(axis=0), axis=1) < MOUTH_KEEP[0] * np.ptp(lips[:, 0])
+    assert near.sum() > 20 and np.allclose(out.vertices[near], coarse.vertices[near])
 
 
 def test_morphable_identity_coefficients_are_scaled(fit0, builtin_model):
     """With an identity basis the shape moves along it: coefficients x (1 + gain), and away
-    from the eyes (where only the identity step moves depth) the vertices' depth by
-    gain x basis . coefficients."""
+    from the eyes and the mouth (where only the identity step moves depth) the vertices' depth
+    by gain x basis . coefficients."""
     rng = np.random.default_rng(0)
     n = len(builtin_model.vertices)
     basis = rng.normal(scale=1e-3, size=(3, n, 3))
@@ -70,7 +74,10 @@ def test_morphable_identity_coefficients_are_scaled(fit0, builtin_model):
     want = DEVIATION_GAIN * np.tensordot(coeffs, basis, axes=1)
     lv = model.landmark_vertices
     eyes = [coarse.vertices[lv[c]].mean(axis=0) for c in (mpt.RIGHT_EYE, mpt.LEFT_EYE)]
+    lips = coarse.vertices[lv[mpt.INNER_LIPS]]
+    mouth_reach = MOUTH_KEEP[1] * np.ptp(lips[:, 0])
     far = np.all([np.linalg.norm(coarse.vertices - e, axis=1) > 0.05 for e in eyes], axis=0)
+    far &= np.linalg.norm(coarse.vertices - lips.mean(axis=0), axis=1) > mouth_reach
     assert far.sum() > 50
     assert np.allclose(moved[far, 2], want[far, 2], atol=1e-6)
 

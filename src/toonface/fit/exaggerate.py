@@ -17,6 +17,11 @@ and the fine fit, does to the 3D shape what a 2D warp cannot:
    way (the oval's radius read at that angle, interpolated between its landmarks), fully inside
    the oval and fading to nothing at ``ROUND_REACH`` oval radii (the neck and body stay).
 
+The mouth is left as fitted (the three steps' displacement fades in between ``MOUTH_KEEP``
+mouth widths from its centre): the rig's lip steps (closing, ordering, untangling) are tuned
+on the fitted lips, and the amplified depth there made mouthFunnel bring the sample's lips
+0.6 mm closer than at rest.
+
 The fine fit then deforms this shape onto the (warped) landmarks as before, so the result
 still lands on the cartoon image's landmarks; what survives it is the depth, the skull and
 everything between the landmarks.  ``amount`` is the ``--exaggerate`` value, 0..1; 0 changes
@@ -36,6 +41,7 @@ EYE_GAIN = 0.25        # eye region scale at its centre, 1 + gain * amount
 EYE_REACH = 1.3        # eye widths from the eye centre where the scaling has faded out
 ROUND_GAIN = 0.35      # of the way from each direction's radius to the mean
 ROUND_REACH = 1.6      # oval radii where the rounding has faded out
+MOUTH_KEEP = (0.7, 1.3)  # mouth widths from its centre: the shape kept as fitted inside, changed fully outside
 
 
 def _landmark_points(model: FaceModel, vertices: np.ndarray, ids: np.ndarray) -> np.ndarray:
@@ -111,6 +117,12 @@ def exaggerate_coarse(model: FaceModel, coarse: CoarseFit, amount: float) -> tup
     v, coeffs = amplify_deviation(model, coarse, amount)
     v = enlarge_eyes(model, v, amount)
     v = round_head(model, v, amount)
+    lips = _landmark_points(model, coarse.vertices, mpt.INNER_LIPS)
+    if len(lips) >= 4:
+        width = max(float(np.ptp(lips[:, 0])), 1e-9)
+        d = np.linalg.norm(coarse.vertices - lips.mean(axis=0), axis=1) / width
+        keep = _fade((d - MOUTH_KEEP[0]) / (MOUTH_KEEP[1] - MOUTH_KEEP[0]))
+        v = v + keep[:, None] * (coarse.vertices - v)
     move = np.linalg.norm(v - coarse.vertices, axis=1) * 1e3
     report = {"step": "exaggerate_shape", "amount": round(amount, 3), "max_move_mm": round(float(move.max()), 2),
               "mean_move_mm": round(float(move.mean()), 2)}
