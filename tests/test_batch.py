@@ -17,14 +17,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import EVALDATA, REPO, missing_tool, require
 from PIL import Image
 
 import toonface
 from toonface.apps.batch import MANIFEST, OutDirLock, collect_items
 from toonface.apps.cli import main
 from toonface.errors import BatchFailedError, OutputError
-
-from conftest import EVALDATA, REPO, missing_tool, require
 
 HELEN = EVALDATA / "real_300w_helen_test"
 # six HELEN test portraits under 1000 px (one or two faces: the largest is made)

@@ -113,8 +113,8 @@ def cases(full: bool):
         c.append((name, fn))
 
     def img(d: Path) -> Path:
-        from PIL import Image
         import numpy as np
+        from PIL import Image
 
         p = d / "in.png"
         Image.fromarray(np.full((64, 64, 3), 120, np.uint8)).save(p)

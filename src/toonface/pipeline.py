@@ -18,7 +18,9 @@ import numpy as np
 
 from toonface.avatar import Avatar
 from toonface.fit.coarse import project_orthographic
+from toonface.fit.exaggerate import exaggerate_coarse
 from toonface.fit.eyes import refine_eye_landmarks
+from toonface.fit.mirror import head_yaw_deg, mirror_hidden_half, turned_away
 from toonface.io.assets import FACE_LANDMARKER, SELFIE_SEGMENTER, load_model
 from toonface.io.image import load_image
 from toonface.landmarks.detect import detect_face
@@ -99,6 +101,7 @@ class FitResult:
     warnings: tuple[str, ...]
     pixels: np.ndarray | None = None     # the image fitted: the stylized one when a style is used
     template: Template | None = None     # the template that fitted it (its texture and rig stages follow)
+    exaggerated: dict | None = None      # what fit/exaggerate.py changed in the coarse shape
 
 
 def landmarks68_px(model: FaceModel, vertices: np.ndarray, pose) -> np.ndarray:
@@ -132,6 +135,9 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
         result = template.fit_coarse(obs, detector_response=opt.detector_response, note=timer.note)
         coarse = result.fit
         warnings += list(result.warnings)
+        shaped = None
+        if opt.style == "toon":   # --exaggerate on the shape too (fit/exaggerate.py)
+            coarse, shaped = exaggerate_coarse(template.model, coarse, opt.exaggerate)
     with timer.stage("fine"):
         targets = obs.landmarks[:, :2]
         snapped = np.zeros(0, np.int64)
@@ -139,7 +145,7 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
             targets, snapped, notes = refine_eye_landmarks(pixels, targets)
             warnings += notes
         fine = template.fit_fine(coarse, targets, snapped)
-    return FitResult(template.model, obs, coarse, fine, tuple(warnings), pixels, template)
+    return FitResult(template.model, obs, coarse, fine, tuple(warnings), pixels, template, shaped)
 
 
 def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer | None = None) -> Avatar:
@@ -152,6 +158,11 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
     pixels = fit.pixels if fit.pixels is not None else image.pixels
     with timer.stage("texture"):
         texture = template.build_texture(coarse.pose, fine.vertices, pixels, obs, look=opt.look)
+        turned, mirrored = turned_away(obs, coarse.pose), None
+        if turned is not None:   # yaw beyond fit/mirror.YAW_WARN_DEG: the hidden half mirrored
+            tex, mirrored = mirror_hidden_half(texture.texture, model.vertices, template.mirror_map(), turned)
+            texture = replace(texture, texture=tex)
+            warnings.append(turned.warning)
     lm68, lm478 = mesh_landmarks(model, fine, coarse, obs)
     with timer.stage("rig"):
         if opt.rig:
@@ -171,12 +182,13 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
         "face": {"index": obs.face_index, "faces_found": obs.num_faces,
                  "bbox_px": [round(v * inv, 2) for v in obs.bbox]},
         "pose": {"rotation": np.round(coarse.pose.rotation, 6).tolist(), "scale_px_per_m": coarse.pose.scale * inv,
-                 "translation_px": np.round(coarse.pose.translation * inv, 3).tolist()},
+                 "translation_px": np.round(coarse.pose.translation * inv, 3).tolist(),
+                 "yaw_deg": round(head_yaw_deg(obs, coarse.pose), 2), "texture_mirrored": mirrored},
         "fit": {"coarse_residual_px": coarse.residual_px * inv, "fine_residual_px": fine.residual_px * inv,
                 "eye_landmarks_snapped": int(len(fine.eye_snapped))},
         "expression_scores": {k: round(v, 4) for k, v in obs.blendshapes.items()},
         "style": {"name": opt.style, "exaggerate": opt.exaggerate if opt.style == "toon" else None,
-                  "look": opt.look},
+                  "look": opt.look, "shape": fit.exaggerated},
         "rig": {"morph_targets": len(parts.expressions),
                 "expression_removed": {k: round(v, 4) for k, v in removed.items()},
                 "kept_expression": bool(opt.keep_expression), "corrections": list(rig.corrections)},

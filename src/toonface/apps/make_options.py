@@ -8,7 +8,14 @@ import json
 import time
 from pathlib import Path
 
-from toonface.apps.validate import EXAGGERATE_RANGE, FACE_INDEX_RANGE, MAX_SIDE_RANGE, check_model_file, integer, real
+from toonface.apps.validate import (
+    EXAGGERATE_RANGE,
+    FACE_INDEX_RANGE,
+    MAX_SIDE_RANGE,
+    check_model_file,
+    integer,
+    real,
+)
 from toonface.avatar import Avatar
 from toonface.io.files import atomic_write_bytes
 from toonface.pipeline import Options
@@ -27,7 +34,8 @@ def add_make_options(m: argparse.ArgumentParser) -> None:
                    help="toon (default: cartoon-stylize a photo), none (the input is already a cartoon), "
                         "or onnx:MODEL.onnx[,size=512,order=rgb,range=-1..1,layout=nchw]")
     m.add_argument("--exaggerate", type=real(*EXAGGERATE_RANGE), default=0.5, metavar="X",
-                   help="toon style: how much to enlarge the eyes and shrink nose and chin, 0..1 (default 0.5)")
+                   help="toon style: how much to enlarge the eyes and shrink nose and chin in the image, "
+                        "and to caricature the 3D shape (larger eyes, rounder head), 0..1 (default 0.5)")
     m.add_argument("--look", choices=("cartoon", "photo"), default="cartoon",
                    help="texture: cartoon (default: the unseen skin flat in the image's skin colour) or photo "
                         "(the image projected, the rest diffused from it as the paper does)")

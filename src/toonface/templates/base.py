@@ -98,6 +98,10 @@ class Template(Protocol):
         """Paper 3.2.3: the texture seen through ``pose`` in ``image``; ``look`` "cartoon"
         colours the unseen skin flat from the image's skin, "photo" as the paper does."""
 
+    def mirror_map(self) -> np.ndarray:
+        """(n,) int: each vertex's left-right mirror on the rest mesh (itself for parts whose
+        texture is not mirrored), for the texture stage's hidden-half step (fit/mirror.py)."""
+
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:
         """Paper 3.3: the expression shapes on this face and its rest pose."""

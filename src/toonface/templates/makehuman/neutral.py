@@ -11,6 +11,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from toonface.fit.eyes import latlong_directions, paint_eye
 from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks.topology import ARKIT_NAMES
 from toonface.templates.base import AvatarParts
@@ -29,8 +30,8 @@ CREDITS = (CREDIT, RIG_CREDIT)     # for Avatar.credits (the glb's asset.copyrig
 REST_POSE = "A-pose (MakeHuman's)"
 TEXTURE_SIZE = 512
 NEUTRAL_SKIN_RGB = (224, 172, 140)
-SCLERA, IRIS, PUPIL = (240, 238, 232), (92, 64, 40), (14, 10, 8)
-IRIS_ANGLE, PUPIL_ANGLE = 0.50, 0.20     # radians from the eyeball's front pole
+IRIS = (92, 64, 40)
+IRIS_ANGLE = 0.50     # radians from the eyeball's front pole
 
 
 def outfit_texture(kind: str, size: int = TEXTURE_SIZE) -> np.ndarray:
@@ -47,13 +48,9 @@ def outfit_texture(kind: str, size: int = TEXTURE_SIZE) -> np.ndarray:
 
 def eye_texture(width: int = 256, height: int = 128) -> np.ndarray:
     """(height, width, 3) uint8 lat-long eyeball texture (``fit.eyes.uv_sphere`` layout: row =
-    polar angle from the front pole): pupil, iris, sclera."""
-    theta = (np.arange(height) + 0.5) / height * np.pi
-    img = np.empty((height, width, 3), np.uint8)
-    img[:] = SCLERA
-    img[theta < IRIS_ANGLE] = IRIS
-    img[theta < PUPIL_ANGLE] = PUPIL
-    return img
+    polar angle from the front pole), painted as every template's eyes are
+    (``fit.eyes.paint_eye``: sclera, fibred iris with a limbal ring, pupil, catchlight)."""
+    return paint_eye(latlong_directions((width, height)), IRIS, IRIS_ANGLE)
 
 
 def body_expressions(body: BodyMesh) -> dict[str, np.ndarray]:
