@@ -1,0 +1,192 @@
+"""The hair region of a portrait, derived without a hair segmenter (issue 14).
+
+There is no hair model in the project; the region comes from what is already detected:
+
+1. **person**: the selfie segmenter's mask (``FaceObservation.person_mask``, > 0.5), or, when
+   the mask was not computed, an ellipse about the face three face widths wide;
+2. **not face**: the face oval of the landmarks, below the brows' top, is never hair (a fringe
+   above the brows is allowed);
+3. **colour**: skin is the cheeks' median (CIELAB), hair's seed the median of the person's
+   non-skin pixels in a band above the face oval.  No seed (the band is skin or background:
+   a bald head, a hat of skin tone) means no hair.  Every person pixel in a box about the head
+   is then given to the nearer of the two colours (and must lie within ``HAIR_SPREAD`` times
+   the seed's robust spread of the hair colour);
+4. **connected**: only the components touching the band above the head (hair is one mass on
+   the head; a jumper of the same colour below the chin is not hair), closed and hole-filled.
+
+:func:`segment_hair` returns the mask, the hair colour (median RGB of the mask) and the facts
+the mesh builders use (top row, lowest row at each side of the face).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from toonface.landmarks import topology as mpt
+from toonface.types import FaceObservation
+
+MIN_SEED_FRACTION = 0.3      # of the band's person pixels that must be non-skin for any hair
+MIN_SKIN_DISTANCE = 14.0     # CIELAB: a seed pixel differs from skin by at least this
+HAIR_SPREAD = 3.0            # hair pixels lie within this many robust spreads of the seed colour
+MIN_HAIR_DISTANCE = 14.0     # ... at least this far in CIELAB (a flat toon colour has no spread)
+HAIR_CLUSTERS = 3            # k-means clusters of the seed colours
+MIN_CLUSTER_SHARE = 0.08     # of the seed pixels: smaller clusters are noise
+BOX_SIDE, BOX_ABOVE, BOX_BELOW = 0.9, 1.0, 1.0   # the search box about the face, in face widths/heights
+MIN_AREA_FRACTION = 0.04     # of the face oval's area: less hair than this is no hair
+
+
+@dataclass(frozen=True)
+class HairRegion:
+    """The hair seen in a portrait.
+
+    mask : (h, w) bool, image pixels that show hair.
+    colour : (3,) float, the median RGB of the mask.
+    top_px : the highest hair row (pixels, y down).
+    bottom_px : (2,) the lowest hair row beside the face on the image's left and right half.
+    face_top_px : the face oval's top row (MediaPipe point 10), for the thickness above it.
+    """
+
+    mask: np.ndarray
+    colour: np.ndarray
+    top_px: float
+    bottom_px: np.ndarray
+    face_top_px: float
+
+
+def _lab(pixels: np.ndarray) -> np.ndarray:
+    """RGB uint8 -> CIELAB float32 (L in 0..100, a/b about -128..127)."""
+    return cv2.cvtColor(np.ascontiguousarray(pixels, dtype=np.uint8), cv2.COLOR_RGB2LAB).astype(np.float32) \
+        * np.float32([100.0 / 255.0, 1.0, 1.0]) - np.float32([0.0, 128.0, 128.0])
+
+
+def _polygon_mask(shape: tuple[int, int], polygon: np.ndarray) -> np.ndarray:
+    """(h, w) bool: the filled polygon (pixel coordinates)."""
+    out = np.zeros(shape, np.uint8)
+    cv2.fillPoly(out, [np.round(polygon).astype(np.int32).reshape(-1, 1, 2)], 1)
+    return out.astype(bool)
+
+
+def person_region(obs: FaceObservation, shape: tuple[int, int]) -> np.ndarray:
+    """(h, w) bool: the segmenter's person mask, or an ellipse about the face when it is absent."""
+    if obs.person_mask is not None and obs.person_mask.shape == shape:
+        return obs.person_mask > 0.5
+    x0, y0, x1, y1 = obs.bbox
+    out = np.zeros(shape, np.uint8)
+    centre = (int(round(0.5 * (x0 + x1))), int(round(0.5 * (y0 + y1))))
+    axes = (int(round(1.5 * (x1 - x0))), int(round(1.4 * (y1 - y0))))
+    cv2.ellipse(out, centre, axes, 0, 0, 360, 1, -1)
+    return out.astype(bool)
+
+
+def face_region(lm: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(h, w) bool: the face oval below the brows' top (never hair; above it a fringe may be)."""
+    oval = _polygon_mask(shape, lm[mpt.FACE_OVAL])
+    brow_top = float(lm[np.concatenate([mpt.RIGHT_BROW, mpt.LEFT_BROW]), 1].min())
+    rows = np.arange(shape[0])[:, None]
+    return oval & (rows >= brow_top)
+
+
+def skin_colour(lab: np.ndarray, lm: np.ndarray) -> np.ndarray:
+    """(3,) CIELAB median of the two cheeks (boxes under the eyes, beside the nose)."""
+    h, w = lab.shape[:2]
+    fw = float(lm[:, 0].max() - lm[:, 0].min())
+    samples = []
+    for eye, mouth in ((mpt.RIGHT_EYE_LOWER, 61), (mpt.LEFT_EYE_LOWER, 291)):
+        cx = 0.5 * (lm[eye, 0].mean() + lm[mouth, 0])
+        top, bottom = lm[eye, 1].max() + 0.04 * fw, lm[mouth, 1] - 0.04 * fw
+        half = 0.06 * fw
+        x0, x1 = int(max(0, cx - half)), int(min(w, cx + half))
+        y0, y1 = int(max(0, top)), int(min(h, max(top + 2, bottom)))
+        if x1 > x0 and y1 > y0:
+            samples.append(lab[y0:y1, x0:x1].reshape(-1, 3))
+    if not samples:
+        return np.median(lab.reshape(-1, 3), axis=0)
+    return np.median(np.concatenate(samples), axis=0)
+
+
+def hair_clusters(seed_lab: np.ndarray, k: int = HAIR_CLUSTERS) -> tuple[np.ndarray, np.ndarray]:
+    """The hair's colours: (c, 3) CIELAB centres of ``k``-means on the seed pixels (clusters
+    under ``MIN_CLUSTER_SHARE`` of them dropped; a posterized toon image splits hair into a few
+    flat tones) and (c,) their acceptance radii (``HAIR_SPREAD`` robust spreads, at least
+    ``MIN_HAIR_DISTANCE``)."""
+    data = np.ascontiguousarray(seed_lab, np.float32)
+    k = int(min(k, len(data)))
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
+    cv2.setRNGSeed(0)
+    _, labels, centres = cv2.kmeans(data, k, None, criteria, 2, cv2.KMEANS_PP_CENTERS)
+    labels = labels.ravel()
+    out_c, out_r = [], []
+    for i in range(k):
+        member = data[labels == i]
+        if len(member) < MIN_CLUSTER_SHARE * len(data):
+            continue
+        spread = 1.4826 * float(np.median(np.linalg.norm(member - centres[i], axis=1)))
+        out_c.append(centres[i])
+        out_r.append(max(MIN_HAIR_DISTANCE, HAIR_SPREAD * spread))
+    return np.array(out_c), np.array(out_r)
+
+
+def fill_columns(mask: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """``mask`` with each column filled between its top hair pixel and the lowest pixel of hair
+    or ``face`` (the whole oval: a fringe inside it is kept only where its colour is hair) below it (hair on a head is one vertical run per column; the toon style's light
+    highlights and a parting are skin-coloured holes at the silhouette that hole filling misses)."""
+    above = np.maximum.accumulate(mask, axis=0)
+    below = np.maximum.accumulate((mask | face)[::-1], axis=0)[::-1]
+    return mask | (above & below & ~face)
+
+
+def segment_hair(image: np.ndarray, obs: FaceObservation) -> HairRegion | None:
+    """The hair region of ``image`` (h, w, 3 uint8) about the face ``obs`` (module docstring),
+    or None when the portrait shows no hair (bald, shaved, or hair hidden)."""
+    h, w = image.shape[:2]
+    lm = obs.landmarks[:, :2]
+    x0, y0, x1, y1 = obs.bbox
+    fw, fh = x1 - x0, y1 - y0
+    lab = _lab(image)
+    person = person_region(obs, (h, w))
+    face = face_region(lm, (h, w))
+    skin = skin_colour(lab, lm)
+    d_skin = np.linalg.norm(lab - skin, axis=2)
+
+    top = float(lm[mpt.FACE_OVAL, 1].min())
+    cx = 0.5 * (x0 + x1)
+    band = _polygon_mask((h, w), np.array([[cx - 0.3 * fw, top - 0.25 * fh], [cx + 0.3 * fw, top - 0.25 * fh],
+                                           [cx + 0.3 * fw, top - 0.02 * fh], [cx - 0.3 * fw, top - 0.02 * fh]]))
+    band_person = band & person
+    seed = band_person & (d_skin > MIN_SKIN_DISTANCE)
+    if band_person.sum() < 16 or seed.sum() < MIN_SEED_FRACTION * band_person.sum():
+        return None
+    centres, radii = hair_clusters(lab[seed])
+    d_hair = np.min([np.linalg.norm(lab - c, axis=2) / r for c, r in zip(centres, radii)], axis=0)
+
+    box = np.zeros((h, w), bool)
+    bx0, bx1 = int(max(0, x0 - BOX_SIDE * fw)), int(min(w, x1 + BOX_SIDE * fw))
+    by0, by1 = int(max(0, y0 - BOX_ABOVE * fh)), int(min(h, y1 + BOX_BELOW * fh))
+    box[by0:by1, bx0:bx1] = True
+    cand = person & box & ~face & (d_skin > MIN_SKIN_DISTANCE) & (d_hair < 1.0)
+    k = max(3, int(round(0.03 * fw)) | 1)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_CLOSE, kernel).astype(bool) & person & ~face
+    labels, n = ndimage.label(cand)
+    if n == 0:
+        return None
+    keep = np.unique(labels[band & cand])
+    keep = keep[keep > 0]
+    mask = np.isin(labels, keep)
+    oval = _polygon_mask((h, w), lm[mpt.FACE_OVAL])
+    mask = ndimage.binary_fill_holes(fill_columns(mask, oval)) & person & ~face
+    oval_area = float(oval.sum())
+    if mask.sum() < MIN_AREA_FRACTION * oval_area:
+        return None
+    rows = np.flatnonzero(mask.any(axis=1))
+    ys, xs = np.nonzero(mask)
+    bottoms = []
+    for side in (xs < cx, xs >= cx):
+        beside = side & ((xs < x0 + 0.15 * fw) | (xs > x1 - 0.15 * fw))
+        bottoms.append(float(ys[beside].max()) if beside.any() else top)
+    colour = np.median(image[mask].reshape(-1, 3).astype(np.float64), axis=0)
+    return HairRegion(mask=mask, colour=colour, top_px=float(rows[0]), bottom_px=np.array(bottoms),
+                      face_top_px=top)
