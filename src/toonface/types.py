@@ -213,6 +213,23 @@ class Eyeball:
 
 
 @dataclass(frozen=True)
+class Hair:
+    """A hair mesh over the scalp, model frame (issue 14).
+
+    vertices (m, 3), faces (g, 3), uv (m, 2) into ``texture`` (h, w, 3) uint8 (the hair colour
+    with a soft shading); colour : (3,) float, the photo's hair colour (RGB).
+    joint : the skeleton joint the mesh is skinned to rigidly (``"Head"``), or None.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    texture: np.ndarray
+    colour: np.ndarray
+    joint: str | None = None
+
+
+@dataclass(frozen=True)
 class Texture:
     """Face texture: per-vertex coordinates into an image.
 

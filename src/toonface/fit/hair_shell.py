@@ -1,0 +1,300 @@
+"""A cartoon hair mass as a shell over any head (issue 14): geometry, coverage and texture.
+
+The shell is a height field over directions from the head's centre: a grid of azimuths
+``theta`` (0 = forward, +x = the subject's left) and elevations ``phi`` (+90 deg = up).  Along
+each direction:
+
+- **the floor** ``r_min``: the largest distance of the skin from the centre in that direction
+  and its grid neighbours, over the rest head *and every expression shape* (sampled inside each
+  triangle, not only at vertices), plus ``CLEARANCE_M``: the hair never dips into the skin, in
+  any expression the rig has;
+- **the thickness** from the photo: above the skull the hair region's height over the skull's
+  projected top, at the sides its width beyond the skull's projected outline at the same image
+  row (so the front outline follows the hair region's), at least ``MIN_THICKNESS_M``;
+- **coverage**: directions that face the camera are hair where the hair region is at their
+  projection (a fringe, a parting, a receding hairline) and never within ``BROW_CLEARANCE_M`` of
+  the brows; the others (sides, back, top) are hair down to the region's lowest row beside the
+  face on their side (short hair: the nape at least; long hair: down to the shoulders at most);
+- **long hair hangs**: when the region reaches below the ears, the shell's horizontal radius
+  never shrinks below its widest (a curtain falling straight down rather than hugging the neck);
+- **the rim** tapers to the floor over ``TAPER_CELLS`` grid cells, so the hair meets the skin
+  with no gap.
+
+The mesh is the covered grid cells (two triangles each, outward facing), its uv the grid, its
+texture the hair colour with a soft vertical gradient, a highlight band and strand lines.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from toonface.fit.coarse import project_orthographic
+from toonface.fit.hair import HairRegion
+from toonface.types import Hair, Pose
+
+N_THETA, N_PHI = 96, 64
+PHI_MIN_DEG = -80.0
+CLEARANCE_M = 0.004          # the shell's floor above the furthest skin in any expression
+BROW_CLEARANCE_M = 0.006     # a fringe stops this far above the brows' top (the floor has the brow raises)
+MIN_THICKNESS_M = 0.008
+FRINGE_THICKNESS_M = 0.012   # hair towards the camera (the photo cannot show its depth)
+BACK_SHARE = 0.8             # the back's thickness: this share of the sides' mean
+MAX_THICKNESS_M = 0.07
+TAPER_CELLS = 3.0            # the rim's fade from the floor to the full thickness
+FACING_IMAGE = 0.3           # directions facing the camera more than this take the image's word
+SKIN_SAMPLES = 3             # barycentric subdivision of each skin triangle for the floor
+MOVE_EPS_M = 2e-4            # a shape moves a triangle when a corner moves more than this
+TEXTURE_SIZE = (256, 256)
+
+
+@dataclass(frozen=True)
+class HeadFrame:
+    """What the shell needs to know of the head it sits on (model frame, metres).
+
+    centre : (3,) the point the directions start from (inside the skull, about the ears' middle).
+    skin : (n, 3) rest skin vertices the hair must stay outside, skin_faces (f, 3) their triangles.
+    shapes : (k, n, 3) displacements of the skin (expression shapes; may be empty).
+    brow_top_y : the brows' top height, brow_half_width : their outer ends' distance from the
+        centre's x (a fringe keeps clear of the brows between them); ear_bottom_y : below this a hair region is long hair.
+    floor_y : no hair below this height (the shoulders).
+    """
+
+    centre: np.ndarray
+    skin: np.ndarray
+    skin_faces: np.ndarray
+    shapes: np.ndarray
+    brow_top_y: float
+    brow_half_width: float
+    ear_bottom_y: float
+    floor_y: float
+
+
+def grid() -> tuple[np.ndarray, np.ndarray]:
+    """(N_PHI, N_THETA + 1) elevation and azimuth of the grid nodes (radians; the last column
+    repeats the first at +pi, the texture's seam)."""
+    theta = np.linspace(-np.pi, np.pi, N_THETA + 1)
+    phi = np.radians(np.linspace(PHI_MIN_DEG, 90.0, N_PHI))
+    return np.meshgrid(phi, theta, indexing="ij")
+
+
+def directions(phi: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """(..., 3) unit vectors for elevation ``phi`` and azimuth ``theta`` (0 = +z, pi/2 = +x)."""
+    c = np.cos(phi)
+    return np.stack([c * np.sin(theta), np.sin(phi), c * np.cos(theta)], axis=-1)
+
+
+def _cell_of(points: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest grid node (row, column in 0..N_THETA-1) and distance of each point from the centre."""
+    d = points - centre
+    r = np.linalg.norm(d, axis=-1)
+    phi = np.arcsin(np.clip(d[..., 1] / np.maximum(r, 1e-12), -1.0, 1.0))
+    theta = np.arctan2(d[..., 0], d[..., 2])
+    step_phi = np.radians(90.0 - PHI_MIN_DEG) / (N_PHI - 1)
+    row = np.clip(np.round((phi - np.radians(PHI_MIN_DEG)) / step_phi), 0, N_PHI - 1).astype(np.int64)
+    col = np.round((theta + np.pi) / (2 * np.pi) * N_THETA).astype(np.int64) % N_THETA
+    return row, col, r
+
+
+def _triangle_samples(vertices: np.ndarray, faces: np.ndarray, level: int = SKIN_SAMPLES) -> np.ndarray:
+    """(f * s, 3) points spread over each triangle (a barycentric grid of ``level`` steps)."""
+    bary = np.array([(i, j, level - i - j) for i in range(level + 1) for j in range(level + 1 - i)], float) / level
+    tri = vertices[faces]                                   # (f, 3, 3)
+    return np.einsum("sk,fkd->fsd", bary, tri).reshape(-1, 3)
+
+
+def _wrap_filter(values: np.ndarray, size: int) -> np.ndarray:
+    """A (size x size) maximum filter on a (N_PHI, N_THETA) grid, periodic in theta."""
+    return ndimage.maximum_filter(values, size=size, mode=("nearest", "wrap"))
+
+
+def skin_floor(head: HeadFrame) -> np.ndarray:
+    """(N_PHI, N_THETA) the shell's floor: the furthest skin in each direction and its
+    neighbours, over the rest head and every shape (triangles sampled), plus ``CLEARANCE_M``."""
+    floor = np.zeros((N_PHI, N_THETA))
+    poses = [np.zeros_like(head.skin)] + list(head.shapes)
+    for k, disp in enumerate(poses):
+        if k == 0:
+            faces = head.skin_faces
+        else:
+            moved = np.linalg.norm(disp, axis=1) > MOVE_EPS_M
+            faces = head.skin_faces[moved[head.skin_faces].any(axis=1)]
+            if not len(faces):
+                continue
+        pts = _triangle_samples(head.skin + disp, faces)
+        row, col, r = _cell_of(pts, head.centre)
+        np.maximum.at(floor, (row, col), r)
+    empty = floor <= 0
+    while empty.any():   # directions no skin reaches (inside the neck, say): their neighbours' value
+        grown = _wrap_filter(floor, 3)
+        floor = np.where(empty, grown, floor)
+        if not (floor > 0).any() or (floor[empty] > 0).all():
+            break
+        empty = floor <= 0
+    return _wrap_filter(floor, 3) + CLEARANCE_M
+
+
+def _model_y_of_row(pose: Pose, centre: np.ndarray, row: float) -> float:
+    """The model height whose projection (at the centre's depth and column) is image ``row``."""
+    cam = pose.to_camera(centre[None])[0]
+    return float(pose.to_model(np.array([[cam[0], -row, cam[2]]]))[0, 1])
+
+
+def _row_extents(points_px: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Leftmost and rightmost column of ``points_px`` (k, 2) in each image row of ``rows``
+    (NaN where none), gathered over a 3-row window."""
+    lo = np.full(len(rows), np.nan)
+    hi = np.full(len(rows), np.nan)
+    r = np.round(points_px[:, 1]).astype(np.int64)
+    for shift in (-1, 0, 1):
+        idx = np.searchsorted(rows, r + shift)
+        ok = (idx < len(rows)) & (rows[np.minimum(idx, len(rows) - 1)] == r + shift)
+        i, x = idx[ok], points_px[ok, 0]
+        tmp_lo = np.full(len(rows), np.inf)
+        tmp_hi = np.full(len(rows), -np.inf)
+        np.minimum.at(tmp_lo, i, x)
+        np.maximum.at(tmp_hi, i, x)
+        lo = np.fmin(lo, np.where(np.isfinite(tmp_lo), tmp_lo, np.nan))
+        hi = np.fmax(hi, np.where(np.isfinite(tmp_hi), tmp_hi, np.nan))
+    return lo, hi
+
+
+def thickness_profiles(head: HeadFrame, pose: Pose, region: HairRegion) -> tuple[float, np.ndarray, np.ndarray]:
+    """From the photo: the hair's thickness over the skull's top (metres), and at each image row
+    its width beyond the skull's outline on the image's left and right (metres, (h,) arrays,
+    NaN where the row has no hair or no skull)."""
+    skin_px = project_orthographic(pose, _triangle_samples(head.skin, head.skin_faces, 2))
+    top_px = float(skin_px[:, 1].min())
+    top = np.clip((top_px - region.top_px) / pose.scale, MIN_THICKNESS_M, MAX_THICKNESS_M)
+    h = region.mask.shape[0]
+    rows = np.arange(h)
+    s_lo, s_hi = _row_extents(skin_px, rows)
+    has = region.mask.any(axis=1)
+    cols = np.arange(region.mask.shape[1])
+    h_lo = np.where(has, np.where(region.mask, cols, np.inf).min(axis=1), np.nan)
+    h_hi = np.where(has, np.where(region.mask, cols, -np.inf).max(axis=1), np.nan)
+    left = (s_lo - h_lo) / pose.scale
+    right = (h_hi - s_hi) / pose.scale
+    return float(top), left, right
+
+
+def coverage(head: HeadFrame, pose: Pose, region: HairRegion, points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """(N_PHI, N_THETA) bool: which directions carry hair (module docstring, "coverage")."""
+    facing = (dirs @ pose.rotation.T)[..., 2]
+    px = project_orthographic(pose, points.reshape(-1, 3)).reshape(points.shape[:-1] + (2,))
+    h, w = region.mask.shape
+    x = np.clip(np.round(px[..., 0]).astype(np.int64), 0, w - 1)
+    y = np.clip(np.round(px[..., 1]).astype(np.int64), 0, h - 1)
+    inside = (px[..., 0] >= 0) & (px[..., 0] < w) & (px[..., 1] >= 0) & (px[..., 1] < h)
+    seen = region.mask[y, x] & inside
+    # the lowest hair beside the face on each side of the image, as a model height
+    bottoms = [_model_y_of_row(pose, head.centre, b) for b in region.bottom_px]
+    bottoms = [min(b, head.ear_bottom_y) for b in bottoms]
+    # the image's left is the subject's right (-x) for a face towards the camera
+    image_x_of_dir = (dirs @ pose.rotation.T)[..., 0]
+    bottom = np.where(image_x_of_dir < 0, bottoms[0], bottoms[1])
+    back = points[..., 1] >= np.maximum(bottom, head.floor_y)
+    cover = np.where(facing > FACING_IMAGE, seen, back)
+    cover &= points[..., 1] >= head.floor_y
+    over_brows = np.abs(points[..., 0] - head.centre[0]) < head.brow_half_width
+    cover &= ~((facing > FACING_IMAGE) & over_brows & (points[..., 1] < head.brow_top_y + BROW_CLEARANCE_M))
+    smooth = ndimage.gaussian_filter(cover.astype(float), 1.0, mode=("nearest", "wrap")) > 0.5
+    labels, n = ndimage.label(smooth)
+    if n > 1:   # one mass: the component under the crown
+        sizes = ndimage.sum(smooth, labels, np.arange(1, n + 1))
+        crown = labels[-1][labels[-1] > 0]
+        keep = int(np.bincount(crown).argmax()) if len(crown) else int(np.argmax(sizes)) + 1
+        smooth = labels == keep
+    return smooth
+
+
+def _interp_rows(profile: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``profile`` (h,) with NaNs filled from the nearest known row, sampled at float ``rows``."""
+    known = np.flatnonzero(np.isfinite(profile))
+    if not len(known):
+        return np.zeros_like(rows, dtype=float)
+    filled = np.interp(np.arange(len(profile)), known, profile[known])
+    return np.interp(rows, np.arange(len(profile)), filled)
+
+
+def hair_radii(head: HeadFrame, pose: Pose, region: HairRegion) -> tuple[np.ndarray, np.ndarray]:
+    """(N_PHI, N_THETA + 1) the shell's distance from the centre and its bool coverage."""
+    phi, theta = grid()
+    dirs = directions(phi[:, :-1], theta[:, :-1])
+    floor = skin_floor(head)
+    top, left, right = thickness_profiles(head, pose, region)
+    points0 = head.centre + dirs * (floor + MIN_THICKNESS_M)[..., None]
+    rows = project_orthographic(pose, points0.reshape(-1, 3))[:, 1].reshape(floor.shape)
+    image_x = (dirs @ pose.rotation.T)[..., 0]
+    side = np.where(image_x < 0, _interp_rows(left, rows), _interp_rows(right, rows))
+    both = 0.5 * (_interp_rows(left, rows) + _interp_rows(right, rows))
+    lateral = np.abs(image_x) / np.maximum(np.linalg.norm(dirs[..., [0, 2]], axis=-1), 1e-9)
+    forward = np.clip((dirs @ pose.rotation.T)[..., 2] / np.maximum(np.linalg.norm(dirs[..., [0, 2]], axis=-1), 1e-9),
+                      -1.0, 1.0)
+    # the sides as the photo shows them; the front a fringe's thickness, the back a share of the sides'
+    away = lateral * np.nan_to_num(side) + (1 - lateral) * np.where(
+        forward > 0, FRINGE_THICKNESS_M, BACK_SHARE * np.nan_to_num(both))
+    up = np.clip(dirs[..., 1], 0.0, 1.0) ** 2
+    t = np.clip(up * top + (1 - up) * away, MIN_THICKNESS_M, MAX_THICKNESS_M)
+    t = ndimage.gaussian_filter(t, 1.5, mode=("nearest", "wrap"))
+    # coverage is judged on the floor (the skin): a thick side must not reach over the face
+    cover = coverage(head, pose, region, head.centre + dirs * floor[..., None], dirs)
+    inside = ndimage.distance_transform_edt(np.pad(cover, ((0, 0), (N_THETA, N_THETA)), mode="wrap"))
+    inside = inside[:, N_THETA:2 * N_THETA]
+    taper = np.clip(inside / TAPER_CELLS, 0.0, 1.0)
+    taper = taper * taper * (3 - 2 * taper)
+    radius = floor + t * taper
+    lowest = min(_model_y_of_row(pose, head.centre, b) for b in region.bottom_px)
+    if lowest < head.ear_bottom_y:
+        # long hair: below the widest level the horizontal radius never shrinks (a curtain)
+        rho = radius * np.cos(phi[:, :-1])
+        widest = int(np.argmax(np.median(rho, axis=1)[: np.searchsorted(phi[:, 0], 0.35) + 1]))
+        hang = np.maximum.accumulate(rho[widest::-1], axis=0)[::-1]
+        rho[: widest + 1] = hang
+        radius = np.maximum(radius, rho / np.maximum(np.cos(phi[:, :-1]), 0.2))
+    radius = np.concatenate([radius, radius[:, :1]], axis=1)
+    cover = np.concatenate([cover, cover[:, :1]], axis=1)
+    return radius, cover
+
+
+def hair_texture(colour: np.ndarray, size: tuple[int, int] = TEXTURE_SIZE) -> np.ndarray:
+    """(h, w, 3) uint8: the hair colour, lighter towards the crown, darker at the tips, a soft
+    highlight band and fine strand lines along the elevation (v runs down from the crown)."""
+    h, w = size
+    v = np.linspace(0.0, 1.0, h)[:, None]         # 0 at the crown, 1 at the lowest elevation
+    u = np.linspace(0.0, 1.0, w)[None, :]
+    rng = np.random.default_rng(7)
+    phase = rng.uniform(0, 2 * np.pi, 4)
+    strands = 0.5 + 0.5 * np.sin(2 * np.pi * 48 * u + 2.0 * np.sin(2 * np.pi * 3 * u + phase[0]) + 6 * v)
+    strands = 0.5 * strands + 0.5 * (0.5 + 0.5 * np.sin(2 * np.pi * 83 * u + phase[1] + 3 * v))
+    gradient = 1.12 - 0.3 * v
+    highlight = 0.16 * np.exp(-((v - 0.22) / 0.06) ** 2) * (0.6 + 0.4 * strands)
+    shade = gradient * (0.9 + 0.1 * strands) + highlight
+    rgb = np.asarray(colour, float)[None, None, :] * shade[..., None]
+    return np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+
+
+def build_hair_shell(head: HeadFrame, pose: Pose, region: HairRegion, joint: str | None = None) -> Hair | None:
+    """The hair mesh over ``head`` for the photo's ``region`` seen through ``pose`` (module
+    docstring), or None when no grid cell is covered."""
+    radius, cover = hair_radii(head, pose, region)
+    phi, theta = grid()
+    points = head.centre + directions(phi, theta) * radius[..., None]
+    n_rows, n_cols = cover.shape
+    ids = np.arange(n_rows * n_cols).reshape(n_rows, n_cols)
+    a, b = ids[:-1, :-1], ids[:-1, 1:]
+    c, d = ids[1:, 1:], ids[1:, :-1]
+    cell = cover[:-1, :-1] & cover[:-1, 1:] & cover[1:, 1:] & cover[1:, :-1]
+    tris = np.concatenate([np.stack([a, b, c], -1)[cell], np.stack([a, c, d], -1)[cell]])
+    # the top row is one point (the pole): drop the triangles that collapse onto it
+    flat = points.reshape(-1, 3)
+    e = np.linalg.norm(np.cross(flat[tris[:, 1]] - flat[tris[:, 0]], flat[tris[:, 2]] - flat[tris[:, 0]]), axis=1)
+    tris = tris[e > 1e-12]
+    if not len(tris):
+        return None
+    used, inverse = np.unique(tris, return_inverse=True)
+    uv = np.column_stack([(theta.reshape(-1) + np.pi) / (2 * np.pi),
+                          1.0 - (phi.reshape(-1) - np.radians(PHI_MIN_DEG)) / np.radians(90.0 - PHI_MIN_DEG)])
+    return Hair(vertices=flat[used], faces=inverse.reshape(-1, 3).astype(np.int64), uv=uv[used],
+                texture=hair_texture(region.colour), colour=np.asarray(region.colour, float), joint=joint)
