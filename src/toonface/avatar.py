@@ -15,7 +15,7 @@ from toonface.io.files import atomic_output_dir
 from toonface.io.gltf_write import write_glb
 from toonface.io.obj_write import write_obj
 from toonface.render.gl import RenderUnavailable, make_preview
-from toonface.types import Eyeball, Pose, Skeleton, Skin, Texture
+from toonface.types import Eyeball, Hair, Pose, Skeleton, Skin, Texture
 
 
 def _weight(value, label: str) -> float:
@@ -60,6 +60,8 @@ class Avatar:
         or None (a face that is posed by morph targets alone).
     credits : the authors and licences of the data the avatar is made from (written into the
         glb's ``asset.copyright``); empty for the face-only templates.
+    hair : the hair mesh over the scalp (issue 14; full-head templates), or None (bald, or a
+        face mask); it has no morph targets and follows the head joint when skinned.
     """
 
     name: str
@@ -76,6 +78,7 @@ class Avatar:
     skeleton: Skeleton | None = None
     skin: Skin | None = None
     credits: tuple[str, ...] = ()
+    hair: Hair | None = None
 
     def save(self, outdir: str | os.PathLike, *, preview: bool = True, overwrite: bool = True) -> Path:
         """Write avatar.glb, avatar.obj (+ .mtl, texture PNG), preview.png and report.json.

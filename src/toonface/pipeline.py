@@ -30,7 +30,7 @@ from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, Loade
 from toonface.version import __version__
 
 ProgressFn = Callable[[str, int, int], None]
-STAGES = ("load", "detect", "stylize", "template", "coarse", "fine", "texture", "rig", "eyes")
+STAGES = ("load", "detect", "stylize", "template", "coarse", "fine", "texture", "rig", "eyes", "hair")
 
 
 @dataclass
@@ -156,6 +156,8 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
             rig = RigOutput(fine.vertices, {}, {})
     with timer.stage("eyes"):
         parts = template.finish(rig, texture, coarse, pixels, obs, lm478)
+    with timer.stage("hair"):
+        hair = template.hair(parts, coarse.pose, pixels, obs)
     removed = rig.removed
     inv = 1.0 / image.scale
     report = {
@@ -177,6 +179,8 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
                 "kept_expression": bool(opt.keep_expression), "corrections": list(rig.corrections)},
         "models": [load_model(FACE_LANDMARKER, opt.landmarker_model).describe()]
         + ([load_model(SELFIE_SEGMENTER, opt.segmenter_model).describe()] if opt.person_mask else []),
+        "hair": None if hair is None else {"vertices": int(len(hair.vertices)), "faces": int(len(hair.faces)),
+                                           "colour_rgb": np.round(hair.colour, 1).tolist(), "joint": hair.joint},
         "timings_s": timer.timings,
         "warnings": warnings,
         "landmark_units": "pixels of the original input image (x right, y down)",
@@ -184,7 +188,7 @@ def reconstruct(image: LoadedImage, options: Options | None = None, timer: Timer
     return Avatar(name="toonface_head", vertices=parts.vertices, faces=parts.faces, texture=parts.texture,
                   eyeballs=parts.eyeballs, camera=coarse.pose, input_image=pixels,
                   landmarks68=lm68 * inv, landmarks478=lm478 * inv, expressions=dict(parts.expressions),
-                  report=report, skeleton=parts.skeleton, skin=parts.skin, credits=parts.credits)
+                  report=report, skeleton=parts.skeleton, skin=parts.skin, credits=parts.credits, hair=hair)
 
 
 def make_avatar(image, *, options: Options | None = None, progress: ProgressFn | None = None, **kwargs) -> Avatar:

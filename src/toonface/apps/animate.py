@@ -681,7 +681,8 @@ def head_turn(avatar) -> HeadTurn | None:
     floor = sk.positions[neck if neck >= 0 else head, 1] - FRAME_BELOW_NECK_M
     eyes = [np.asarray(e.vertices) for e in avatar.eyeballs or ()]
     near = (v[:, 1] > floor) & (np.abs(v[:, 0] - sk.positions[head, 0]) < FRAME_HALF_WIDTH_M)
-    framed = np.concatenate([v[near]] + eyes)
+    hair = [np.asarray(avatar.hair.vertices)] if getattr(avatar, "hair", None) is not None else []
+    framed = np.concatenate([v[near]] + eyes + hair)
     return HeadTurn(weight, np.asarray(sk.positions[head], dtype=np.float64), framed)
 
 
@@ -701,6 +702,9 @@ def render_turned(avatar, turn: HeadTurn, view: np.ndarray, size: int, weights: 
     meshes = [(verts, avatar.faces, avatar.texture.uv, avatar.texture.image)]
     for eye, ev in zip(avatar.eyeballs or (), avatar.pose_eyes(weights)):
         meshes.append((turned(ev, rotation, turn.centre, 1.0), eye.faces, eye.uv, eye.texture))
+    hair = getattr(avatar, "hair", None)
+    if hair is not None:   # skinned rigidly to the head joint
+        meshes.append((turned(hair.vertices, rotation, turn.centre, 1.0), hair.faces, hair.uv, hair.texture))
     rgb, _ = render_meshes(meshes, view, (size, size), background=background, shading="lambert", samples=samples)
     return rgb
 

@@ -10,6 +10,7 @@ Layout of the file::
         node "eye_left"   translation = eyeball centre, mesh vertices relative to it
         node "eye_right"  (so rotating the node turns the eye about its centre); its
                           eyeLook* morph targets turn it too, under the same ARKit names
+        node "Hair"       (when the avatar has hair) the hair mesh, its own texture, no morph targets
 
 With a skeleton (``avatar.skeleton`` and ``avatar.skin`` set: the MakeHuman avatars) the layout
 is the one apps made for Ready Player Me avatars expect (TalkingHead, three.js, Unity)::
@@ -24,6 +25,8 @@ is the one apps made for Ready Player Me avatars expect (TalkingHead, three.js, 
         node "eye_left"         eyeball meshes in model coordinates, skinned with weight 1 to
         node "eye_right"        LeftEye / RightEye; eyeLook* morph targets; extras.center and
                                 extras.radius give the eyeball sphere
+        node "Hair"             (when the avatar has hair) skinned with weight 1 to its joint
+                                (``Head``), so it follows head rotations; no morph targets
     skin 0 "Armature"           joints = every joint node, inverseBindMatrices = the inverse of
                                 each joint's rest world matrix
 
@@ -51,6 +54,8 @@ from toonface.version import __version__
 
 FACE_ROUGHNESS = 0.8
 EYE_ROUGHNESS = 0.3  # eyes are wet: a little glossier than skin
+HAIR_ROUGHNESS = 0.9
+HAIR_NODE = "Hair"
 _NORMAL_DELTA_EPS = 1e-6  # normal-delta components below this count as zero (float noise)
 
 
@@ -325,6 +330,22 @@ def _eye_node(b: _Builder, eye: Any) -> int:
     return _add_node(b, name=name, mesh=_add_mesh(b, name, prim, names), translation=center.astype(float).tolist())
 
 
+def _hair_node(b: _Builder, hair: Any, skeleton: Any = None) -> int:
+    """The ``Hair`` node: its mesh and texture; with a skeleton, skinned rigidly to
+    ``hair.joint`` (``Head`` when it names none the skeleton has)."""
+    verts = np.asarray(hair.vertices, np.float64)
+    material = b.material(hair.texture, HAIR_NODE, HAIR_ROUGHNESS)
+    b.gltf.materials[material].doubleSided = True     # one sheet: its inside shows under long hair
+    prim, _ = _add_primitive(b, verts, hair.faces, hair.uv, material)
+    if skeleton is None:
+        return _add_node(b, name=HAIR_NODE, mesh=_add_mesh(b, HAIR_NODE, prim, []))
+    names = list(skeleton.names)
+    joint = names.index(hair.joint) if hair.joint in names else names.index("Head")
+    m = len(verts)
+    _skin_attributes(b, prim, np.tile([joint, 0, 0, 0], (m, 1)), np.tile([1.0, 0.0, 0.0, 0.0], (m, 1)), len(names))
+    return _add_node(b, name=HAIR_NODE, mesh=_add_mesh(b, HAIR_NODE, prim, []), skin=0)
+
+
 SKIN_ROOT = "Armature"
 BODY_NODE = "body"
 
@@ -411,6 +432,8 @@ def _build_skinned(b: _Builder, avatar: Any) -> None:
         children.append(_add_node(b, name=name, mesh=_add_mesh(b, name, eprim, enames), skin=0,
                                   extras={"center": np.asarray(eye.center, float).reshape(3).tolist(),
                                           "radius": float(eye.radius)}))
+    if getattr(avatar, "hair", None) is not None:
+        children.append(_hair_node(b, avatar.hair, skeleton))
     b.gltf.nodes[root].children = children
     b.gltf.scenes = [gl.Scene(name="toonface", nodes=[root])]
     b.gltf.scene = 0
@@ -432,6 +455,8 @@ def build_glb(avatar: Any) -> bytes:
         return b.to_glb()
     root = _add_node(b, name="toonface_head", children=[])
     children = [_face_node(b, avatar)] + [_eye_node(b, eye) for eye in avatar.eyeballs]
+    if getattr(avatar, "hair", None) is not None:
+        children.append(_hair_node(b, avatar.hair))
     b.gltf.nodes[root].children = children
     b.gltf.scenes = [gl.Scene(name="toonface", nodes=[root])]
     b.gltf.scene = 0

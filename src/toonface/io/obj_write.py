@@ -63,6 +63,9 @@ def _parts(avatar: Any) -> Iterable[tuple[str, np.ndarray, np.ndarray, np.ndarra
     yield "face", avatar.vertices, avatar.faces, avatar.texture.uv, avatar.texture.image, None
     for eye in avatar.eyeballs:
         yield f"eye_{eye.side}", eye.vertices, eye.faces, eye.uv, eye.texture, f"eye_{eye.side}.png"
+    hair = getattr(avatar, "hair", None)
+    if hair is not None:
+        yield "Hair", hair.vertices, hair.faces, hair.uv, hair.texture, "hair.png"
 
 
 def _mtl_block(name: str, texture_file: str) -> str:

@@ -459,6 +459,9 @@ def _avatar_meshes(avatar, vertices=None, eyes: bool = True, weights=None) -> li
     if eyes:
         for eye, ev in zip(avatar.eyeballs or (), eye_verts):
             meshes.append((ev, eye.faces, eye.uv, eye.texture))
+    hair = getattr(avatar, "hair", None)
+    if hair is not None:   # no morph targets: it sits on the head at rest
+        meshes.append((hair.vertices, hair.faces, hair.uv, hair.texture))
     return meshes
 
 
@@ -501,10 +504,14 @@ PREVIEW_BELOW_HEAD_M = 0.25   # a skinned avatar's preview frames its head and s
 
 def preview_frame(avatar) -> np.ndarray:
     """The vertices a preview frames: for an avatar with a skeleton that has a ``Head`` joint
-    (a bust or a whole body), those above ``PREVIEW_BELOW_HEAD_M`` under that joint (a face
+    (a bust or a whole body), those above ``PREVIEW_BELOW_HEAD_M`` under that joint (the hair's
+    included) (a face
     is a few pixels tall in a full-body frame, and a bust's floor marker at y = 0 shrank it
     just as much); every vertex otherwise."""
     v = np.asarray(avatar.vertices)
+    hair = getattr(avatar, "hair", None)
+    if hair is not None:   # the hair stands above the scalp: frame it too
+        v = np.concatenate([v, np.asarray(hair.vertices, v.dtype)])
     skeleton = getattr(avatar, "skeleton", None)
     if skeleton is None or "Head" not in skeleton.names:
         return v

@@ -19,6 +19,7 @@ from toonface.types import (
     FaceModel,
     FaceObservation,
     FineFit,
+    Hair,
     Pose,
     Skeleton,
     Skin,
@@ -104,3 +105,7 @@ class Template(Protocol):
     def finish(self, rig: RigOutput, texture: TextureResult, coarse: CoarseFit, image: np.ndarray,
                obs: FaceObservation, landmarks2d: np.ndarray) -> AvatarParts:
         """Paper 4.3: the parts that complete the avatar (eyeballs, tongue) on the rest face."""
+
+    def hair(self, parts: AvatarParts, pose: Pose, image: np.ndarray, obs: FaceObservation) -> Hair | None:
+        """Issue 14: a hair mesh over the finished head for the hair ``image`` shows, or None
+        (no hair in the photo, or a template without a scalp: the face mask)."""

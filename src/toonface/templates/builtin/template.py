@@ -12,7 +12,7 @@ from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput
 from toonface.templates.builtin.mesh import builtin_template
 from toonface.templates.builtin.rig import rig_eyeballs, rig_face
 from toonface.templates.builtin.tongue import append_tongue, build_tongue, paint_tongue
-from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, Pose, Texture
+from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, Hair, Pose, Texture
 
 
 class BuiltinTemplate:
@@ -58,3 +58,7 @@ class BuiltinTemplate:
         vertices, faces, uv, expressions = append_tongue(rig.neutral, texture.faces, texture.texture.uv,
                                                          dict(rig.expressions), tongue, tongue_uv)
         return AvatarParts(vertices, faces, Texture(uv=uv, image=tex_image), expressions, rig_eyeballs(eyeballs))
+
+    def hair(self, parts: AvatarParts, pose: Pose, image: np.ndarray, obs: FaceObservation) -> Hair | None:
+        """No hair mesh: a face mask has no scalp."""
+        return None

@@ -11,7 +11,7 @@ from toonface.templates.ict.mesh import load_ict_template
 from toonface.templates.ict.rig import rig_ict
 from toonface.templates.ict.texture import build_texture_ict, drawn_faces
 from toonface.templates.response import measured_response
-from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, Pose
+from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, Hair, Pose
 
 
 class IctTemplate:
@@ -54,3 +54,7 @@ class IctTemplate:
                obs: FaceObservation, landmarks2d: np.ndarray) -> AvatarParts:
         """ICT's eyeballs, teeth and tongue are part of its head mesh: nothing to add."""
         return AvatarParts(rig.neutral, texture.faces, texture.texture, dict(rig.expressions), ())
+
+    def hair(self, parts: AvatarParts, pose: Pose, image: np.ndarray, obs: FaceObservation) -> Hair | None:
+        """No hair mesh: ICT's head keeps its painted scalp."""
+        return None

@@ -23,13 +23,14 @@ from toonface.templates.builtin.rig import rig_eyeballs
 from toonface.templates.ict.rig import neutralise, rig_ict, rig_system
 from toonface.templates.makehuman.body import build_body, hm08_to_metres
 from toonface.templates.makehuman.data import CREDIT, base_mesh
+from toonface.templates.makehuman.hair import makehuman_hair
 from toonface.templates.makehuman.lips import close_lips
 from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.neutral import CREDITS
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
 from toonface.templates.makehuman.texture import build_texture_makehuman, drawn_faces
 from toonface.templates.response import measured_response
-from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Pose, Skin
+from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Hair, Pose, Skin
 
 KINDS = ("bust", "head", "full")
 # Eq. 6's expression prior: pulled to MediaPipe's scores with a 5 mm scale (at ICT's 2 mm towards
@@ -130,6 +131,11 @@ class MakeHumanTemplate:
         skin = Skin(joints=skin_all.joints[kept], weights=skin_all.weights[kept])
         return AvatarParts(rig.neutral, texture.faces, texture.texture, dict(rig.expressions), eyes,
                            skeleton=skeleton, skin=skin, credits=CREDITS)
+
+
+    def hair(self, parts: AvatarParts, pose: Pose, image: np.ndarray, obs: FaceObservation) -> Hair | None:
+        """The photo's hair as a shell over the finished head, skinned to ``Head`` (hair.py)."""
+        return makehuman_hair(self._model, parts, pose, image, obs)
 
 
 def fitted_hm08(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
