@@ -5,11 +5,11 @@ The shell is a height field over directions from the head's centre: a grid of az
 each direction:
 
 - **the floor** ``r_min``: the largest distance of the skin from the centre in that direction
-  and its grid neighbours, over the rest head *and every expression shape* (sampled inside each
-  triangle, not only at vertices), plus ``CLEARANCE_M``: the hair never dips into the skin, in
-  any expression the rig has;
-- **the thickness** from the photo: above the skull the hair region's height over the skull's
-  projected top, at the sides its width beyond the skull's projected outline at the same image
+  over the rest head *and every expression shape* (each triangle's furthest corner, over every
+  cell its directions sweep), plus ``CLEARANCE_M``: the hair never dips into the skin, in any
+  expression the rig has;
+- **the thickness** from the photo: above the head the hair region's height over the floor's
+  projected top, at the sides its width beyond the floor's projected outline at the same image
   row (so the front outline follows the hair region's), at least ``MIN_THICKNESS_M``;
 - **coverage**: directions that face the camera are hair where the hair region is at their
   projection (a fringe, a parting, a receding hairline) and never within ``BROW_CLEARANCE_M`` of
@@ -44,8 +44,6 @@ BACK_SHARE = 0.8             # the back's thickness: this share of the sides' me
 MAX_THICKNESS_M = 0.07
 TAPER_CELLS = 3.0            # the rim's fade from the floor to the full thickness
 FACING_IMAGE = 0.3           # directions facing the camera more than this take the image's word
-SKIN_SAMPLES = 3             # barycentric subdivision of each skin triangle for the floor
-MOVE_EPS_M = 2e-4            # a shape moves a triangle when a corner moves more than this
 TEXTURE_SIZE = (256, 256)
 
 
@@ -86,22 +84,22 @@ def directions(phi: np.ndarray, theta: np.ndarray) -> np.ndarray:
 
 
 def _cell_of(points: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nearest grid node (row, column in 0..N_THETA-1) and distance of each point from the centre."""
+    """Each point's grid position: continuous row (elevation) and column (azimuth, 0..N_THETA,
+    periodic) and its distance from the centre."""
     d = points - centre
-    r = np.linalg.norm(d, axis=-1)
+    r = np.sqrt(np.einsum("...k,...k->...", d, d))
     phi = np.arcsin(np.clip(d[..., 1] / np.maximum(r, 1e-12), -1.0, 1.0))
     theta = np.arctan2(d[..., 0], d[..., 2])
     step_phi = np.radians(90.0 - PHI_MIN_DEG) / (N_PHI - 1)
-    row = np.clip(np.round((phi - np.radians(PHI_MIN_DEG)) / step_phi), 0, N_PHI - 1).astype(np.int64)
-    col = np.round((theta + np.pi) / (2 * np.pi) * N_THETA).astype(np.int64) % N_THETA
+    row = (phi - np.radians(PHI_MIN_DEG)) / step_phi
+    col = (theta + np.pi) / (2 * np.pi) * N_THETA
     return row, col, r
 
 
-def _triangle_samples(vertices: np.ndarray, faces: np.ndarray, level: int = SKIN_SAMPLES) -> np.ndarray:
+def _triangle_samples(vertices: np.ndarray, faces: np.ndarray, level: int = 2) -> np.ndarray:
     """(f * s, 3) points spread over each triangle (a barycentric grid of ``level`` steps)."""
     bary = np.array([(i, j, level - i - j) for i in range(level + 1) for j in range(level + 1 - i)], float) / level
-    tri = vertices[faces]                                   # (f, 3, 3)
-    return np.einsum("sk,fkd->fsd", bary, tri).reshape(-1, 3)
+    return np.einsum("sk,fkd->fsd", bary, vertices[faces]).reshape(-1, 3)
 
 
 def _wrap_filter(values: np.ndarray, size: int) -> np.ndarray:
@@ -109,30 +107,50 @@ def _wrap_filter(values: np.ndarray, size: int) -> np.ndarray:
     return ndimage.maximum_filter(values, size=size, mode=("nearest", "wrap"))
 
 
+def _unwrap(col: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Columns ``col`` moved by whole turns to lie within half a turn of ``ref``."""
+    return ref + ((col - ref + 0.5 * N_THETA) % N_THETA) - 0.5 * N_THETA
+
+
 def skin_floor(head: HeadFrame) -> np.ndarray:
-    """(N_PHI, N_THETA) the shell's floor: the furthest skin in each direction and its
-    neighbours, over the rest head and every shape (triangles sampled), plus ``CLEARANCE_M``."""
+    """(N_PHI, N_THETA) the shell's floor: the furthest skin in each direction over the rest
+    head and every shape, plus ``CLEARANCE_M``.
+
+    Conservative and exact about triangles: a triangle's furthest point from the centre is one
+    of its corners (distance is convex), so each triangle writes the largest distance any of its
+    corners reaches in any pose into every grid cell of the directions its corners sweep over
+    the poses (the cells' box, one cell wider each way for the arcs between corners)."""
+    poses = np.concatenate([head.skin[None], head.skin[None] + head.shapes]) if len(head.shapes) \
+        else head.skin[None]
+    row, col, r = _cell_of(poses, head.centre)
+    rest_col = col[0]
+    dcol = _unwrap(col, rest_col[None]) - rest_col[None]
+    v_row_lo, v_row_hi, v_r = row.min(axis=0), row.max(axis=0), r.max(axis=0)
+    v_col_lo, v_col_hi = dcol.min(axis=0), dcol.max(axis=0)
+    f = head.skin_faces
+    ref = rest_col[f[:, 0]]
+    corner = _unwrap(rest_col[f], ref[:, None])
+    col_lo = np.floor((corner + v_col_lo[f]).min(axis=1)).astype(np.int64) - 1
+    col_hi = np.ceil((corner + v_col_hi[f]).max(axis=1)).astype(np.int64) + 1
+    row_lo = np.clip(np.floor(v_row_lo[f].min(axis=1)).astype(np.int64) - 1, 0, N_PHI - 1)
+    row_hi = np.clip(np.ceil(v_row_hi[f].max(axis=1)).astype(np.int64) + 1, 0, N_PHI - 1)
+    radius = v_r[f].max(axis=1)
     floor = np.zeros((N_PHI, N_THETA))
-    poses = [np.zeros_like(head.skin)] + list(head.shapes)
-    for k, disp in enumerate(poses):
-        if k == 0:
-            faces = head.skin_faces
-        else:
-            moved = np.linalg.norm(disp, axis=1) > MOVE_EPS_M
-            faces = head.skin_faces[moved[head.skin_faces].any(axis=1)]
-            if not len(faces):
-                continue
-        pts = _triangle_samples(head.skin + disp, faces)
-        row, col, r = _cell_of(pts, head.centre)
-        np.maximum.at(floor, (row, col), r)
+    wide = (col_hi - col_lo) >= N_THETA // 4          # about a pole: every azimuth beyond its rows
+    for k in np.flatnonzero(wide):
+        rows = slice(row_lo[k], None) if row_hi[k] >= N_PHI // 2 else slice(0, row_hi[k] + 1)
+        floor[rows] = np.maximum(floor[rows], radius[k])
+    keep = ~wide
+    col_lo, col_hi, row_lo, row_hi, radius = col_lo[keep], col_hi[keep], row_lo[keep], row_hi[keep], radius[keep]
+    for dr in range(int((row_hi - row_lo).max(initial=-1)) + 1):
+        for dc in range(int((col_hi - col_lo).max(initial=-1)) + 1):
+            on = (row_lo + dr <= row_hi) & (col_lo + dc <= col_hi)
+            np.maximum.at(floor, (row_lo[on] + dr, (col_lo[on] + dc) % N_THETA), radius[on])
     empty = floor <= 0
-    while empty.any():   # directions no skin reaches (inside the neck, say): their neighbours' value
-        grown = _wrap_filter(floor, 3)
-        floor = np.where(empty, grown, floor)
-        if not (floor > 0).any() or (floor[empty] > 0).all():
-            break
+    while empty.any() and (floor > 0).any():   # directions no skin reaches: their neighbours' value
+        floor = np.where(empty, _wrap_filter(floor, 3), floor)
         empty = floor <= 0
-    return _wrap_filter(floor, 3) + CLEARANCE_M
+    return floor + CLEARANCE_M
 
 
 def _model_y_of_row(pose: Pose, centre: np.ndarray, row: float) -> float:
@@ -160,16 +178,16 @@ def _row_extents(points_px: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, n
     return lo, hi
 
 
-def thickness_profiles(head: HeadFrame, pose: Pose, region: HairRegion) -> tuple[float, np.ndarray, np.ndarray]:
-    """From the photo: the hair's thickness over the skull's top (metres), and at each image row
-    its width beyond the skull's outline on the image's left and right (metres, (h,) arrays,
-    NaN where the row has no hair or no skull)."""
-    skin_px = project_orthographic(pose, _triangle_samples(head.skin, head.skin_faces, 2))
-    top_px = float(skin_px[:, 1].min())
+def thickness_profiles(floor_points: np.ndarray, pose: Pose, region: HairRegion) -> tuple[float, np.ndarray, np.ndarray]:
+    """From the photo: the hair's thickness over the floor's top (metres), and at each image row
+    its width beyond the floor's outline on the image's left and right (metres, (h,) arrays, NaN
+    where the row has no hair or no floor).  ``floor_points`` (..., 3): the floor surface."""
+    floor_px = project_orthographic(pose, floor_points.reshape(-1, 3))
+    top_px = float(floor_px[:, 1].min())
     top = np.clip((top_px - region.top_px) / pose.scale, MIN_THICKNESS_M, MAX_THICKNESS_M)
     h = region.mask.shape[0]
     rows = np.arange(h)
-    s_lo, s_hi = _row_extents(skin_px, rows)
+    s_lo, s_hi = _row_extents(floor_px, rows)
     has = region.mask.any(axis=1)
     cols = np.arange(region.mask.shape[1])
     h_lo = np.where(has, np.where(region.mask, cols, np.inf).min(axis=1), np.nan)
@@ -223,8 +241,9 @@ def hair_radii(head: HeadFrame, pose: Pose, region: HairRegion) -> tuple[np.ndar
     phi, theta = grid()
     dirs = directions(phi[:, :-1], theta[:, :-1])
     floor = skin_floor(head)
-    top, left, right = thickness_profiles(head, pose, region)
-    points0 = head.centre + dirs * (floor + MIN_THICKNESS_M)[..., None]
+    floor_points = head.centre + dirs * floor[..., None]
+    top, left, right = thickness_profiles(floor_points[dirs[..., 1] > -0.5], pose, region)
+    points0 = floor_points
     rows = project_orthographic(pose, points0.reshape(-1, 3))[:, 1].reshape(floor.shape)
     image_x = (dirs @ pose.rotation.T)[..., 0]
     side = np.where(image_x < 0, _interp_rows(left, rows), _interp_rows(right, rows))
