@@ -34,8 +34,9 @@ from toonface.fit.coarse import project_orthographic
 from toonface.fit.hair import HairRegion
 from toonface.types import Hair, Pose
 
-N_THETA, N_PHI = 96, 64
+N_THETA, N_PHI = 144, 96
 PHI_MIN_DEG = -80.0
+ENVELOPE_CELLS = 5           # the floor's smooth envelope: a max filter this wide, then a gaussian
 CLEARANCE_M = 0.004          # the shell's floor above the furthest skin in any expression
 BROW_CLEARANCE_M = 0.006     # a fringe stops this far above the brows' top (the floor has the brow raises)
 MIN_THICKNESS_M = 0.008
@@ -150,7 +151,9 @@ def skin_floor(head: HeadFrame) -> np.ndarray:
     while empty.any() and (floor > 0).any():   # directions no skin reaches: their neighbours' value
         floor = np.where(empty, _wrap_filter(floor, 3), floor)
         empty = floor <= 0
-    return floor + CLEARANCE_M
+    # a smooth upper envelope (the boxes make steps that show as terraces in the hair)
+    smooth = ndimage.gaussian_filter(_wrap_filter(floor, ENVELOPE_CELLS), ENVELOPE_CELLS / 4.0, mode=("nearest", "wrap"))
+    return np.maximum(smooth, floor) + CLEARANCE_M
 
 
 def _model_y_of_row(pose: Pose, centre: np.ndarray, row: float) -> float:
