@@ -203,5 +203,10 @@ def test_glb_has_a_valid_skinned_hair_node_and_obj_a_hair_object(built, tmp_path
     assert g.nodes.index(node) in root.children
     report = khronos_report(glb, timeout=120)
     assert report["issues"]["numErrors"] == 0, report["issues"]["messages"][:5]
+    from toonface.avatar_import import load_glb
+
+    back = load_glb(glb).hair
+    assert back is not None and back.joint == "Head"
+    np.testing.assert_allclose(back.vertices, avatar.hair.vertices, atol=1e-6)
     obj = (tmp_path / "out" / "avatar.obj").read_text()
     assert "o Hair" in obj and (tmp_path / "out" / "hair.png").is_file()

@@ -5,7 +5,8 @@ Only *our* layout is understood (see :mod:`toonface.io.gltf_write`): a node name
 with one triangle primitive (POSITION, TEXCOORD_0, indices, a base-colour texture) whose
 morph targets are the expressions, named in ``mesh.extras.targetNames`` (or
 ``primitive.extras.targetNames``), and optional ``"eye_left"`` / ``"eye_right"`` nodes whose
-translation is the eyeball centre and whose mesh vertices are relative to it.
+translation is the eyeball centre and whose mesh vertices are relative to it; an optional
+``"Hair"`` node becomes ``Avatar.hair`` (its joint read from its skin).
 
 A skinned file (the MakeHuman avatars: root ``"Armature"``, see the writer) is read too: the mesh
 node is ``"body"``, its eyeballs are in model coordinates with ``extras.center`` / ``extras.radius``,
@@ -26,7 +27,7 @@ import numpy as np
 
 from toonface.avatar import Avatar
 from toonface.errors import InputNotFoundError, InvalidAvatarError
-from toonface.types import Eyeball, Pose, Skeleton, Skin, Texture
+from toonface.types import Eyeball, Hair, Pose, Skeleton, Skin, Texture
 
 __all__ = ["load_glb"]
 
@@ -194,6 +195,19 @@ def _skeleton_and_skin(r: _Reader, mesh_node) -> tuple[Skeleton | None, Skin | N
                           weights=r.accessor(attrs.WEIGHTS_0).astype(np.float64))
 
 
+def _hair(r: _Reader, node, skeleton: Skeleton | None) -> Hair | None:
+    """The ``"Hair"`` node as a :class:`Hair` (its joint read from JOINTS_0 when skinned), or None."""
+    if node is None:
+        return None
+    vertices, faces, uv, texture, _ = r.mesh(node, "Hair")
+    joint = None
+    attrs = r.g.meshes[node.mesh].primitives[0].attributes
+    if skeleton is not None and node.skin is not None and attrs.JOINTS_0 is not None:
+        joint = skeleton.names[int(r.accessor(attrs.JOINTS_0)[0, 0])]
+    colour = np.median(np.asarray(texture).reshape(-1, np.asarray(texture).shape[-1])[:, :3], axis=0).astype(float)
+    return Hair(vertices=vertices, faces=faces, uv=uv, texture=texture, colour=colour, joint=joint)
+
+
 def load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) -> Avatar:
     """The :class:`Avatar` stored in a toonface ``.glb`` (:func:`_load_glb` says what is read);
     a file damaged in a way the reader trips over is an :class:`InvalidAvatarError` too."""
@@ -259,6 +273,7 @@ def _load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) ->
         eyeballs.append(Eyeball(side=side, center=center, radius=radius, vertices=local + center, faces=efaces,
                                 uv=euv, texture=etex, expressions=eshapes))
     skeleton, skin = _skeleton_and_skin(r, face)
+    hair = _hair(r, by_name.get("Hair"), skeleton)
     credits = tuple((getattr(g.asset, "extras", None) or {}).get("credits", []) or ())
     # the writer emits the eyes in the avatar's order; keep the file's node order
     order = {n.name: i for i, n in enumerate(g.nodes or [])}
@@ -278,4 +293,5 @@ def _load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) ->
         skeleton=skeleton,
         skin=skin,
         credits=credits,
+        hair=hair,
     )

@@ -35,6 +35,7 @@ MIN_HAIR_DISTANCE = 14.0     # ... at least this far in CIELAB (a flat toon colo
 HAIR_CLUSTERS = 3            # k-means clusters of the seed colours
 MIN_CLUSTER_SHARE = 0.08     # of the seed pixels: smaller clusters are noise
 BOX_SIDE, BOX_ABOVE, BOX_BELOW = 0.9, 1.0, 1.0   # the search box about the face, in face widths/heights
+FOREHEAD_KEEP = 0.2         # skin colour this close above the face oval (face heights) stays skin
 MIN_AREA_FRACTION = 0.04     # of the face oval's area: less hair than this is no hair
 
 
@@ -129,13 +130,15 @@ def hair_clusters(seed_lab: np.ndarray, k: int = HAIR_CLUSTERS) -> tuple[np.ndar
     return np.array(out_c), np.array(out_r)
 
 
-def fill_columns(mask: np.ndarray, face: np.ndarray) -> np.ndarray:
+def fill_columns(mask: np.ndarray, face: np.ndarray, fillable: np.ndarray) -> np.ndarray:
     """``mask`` with each column filled between its top hair pixel and the lowest pixel of hair
-    or ``face`` (the whole oval: a fringe inside it is kept only where its colour is hair) below it (hair on a head is one vertical run per column; the toon style's light
-    highlights and a parting are skin-coloured holes at the silhouette that hole filling misses)."""
+    or ``face`` (the whole oval: a fringe inside it is kept only where its colour is hair) below
+    it, where ``fillable`` (hair on a head is one vertical run per column; the toon style's light
+    highlights and a parting are skin-coloured holes at the silhouette that hole filling misses;
+    the forehead under a high hairline is not ``fillable``)."""
     above = np.maximum.accumulate(mask, axis=0)
     below = np.maximum.accumulate((mask | face)[::-1], axis=0)[::-1]
-    return mask | (above & below & ~face)
+    return mask | (above & below & ~face & fillable)
 
 
 def segment_hair(image: np.ndarray, obs: FaceObservation) -> HairRegion | None:
@@ -177,7 +180,10 @@ def segment_hair(image: np.ndarray, obs: FaceObservation) -> HairRegion | None:
     keep = keep[keep > 0]
     mask = np.isin(labels, keep)
     oval = _polygon_mask((h, w), lm[mpt.FACE_OVAL])
-    mask = ndimage.binary_fill_holes(fill_columns(mask, oval)) & person & ~face
+    # skin-coloured pixels are filled only well above the face (a highlight, not a high forehead)
+    fillable = (d_skin > MIN_SKIN_DISTANCE) | (np.arange(h)[:, None] < top - FOREHEAD_KEEP * fh)
+    mask = fill_columns(mask, oval, fillable)
+    mask = ndimage.binary_fill_holes(mask) & person & ~face
     oval_area = float(oval.sum())
     if mask.sum() < MIN_AREA_FRACTION * oval_area:
         return None

@@ -7,6 +7,7 @@ import numpy as np
 from toonface.fit.coarse_morphable import fit_coarse_morphable
 from toonface.fit.fine_head import fit_fine_head
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
+from toonface.templates.ict.hair import ict_hair
 from toonface.templates.ict.mesh import load_ict_template
 from toonface.templates.ict.rig import rig_ict
 from toonface.templates.ict.texture import build_texture_ict, drawn_faces
@@ -56,5 +57,5 @@ class IctTemplate:
         return AvatarParts(rig.neutral, texture.faces, texture.texture, dict(rig.expressions), ())
 
     def hair(self, parts: AvatarParts, pose: Pose, image: np.ndarray, obs: FaceObservation) -> Hair | None:
-        """No hair mesh: ICT's head keeps its painted scalp."""
-        return None
+        """The photo's hair as a shell over the finished head (hair.py), over the painted scalp."""
+        return ict_hair(self._model, parts, pose, image, obs)

@@ -19,7 +19,7 @@ from toonface.templates.base import AvatarParts
 from toonface.types import FaceModel, FaceObservation, Hair, Pose
 
 HEAD_REACH_M = 0.32       # skin triangles further than this from the head centre are not the head
-BELOW_NECK_M = 0.07       # long hair ends this far under the Neck joint
+BELOW_NECK_M = 0.02       # long hair ends this far under the Neck joint (the shoulders' top)
 EYE_LEVEL_BAND_M = 0.015  # the skull's depth is measured on the skin this close to the eyes' height
 BROW_MARGIN_M = 0.0       # the fringe keeps clear of the brows over their own width
 HAIR_JOINT = "Head"
