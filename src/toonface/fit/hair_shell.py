@@ -16,7 +16,9 @@ each direction:
   the brows; the others (sides, back, top) are hair down to the region's lowest row beside the
   face on their side (short hair: the nape at least; long hair: down to the shoulders at most);
 - **long hair hangs**: when the region reaches below the ears, the shell's horizontal radius
-  never shrinks below its widest (a curtain falling straight down rather than hugging the neck);
+  towards the back never shrinks below the skull's widest (a curtain falling straight down
+  rather than hugging the neck; the sides keep the photo's outline), and the hair ends where
+  the body first stands out of that curtain below the ears (it does not drape the shoulders);
 - **the rim** tapers to the floor over ``TAPER_CELLS`` grid cells, so the hair meets the skin
   with no gap.
 
@@ -43,6 +45,7 @@ MIN_THICKNESS_M = 0.008
 FRINGE_THICKNESS_M = 0.012   # hair towards the camera (the photo cannot show its depth)
 BACK_SHARE = 0.8             # the back's thickness: this share of the sides' mean
 MAX_THICKNESS_M = 0.07
+HEM_TOLERANCE_M = 0.015      # long hair stops where the body stands this far out of its curtain
 TAPER_CELLS = 3.0            # the rim's fade from the floor to the full thickness
 FACING_IMAGE = 0.3           # directions facing the camera more than this take the image's word
 TEXTURE_SIZE = (256, 256)
@@ -239,6 +242,23 @@ def _interp_rows(profile: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return np.interp(rows, np.arange(len(profile)), filled)
 
 
+def level_hem(radius: np.ndarray, cover: np.ndarray, floor: np.ndarray, phi: np.ndarray,
+              head: HeadFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Long hair's lower edge as one level line at ``head.floor_y``: the hanging shell is cut
+    where it passes below that height, and each column's first row under its cut is pulled
+    along its own direction up onto the line (kept only where that stays on the floor), so the
+    hem is level instead of the grid's steps."""
+    y = head.centre[1] + radius * np.sin(phi)
+    cover = cover & (y >= head.floor_y)
+    sin = np.sin(phi)
+    snapped = (head.floor_y - head.centre[1]) / np.where(sin < -1e-3, sin, -1e-3)
+    under = np.zeros_like(cover)
+    under[:-1] = ~cover[:-1] & cover[1:] & (y[:-1] < head.floor_y) & (sin[:-1] < -1e-3)
+    under &= snapped >= floor
+    radius = np.where(under, snapped, radius)
+    return radius, cover | under
+
+
 def hair_radii(head: HeadFrame, pose: Pose, region: HairRegion) -> tuple[np.ndarray, np.ndarray]:
     """(N_PHI, N_THETA + 1) the shell's distance from the centre and its bool coverage."""
     phi, theta = grid()
@@ -269,12 +289,21 @@ def hair_radii(head: HeadFrame, pose: Pose, region: HairRegion) -> tuple[np.ndar
     radius = floor + t * taper
     lowest = min(_model_y_of_row(pose, head.centre, b) for b in region.bottom_px)
     if lowest < head.ear_bottom_y:
-        # long hair: below the widest level the horizontal radius never shrinks (a curtain)
+        # long hair: below the skull's widest level the horizontal radius never shrinks (a curtain)
         rho = radius * np.cos(phi[:, :-1])
-        widest = int(np.argmax(np.median(rho, axis=1)[: np.searchsorted(phi[:, 0], 0.35) + 1]))
-        hang = np.maximum.accumulate(rho[widest::-1], axis=0)[::-1]
-        rho[: widest + 1] = hang
-        radius = np.maximum(radius, rho / np.maximum(np.cos(phi[:, :-1]), 0.2))
+        lo, hi = np.searchsorted(phi[:, 0], [np.radians(-25.0), 0.35])
+        widest = int(lo + np.argmax(np.median(rho[lo:hi + 1], axis=1)))
+        curtain = np.zeros_like(rho)
+        curtain[: widest + 1] = rho[widest] / np.maximum(np.cos(phi[: widest + 1, :-1]), 0.2)
+        # it ends where the body first stands out of it below the ears (the shoulders)
+        y = head.centre[1] + curtain * np.sin(phi[:, :-1])
+        hit = (curtain > 0) & (y < head.ear_bottom_y) & (floor > curtain + HEM_TOLERANCE_M)
+        hit = np.maximum.accumulate(hit[::-1], axis=0)[::-1]
+        cover = cover & ~hit
+        # towards the back, which the photo does not show; the sides keep the photo's outline
+        back = np.clip(-forward, 0.0, 1.0)
+        radius = radius + back * np.maximum(curtain - radius, 0.0)
+        radius, cover = level_hem(radius, cover, floor, phi[:, :-1], head)
     radius = np.concatenate([radius, radius[:, :1]], axis=1)
     cover = np.concatenate([cover, cover[:, :1]], axis=1)
     return radius, cover
