@@ -210,3 +210,31 @@ def test_glb_has_a_valid_skinned_hair_node_and_obj_a_hair_object(built, tmp_path
     np.testing.assert_allclose(back.vertices, avatar.hair.vertices, atol=1e-6)
     obj = (tmp_path / "out" / "avatar.obj").read_text()
     assert "o Hair" in obj and (tmp_path / "out" / "hair.png").is_file()
+
+
+@needs_gl
+def test_preview_and_animate_frames_show_the_hair(built):
+    """The hair is in every render: the preview's front panel and an animate frame with the head
+    turned (the hair turning with it) differ from the same avatar without hair, in its colour."""
+    from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
+
+    from toonface.apps.animate import head_turn, render_turned
+    from toonface.render.gl import orbit_view, preview_frame, render_avatar
+
+    avatar, fit, model = built
+    bald = replace(avatar, hair=None)
+    view = orbit_view(preview_frame(avatar), 0.0, 0.0, size=(128, 128), margin=0.06)
+    with_hair = render_avatar(avatar, view, (128, 128), samples=1)[1]
+    without = render_avatar(bald, view, (128, 128), samples=1)[1]
+    assert with_hair.sum() > without.sum() * 1.05       # the hair adds to the silhouette
+    turn = head_turn(avatar)
+    assert len(turn.framed) >= len(avatar.hair.vertices)
+    rot = Rotation.from_euler("y", 30, degrees=True).as_matrix()
+    frame = render_turned(avatar, turn, view, 128, avatar.weights_array(None), rot, (255, 255, 255), 1)
+    plain = render_turned(bald, head_turn(bald), view, 128, bald.weights_array(None), rot, (255, 255, 255), 1)
+    changed = np.abs(frame.astype(int) - plain.astype(int)).sum(axis=2) > 30
+    assert changed.sum() > 200
+    colour = np.median(frame[changed].reshape(-1, 3), axis=0)
+    assert np.abs(colour - avatar.hair.colour).max() < 60
