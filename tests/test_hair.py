@@ -15,7 +15,7 @@ from toonface.errors import TemplateError
 from toonface.fit.hair import segment_hair
 from toonface.landmarks import topology as mpt
 
-IOU_MIN = 0.75          # the sample's visible hair vs its segmented region (measured 0.89)
+IOU_MIN = 0.75          # the sample's visible hair vs its segmented region (measured 0.88)
 
 
 @pytest.fixture(scope="module")
