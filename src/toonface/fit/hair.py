@@ -144,12 +144,18 @@ def fill_columns(mask: np.ndarray, face: np.ndarray, fillable: np.ndarray) -> np
 def segment_hair(image: np.ndarray, obs: FaceObservation) -> HairRegion | None:
     """The hair region of ``image`` (h, w, 3 uint8) about the face ``obs`` (module docstring),
     or None when the portrait shows no hair (bald, shaved, or hair hidden)."""
-    h, w = image.shape[:2]
-    lm = obs.landmarks[:, :2]
+    full_h, full_w = image.shape[:2]
     x0, y0, x1, y1 = obs.bbox
     fw, fh = x1 - x0, y1 - y0
+    # everything happens in the search box about the face (a quarter of a 1024 px portrait)
+    bx0, bx1 = int(max(0, x0 - BOX_SIDE * fw)), int(min(full_w, x1 + BOX_SIDE * fw))
+    by0, by1 = int(max(0, y0 - BOX_ABOVE * fh)), int(min(full_h, y1 + BOX_BELOW * fh))
+    image = image[by0:by1, bx0:bx1]
+    person = person_region(obs, (full_h, full_w))[by0:by1, bx0:bx1]
+    h, w = image.shape[:2]
+    lm = obs.landmarks[:, :2] - np.array([bx0, by0], float)
+    x0, x1, y0, y1 = x0 - bx0, x1 - bx0, y0 - by0, y1 - by0
     lab = _lab(image)
-    person = person_region(obs, (h, w))
     face = face_region(lm, (h, w))
     skin = skin_colour(lab, lm)
     d_skin = np.linalg.norm(lab - skin, axis=2)
@@ -165,11 +171,7 @@ def segment_hair(image: np.ndarray, obs: FaceObservation) -> HairRegion | None:
     centres, radii = hair_clusters(lab[seed])
     d_hair = np.min([np.linalg.norm(lab - c, axis=2) / r for c, r in zip(centres, radii)], axis=0)
 
-    box = np.zeros((h, w), bool)
-    bx0, bx1 = int(max(0, x0 - BOX_SIDE * fw)), int(min(w, x1 + BOX_SIDE * fw))
-    by0, by1 = int(max(0, y0 - BOX_ABOVE * fh)), int(min(h, y1 + BOX_BELOW * fh))
-    box[by0:by1, bx0:bx1] = True
-    cand = person & box & ~face & (d_skin > MIN_SKIN_DISTANCE) & (d_hair < 1.0)
+    cand = person & ~face & (d_skin > MIN_SKIN_DISTANCE) & (d_hair < 1.0)
     k = max(3, int(round(0.03 * fw)) | 1)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_CLOSE, kernel).astype(bool) & person & ~face
@@ -194,5 +196,7 @@ def segment_hair(image: np.ndarray, obs: FaceObservation) -> HairRegion | None:
         beside = side & ((xs < x0 + 0.15 * fw) | (xs > x1 - 0.15 * fw))
         bottoms.append(float(ys[beside].max()) if beside.any() else top)
     colour = np.median(image[mask].reshape(-1, 3).astype(np.float64), axis=0)
-    return HairRegion(mask=mask, colour=colour, top_px=float(rows[0]), bottom_px=np.array(bottoms),
-                      face_top_px=top)
+    full = np.zeros((full_h, full_w), bool)
+    full[by0:by1, bx0:bx1] = mask
+    return HairRegion(mask=full, colour=colour, top_px=float(rows[0]) + by0, bottom_px=np.array(bottoms) + by0,
+                      face_top_px=top + by0)
