@@ -230,7 +230,10 @@ def coverage(head: HeadFrame, pose: Pose, region: HairRegion, points: np.ndarray
         crown = labels[-1][labels[-1] > 0]
         keep = int(np.bincount(crown).argmax()) if len(crown) else int(np.argmax(sizes)) + 1
         smooth = labels == keep
-    return smooth
+    # no holes in the mass (a dark patch in the photo's hair): fill what the bare rows cannot reach
+    wrapped = np.pad(smooth, ((0, 0), (N_THETA, N_THETA)), mode="wrap")
+    filled = ndimage.binary_fill_holes(wrapped)[:, N_THETA:2 * N_THETA]
+    return filled
 
 
 def _interp_rows(profile: np.ndarray, rows: np.ndarray) -> np.ndarray:
