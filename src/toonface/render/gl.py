@@ -459,6 +459,9 @@ def _avatar_meshes(avatar, vertices=None, eyes: bool = True, weights=None) -> li
     if eyes:
         for eye, ev in zip(avatar.eyeballs or (), eye_verts):
             meshes.append((ev, eye.faces, eye.uv, eye.texture))
+    hair = getattr(avatar, "hair", None)
+    if hair is not None:   # no morph targets: it sits on the head at rest
+        meshes.append((hair.vertices, hair.faces, hair.uv, hair.texture))
     return meshes
 
 
@@ -505,9 +508,13 @@ def preview_frame(avatar, below_head_m: float = PREVIEW_BELOW_HEAD_M,
                   half_width_m: float = PREVIEW_HALF_WIDTH_M) -> np.ndarray:
     """The vertices a preview frames: for an avatar with a skeleton that has a ``Head`` joint
     (a bust or a whole body), those above ``below_head_m`` under that joint and within
-    ``half_width_m`` of it sideways (a face is a few pixels tall in a full-body frame, and a
-    bust's shoulders or floor marker shrank it just as much); every vertex otherwise."""
+    ``half_width_m`` of it sideways, the hair's included (a face is a few pixels tall in a
+    full-body frame, and a bust's shoulders or floor marker shrank it just as much); every
+    vertex otherwise."""
     v = np.asarray(avatar.vertices)
+    hair = getattr(avatar, "hair", None)
+    if hair is not None:   # the hair stands above the scalp: frame it too
+        v = np.concatenate([v, np.asarray(hair.vertices, v.dtype)])
     skeleton = getattr(avatar, "skeleton", None)
     if skeleton is None or "Head" not in skeleton.names:
         return v

@@ -8,11 +8,12 @@ from toonface.fit.coarse_morphable import fit_coarse_morphable
 from toonface.fit.fine_head import fit_fine_head
 from toonface.fit.mirror import mirror_vertex_map
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
+from toonface.templates.ict.hair import ict_hair
 from toonface.templates.ict.mesh import load_ict_template
 from toonface.templates.ict.rig import rig_ict
 from toonface.templates.ict.texture import build_texture_ict, drawn_faces
 from toonface.templates.response import measured_response
-from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, Pose
+from toonface.types import CoarseFit, FaceModel, FaceObservation, FineFit, Hair, Pose
 
 
 class IctTemplate:
@@ -64,3 +65,7 @@ class IctTemplate:
                obs: FaceObservation, landmarks2d: np.ndarray) -> AvatarParts:
         """ICT's eyeballs, teeth and tongue are part of its head mesh: nothing to add."""
         return AvatarParts(rig.neutral, texture.faces, texture.texture, dict(rig.expressions), ())
+
+    def hair(self, parts: AvatarParts, pose: Pose, image: np.ndarray, obs: FaceObservation) -> Hair | None:
+        """The photo's hair as a shell over the finished head (hair.py), over the painted scalp."""
+        return ict_hair(self._model, parts, pose, image, obs)
