@@ -31,7 +31,8 @@ from toonface.types import FaceObservation
 MIN_SEED_FRACTION = 0.3      # of the band's person pixels that must be non-skin for any hair
 MIN_SKIN_DISTANCE = 14.0     # CIELAB: a seed pixel differs from skin by at least this
 HAIR_SPREAD = 3.0            # hair pixels lie within this many robust spreads of the seed colour
-MIN_HAIR_DISTANCE = 14.0     # ... at least this far in CIELAB (a flat toon colour has no spread)
+MIN_HAIR_DISTANCE = 22.0     # ... at least this far in CIELAB (a flat toon colour has no spread; the drawn
+                             # look shades it softly: its darker sides are 15-20 away)
 HAIR_CLUSTERS = 3            # k-means clusters of the seed colours
 MIN_CLUSTER_SHARE = 0.08     # of the seed pixels: smaller clusters are noise
 BOX_SIDE, BOX_ABOVE, BOX_BELOW = 0.9, 1.0, 1.0   # the search box about the face, in face widths/heights
