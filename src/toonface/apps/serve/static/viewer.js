@@ -1,0 +1,172 @@
+// The three.js viewer: one avatar (a glb) lit and orbited, its morph targets set by name across
+// every mesh that carries them, and a head rotation applied to the Head (or Neck) bone of a
+// skinned avatar, or to the whole avatar when it has none.
+import * as THREE from "three";
+import { OrbitControls } from "three/addons/controls/OrbitControls.js";
+import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
+import { RoomEnvironment } from "three/addons/environments/RoomEnvironment.js";
+
+export class Viewer {
+  constructor(canvas) {
+    this.canvas = canvas;
+    // preserveDrawingBuffer: screenshots and the tests read the canvas back between frames
+    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
+    this.renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
+    this.renderer.outputColorSpace = THREE.SRGBColorSpace;
+    this.renderer.toneMapping = THREE.ACESFilmicToneMapping;
+    this.scene = new THREE.Scene();
+    this.scene.background = new THREE.Color(0x2a2d35);
+    this.camera = new THREE.PerspectiveCamera(30, 1, 0.01, 100);
+    this.camera.position.set(0, 0, 1);
+    this.controls = new OrbitControls(this.camera, canvas);
+    this.controls.enableDamping = true;
+    this.controls.dampingFactor = 0.12;
+
+    this.ambient = new THREE.HemisphereLight(0xffffff, 0x404050, 0.6);
+    this.key = new THREE.DirectionalLight(0xffffff, 2.0);
+    this.fill = new THREE.DirectionalLight(0xc8d8ff, 0.5);
+    this.fill.position.set(-1, 0.2, 0.8);
+    this.scene.add(this.ambient, this.key, this.fill);
+    this.setKeyAngle(35);
+    const pmrem = new THREE.PMREMGenerator(this.renderer);
+    this.envMap = pmrem.fromScene(new RoomEnvironment(), 0.04).texture;
+    this.scene.environment = this.envMap;
+    this.scene.environmentIntensity = 0.5;
+
+    this.root = null;          // the loaded glTF scene
+    this.morphs = new Map();   // name -> [{mesh, index}]
+    this.headBone = null;      // {bone, rest (local quaternion), world (rest world quaternion)}
+    this.pivot = null;
+    this.frameListeners = [];
+    this.frames = 0;
+    this.resize();
+    new ResizeObserver(() => this.resize()).observe(canvas);
+    this.renderer.setAnimationLoop((t) => this.tick(t));
+  }
+
+  resize() {
+    const w = Math.max(1, this.canvas.clientWidth), h = Math.max(1, this.canvas.clientHeight);
+    this.renderer.setSize(w, h, false);
+    this.camera.aspect = w / h;
+    this.camera.updateProjectionMatrix();
+  }
+
+  tick(t) {
+    for (const f of this.frameListeners) f(t);
+    this.controls.update();
+    this.renderer.render(this.scene, this.camera);
+    this.frames += 1;
+  }
+
+  onFrame(f) { this.frameListeners.push(f); }
+
+  setKeyLight(v) { this.key.intensity = v; }
+  setAmbient(v) { this.ambient.intensity = v; }
+  setEnvironment(on) { this.scene.environment = on ? this.envMap : null; }
+  setKeyAngle(deg) {
+    const a = THREE.MathUtils.degToRad(deg);
+    this.key.position.set(Math.sin(a), 0.6, Math.cos(a));
+  }
+
+  async loadURL(url) {
+    const gltf = await new GLTFLoader().loadAsync(url);
+    this.setAvatar(gltf.scene);
+  }
+
+  async loadBuffer(buffer) {
+    const gltf = await new GLTFLoader().parseAsync(buffer, "");
+    this.setAvatar(gltf.scene);
+  }
+
+  setAvatar(root) {
+    if (this.root) {
+      this.scene.remove(this.pivot);
+      this.root.traverse((o) => {
+        if (o.geometry) o.geometry.dispose();
+        if (o.material) [].concat(o.material).forEach((m) => m.dispose());
+      });
+    }
+    this.root = root;
+    this.morphs = new Map();
+    this.headBone = null;
+    let head = null, neck = null;
+    root.traverse((o) => {
+      if (o.isMesh && o.morphTargetDictionary) {
+        o.frustumCulled = false;   // morphs and skinning move vertices outside the rest bounds
+        for (const [name, index] of Object.entries(o.morphTargetDictionary)) {
+          if (!this.morphs.has(name)) this.morphs.set(name, []);
+          this.morphs.get(name).push({ mesh: o, index });
+        }
+      }
+      if (o.isBone || o.type === "Bone") {
+        if (o.name === "Head" || /(^|:)Head$/.test(o.name)) head = head || o;
+        if (o.name === "Neck" || /(^|:)Neck$/.test(o.name)) neck = neck || o;
+      }
+    });
+    // a pivot at the bounding-box centre: an avatar without a head bone turns about it
+    root.updateMatrixWorld(true);
+    const centre = new THREE.Box3().setFromObject(root).getCenter(new THREE.Vector3());
+    this.pivot = new THREE.Group();
+    this.pivot.position.copy(centre);
+    root.position.sub(centre);
+    this.pivot.add(root);
+    this.scene.add(this.pivot);
+    this.pivot.updateMatrixWorld(true);
+    const bone = head || neck;
+    if (bone) {
+      this.headBone = { bone, rest: bone.quaternion.clone(), world: bone.getWorldQuaternion(new THREE.Quaternion()) };
+    }
+    this.frame(bone);
+  }
+
+  // point the camera at the face: a skinned body is framed on its head bone, anything else whole
+  frame(bone) {
+    const box = new THREE.Box3().setFromObject(this.root);
+    const size = box.getSize(new THREE.Vector3());
+    let centre = box.getCenter(new THREE.Vector3()), radius = 0.5 * size.length();
+    if (bone) {
+      const p = bone.getWorldPosition(new THREE.Vector3());
+      const height = size.y;
+      radius = Math.min(radius, Math.max(0.16, 0.11 * height));
+      centre = p.add(new THREE.Vector3(0, 0.5 * radius, 0));
+    }
+    const dist = radius / Math.sin(THREE.MathUtils.degToRad(this.camera.fov / 2)) * 0.9;
+    this.camera.near = dist / 100;
+    this.camera.far = dist * 100;
+    this.camera.position.set(centre.x, centre.y, centre.z + dist);
+    this.camera.updateProjectionMatrix();
+    this.controls.target.copy(centre);
+    this.controls.update();
+  }
+
+  morphNames() { return [...this.morphs.keys()]; }
+
+  setWeight(name, value) {
+    const targets = this.morphs.get(name);
+    if (!targets) return false;
+    for (const { mesh, index } of targets) mesh.morphTargetInfluences[index] = value;
+    return true;
+  }
+
+  getWeight(name) {
+    const targets = this.morphs.get(name);
+    return targets ? targets[0].mesh.morphTargetInfluences[targets[0].index] : undefined;
+  }
+
+  resetWeights() {
+    for (const name of this.morphs.keys()) this.setWeight(name, 0);
+  }
+
+  // q: a rotation in the avatar's model frame (+y up, +z out of the face), applied about the head
+  setHeadRotation(q) {
+    if (!this.root) return;
+    if (this.headBone) {
+      // local' = rest * (W^-1 q W): the bone turns by q in world terms from its rest pose
+      const { bone, rest, world } = this.headBone;
+      const delta = world.clone().invert().multiply(q).multiply(world);
+      bone.quaternion.copy(rest).multiply(delta);
+    } else {
+      this.pivot.quaternion.copy(q);
+    }
+  }
+}
