@@ -36,7 +36,7 @@ export const PRESETS = {
 
 const state = {
   viewer: null, live: null, sliders: new Map(), server: false, job: null, avatarURL: null,
-  player: null, ready: false, loaded: 0, error: null, networkLog: [],
+  player: null, ready: false, loaded: 0, error: null, timings: {},
 };
 window.toonface = state;
 
@@ -158,7 +158,8 @@ async function playWeightsFile(file) {
 function stepWeights(now) {
   const p = state.player;
   if (!p) return;
-  const i = Math.floor(((now - p.t0) / 1000) * p.fps) % p.frames.length;   // loops
+  // rAF times can precede the performance.now() of the start; the take loops
+  const i = Math.floor((Math.max(0, now - p.t0) / 1000) * p.fps) % p.frames.length;
   const f = p.frames[i];
   for (const n of p.names) if (!HEAD_COLUMNS.includes(n)) state.viewer.setWeight(n, Math.min(1, Math.max(0, f[n] ?? 0)));
   if (HEAD_COLUMNS.some((n) => n in f)) {
@@ -203,6 +204,7 @@ async function toggleLive() {
 // ---------------------------------------------------------------- avatars: open, make
 async function showAvatar(load, label) {
   setStatus(`loading ${label}…`);
+  const t0 = performance.now();
   try {
     await load();
   } catch (e) {
@@ -210,6 +212,7 @@ async function showAvatar(load, label) {
   }
   buildSliders();
   state.loaded += 1;
+  state.timings.load = performance.now() - t0;
   const n = state.viewer.morphNames().length;
   setStatus(`${label}: ${n} morph targets${state.viewer.headBone ? `, head bone ${state.viewer.headBone.bone.name}` : ""}`);
 }
@@ -342,7 +345,9 @@ function openGLB(file) {
 }
 
 async function main() {
+  const t0 = performance.now();
   state.viewer = new Viewer($("view"));
+  state.timings.viewer = performance.now() - t0;
   state.live = new Live(state.viewer, $("video"), BASE);
   let lastSync = 0;
   state.viewer.onFrame((t) => {

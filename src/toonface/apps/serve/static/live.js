@@ -37,7 +37,9 @@ export class Live {
     this.fps = 0;
     this.frames = 0;        // video frames run through the landmarker
     this.faces = 0;         // of which had a face
-    this.detectMs = 0;      // mean time of one detectForVideo call
+    this.detectMs = 0;      // median time of one detectForVideo call over the last 30
+    this.spent = [];
+    this.history = [];      // per detection: {t, scores: raw {name: score}, weights: applied after smoothing}
     this.lastScores = {};
     viewer.onFrame((t) => this.step(t));
   }
@@ -78,7 +80,9 @@ export class Live {
       const t0 = performance.now();
       const result = this.landmarker.detectForVideo(this.video, t0);
       const spent = performance.now() - t0;
-      this.detectMs = this.frames ? 0.95 * this.detectMs + 0.05 * spent : spent;
+      this.spent.push(spent);
+      if (this.spent.length > 30) this.spent.shift();
+      this.detectMs = [...this.spent].sort((a, b) => a - b)[this.spent.length >> 1];
       this.frames += 1;
       this.detections.push(now);
       this.measure(result);
@@ -86,6 +90,11 @@ export class Live {
     while (this.detections.length && this.detections[0] < now - 1000) this.detections.shift();
     this.fps = this.detections.length;
     this.apply(dt);
+    if (this.fresh) {
+      this.fresh = false;
+      this.history.push({ t: now, scores: this.lastScores, weights: Object.fromEntries(this.smoothed) });
+      if (this.history.length > 600) this.history.shift();
+    }
   }
 
   measure(result) {
@@ -98,6 +107,7 @@ export class Live {
       scores[this.mirror ? mirrorName(c.categoryName) : c.categoryName] = c.score;
     }
     this.lastScores = scores;
+    this.fresh = true;
     const m = result.facialTransformationMatrixes && result.facialTransformationMatrixes[0];
     if (m) {
       const d = m.data;
