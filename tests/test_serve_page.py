@@ -192,11 +192,11 @@ class Page:
 
 
 @pytest.fixture()
-def page(browser, site):
+def page(browser):
     pages = []
 
-    def open_page(url=None):
-        p = Page(browser, url or site["base"] + "/index.html")
+    def open_page(url):
+        p = Page(browser, url)
         pages.append(p)
         return p
 
@@ -210,7 +210,7 @@ def _changed(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def test_open_glb_sliders_presets_and_weights_file(page, site, artefacts, tmp_path):
-    p = page()
+    p = page(site["base"] + "/index.html")
     print(f"\npage start: {p.js('() => window.toonface.timings')}")
     assert p.js("() => window.toonface.server") is False   # a plain static server: no API here
     assert p.page.locator("#noserver").is_visible()
@@ -368,7 +368,7 @@ def test_upload_a_photo_through_the_page_reaches_the_viewer(page, server, artefa
     Image.fromarray(sample_portrait(512).pixels).save(photo)
     p = page(server + "/")
     assert p.js("() => window.toonface.server") is True
-    assert p.js("() => window.TOONFACE_STATIC") == "static/"
+    assert p.js("() => window.TOONFACE_STATIC") == "./static/"
     p.page.set_input_files("#photo", str(photo))
     assert p.page.locator("#upload").is_enabled()
     p.page.screenshot(path=str(artefacts / "upload.png"))

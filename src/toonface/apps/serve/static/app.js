@@ -274,7 +274,7 @@ async function makeAvatar(event) {
       const job = await s.json();
       state.job = { id, ...job };
       $("progress").value = job.progress ?? 0;
-      $("stage").textContent = `${job.status}${job.stage ? ": " + job.stage : ""}`;
+      $("stage").textContent = job.stage && job.stage !== job.status ? `${job.status}: ${job.stage}` : job.status;
       if (job.status === "failed") throw new Error(job.error || "the job failed");
       if (job.status === "done") {
         setDownloads(job.files);
