@@ -150,18 +150,30 @@ def site(tmp_path_factory, sample_avatar):
 
 class Page:
     """A fresh browser context on the page, with every request logged and any that is not for
-    127.0.0.1 refused.  (The page's own CSP is bypassed so that Playwright's waits may evaluate
-    code; the refusal here is what the tests count on.)"""
+    127.0.0.1 refused.  The page's own Content-Security-Policy stays on (so Playwright's
+    wait_for_function, which evaluates strings, is replaced by polling ``wait``)."""
 
     def __init__(self, browser, url: str):
-        self.context = browser.new_context(viewport=VIEWPORT, bypass_csp=True)
+        self.context = browser.new_context(viewport=VIEWPORT)
         self.requests: list[str] = []
         self.errors: list[str] = []
         self.context.route("**/*", self._route)
         self.page = self.context.new_page()
         self.page.on("pageerror", lambda e: self.errors.append(str(e)))
         self.page.goto(url)
-        self.page.wait_for_function("() => window.toonface && window.toonface.ready", timeout=60000)
+        self.wait("() => window.toonface && window.toonface.ready", 60)
+
+    def wait(self, expr: str, timeout: float = 30, poll: float = 0.1):
+        """Poll ``expr`` (a JS function) until it returns a truthy value; that value."""
+        end = time.monotonic() + timeout
+        while True:
+            value = self.page.evaluate(expr)
+            if value:
+                return value
+            if time.monotonic() > end:
+                raise AssertionError(f"timed out after {timeout} s waiting for {expr}; "
+                                     f"status: {self.page.locator('#status').text_content()}")
+            time.sleep(poll)
 
     def _route(self, route):
         url = route.request.url
@@ -215,7 +227,7 @@ def test_open_glb_sliders_presets_and_weights_file(page, site, artefacts, tmp_pa
     assert p.js("() => window.toonface.server") is False   # a plain static server: no API here
     assert p.page.locator("#noserver").is_visible()
     p.page.set_input_files("#openglb", str(site["root"] / "builtin.glb"))
-    p.page.wait_for_function("() => window.toonface.loaded === 1", timeout=30000)
+    p.wait("() => window.toonface.loaded === 1", 30)
     print(f"glb opened: {p.js('() => window.toonface.timings')}")
 
     # a slider per morph target, grouped by face region
@@ -243,7 +255,7 @@ def test_open_glb_sliders_presets_and_weights_file(page, site, artefacts, tmp_pa
     p.page.locator("button[data-preset=smile]").click()
     w = p.weights()
     assert w["mouthSmileLeft"] > 0.5 and w["mouthSmileRight"] > 0.5 and w["jawOpen"] == 0
-    p.page.wait_for_function("() => Number(document.querySelector('input[data-morph=mouthSmileLeft]').value) > 0.5")
+    p.wait("() => Number(document.querySelector('input[data-morph=mouthSmileLeft]').value) > 0.5")
     assert _changed(rest, p.canvas()) > 0.003
 
     # a weights file as `toonface animate --weights` reads it: jawOpen rises over the take
@@ -252,7 +264,7 @@ def test_open_glb_sliders_presets_and_weights_file(page, site, artefacts, tmp_pa
     rows += [f"{i / 30:.4f},{i / 59:.4f},0,{20 * i / 59:.2f}" for i in range(60)]
     take.write_text("\n".join(rows) + "\n")
     p.page.set_input_files("#weights", str(take))
-    p.page.wait_for_function("() => window.toonface.player !== null")
+    p.wait("() => window.toonface.player !== null")
     assert "60 frames at 30.0 fps" in p.page.locator("#weightsinfo").text_content()
     seen = []
     for _ in range(8):
@@ -266,13 +278,13 @@ def test_open_glb_sliders_presets_and_weights_file(page, site, artefacts, tmp_pa
     bad = tmp_path / "bad.csv"
     bad.write_text("jawOpen,eyeBlinkLeft\n0.1,abc\n")
     p.page.set_input_files("#weights", str(bad))
-    p.page.wait_for_function("() => document.querySelector('#status').classList.contains('error')")
+    p.wait("() => document.querySelector('#status').classList.contains('error')")
     assert "line 2" in p.page.locator("#status").text_content()
 
 
 def _start_live(p: Page) -> None:
     p.page.locator("#live").click()
-    p.page.wait_for_function("() => window.toonface.live.faces >= 3 || window.toonface.error", timeout=60000)
+    p.wait("() => window.toonface.live.faces >= 3 || window.toonface.error", 60)
     assert p.js("() => window.toonface.error") is None, p.js("() => window.toonface.error")
 
 
@@ -284,8 +296,8 @@ def test_live_mode_fake_camera_drives_the_avatar(page, site, camera_clip, artefa
     _start_live(p)
     # the detections (smoothed weights as applied to the avatar) until the mouth was seen both
     # closed and open: the fake camera loops the two stretches
-    p.page.wait_for_function(f"""() => {{ const j = window.toonface.live.history.map(h => h.weights.jawOpen ?? 0);
-        return j.some(v => v < {JAW_LOW}) && j.some(v => v > {JAW_HIGH}); }}""", timeout=45000)
+    p.wait(f"""() => {{ const j = window.toonface.live.history.map(h => h.weights.jawOpen ?? 0);
+        return j.some(v => v < {JAW_LOW}) && j.some(v => v > {JAW_HIGH}); }}""", 45)
     p.page.screenshot(path=str(artefacts / "live.png"))
     history = p.js("() => window.toonface.live.history")
     w = np.array([[h["weights"].get(n, 0) for n in ARKIT_NAMES] for h in history])
@@ -304,11 +316,11 @@ def test_live_mode_fake_camera_drives_the_avatar(page, site, camera_clip, artefa
 
     # a skinned avatar (MakeHuman's bust, Mixamo bone names) opened while live: its Head bone turns
     p.page.set_input_files("#openglb", str(site["root"] / "bust.glb"))
-    p.page.wait_for_function("() => window.toonface.loaded === 2", timeout=30000)
+    p.wait("() => window.toonface.loaded === 2", 30)
     assert p.js("() => window.toonface.viewer.headBone && window.toonface.viewer.headBone.bone.name") == "Head"
     rest = p.js("() => window.toonface.viewer.headBone.rest.toArray()")
     seen = p.js("() => window.toonface.live.frames")
-    p.page.wait_for_function(f"() => window.toonface.live.frames >= {seen + 3}", timeout=30000)
+    p.wait(f"() => window.toonface.live.frames >= {seen + 3}", 30)
     now = p.js("() => window.toonface.viewer.headBone.bone.quaternion.toArray()")
     assert 1 - abs(float(np.dot(rest, now))) > 1e-6, "the Head bone never turned"
     assert p.js("() => window.toonface.viewer.pivot.quaternion.toArray()") == [0, 0, 0, 1], \
@@ -322,6 +334,13 @@ def test_live_mode_fake_camera_drives_the_avatar(page, site, camera_clip, artefa
 
     p.page.locator("#live").click()   # off again; the camera is released
     assert p.js("() => window.toonface.live.running") is False
+    # closing the landmarker flushes tasks-vision's usage log (a POST to googleapis.com): the
+    # page's CSP refuses it before it reaches the network, where the route would see it
+    p.js("() => window.toonface.live.landmarker.close()")
+    p.page.wait_for_timeout(300)
+    blocked = p.js("() => window.toonface.blocked")
+    assert all("googleapis.com" in u for u in blocked), blocked
+    print(f"refused by the page's CSP: {blocked}")
 
 
 # ------------------------------------------------------------------ with the server
@@ -373,9 +392,8 @@ def test_upload_a_photo_through_the_page_reaches_the_viewer(page, server, artefa
     assert p.page.locator("#upload").is_enabled()
     p.page.screenshot(path=str(artefacts / "upload.png"))
     p.page.locator("#upload").click()
-    p.page.wait_for_function("() => window.toonface.job && ['running', 'done', 'failed'].includes(window.toonface.job.status)",
-                             timeout=60000)
-    p.page.wait_for_function("() => window.toonface.loaded === 1 || window.toonface.error", timeout=180000)
+    p.wait("() => window.toonface.job && ['running', 'done', 'failed'].includes(window.toonface.job.status)", 60)
+    p.wait("() => window.toonface.loaded === 1 || window.toonface.error", 180)
     assert p.js("() => window.toonface.error") is None, p.js("() => window.toonface.error")
     job = p.js("() => window.toonface.job")
     assert job["status"] == "done" and job["progress"] == pytest.approx(1.0)

@@ -37,8 +37,10 @@ export const PRESETS = {
 const state = {
   viewer: null, live: null, sliders: new Map(), server: false, job: null, avatarURL: null,
   player: null, ready: false, loaded: 0, error: null, timings: {},
+  blocked: [],   // requests the page's Content-Security-Policy refused (tasks-vision's usage logging)
 };
 window.toonface = state;
+document.addEventListener("securitypolicyviolation", (e) => state.blocked.push(e.blockedURI));
 
 function setStatus(text, error = false) {
   const el = $("status");
