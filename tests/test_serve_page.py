@@ -10,6 +10,7 @@ $TOONFACE_ARTEFACTS is set, are copied there.
 """
 from __future__ import annotations
 
+import base64
 import functools
 import http.server
 import importlib.util
@@ -40,7 +41,7 @@ STATIC = REPO / "src" / "toonface" / "apps" / "serve" / "static"
 CHROMIUM = Path("/usr/bin/chromium")
 EVALDATA = REPO.parent / "shared" / "evaldata"
 CLIP = EVALDATA / "video_vtoonify" / "908.mp4"   # 2.6 s at 15 fps; the mouth opens towards its end
-VIEWPORT = {"width": 960, "height": 640}
+VIEWPORT = {"width": 900, "height": 600}
 
 
 def _tools_or_skip():
@@ -194,8 +195,11 @@ class Page:
                        ".map(n => [n, window.toonface.viewer.getWeight(n)]))")
 
     def canvas(self) -> np.ndarray:
-        self.js("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
-        return np.asarray(Image.open(io.BytesIO(self.page.locator("#view").screenshot())).convert("RGB")).astype(int)
+        """The viewer's pixels after the next rendered frame (read back from the WebGL canvas)."""
+        url = self.js("""() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(
+                             () => r(document.querySelector('#view').toDataURL('image/png')))))""")
+        png = base64.b64decode(url.split(",", 1)[1])
+        return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
 
     def close(self):
         assert self.outside() == [], f"requests left 127.0.0.1: {self.outside()}"
@@ -244,12 +248,11 @@ def test_open_glb_sliders_presets_and_weights_file(page, site, artefacts, tmp_pa
     rest = p.canvas()
     background = np.median(rest[:4].reshape(-1, 3), axis=0)
     assert (np.abs(rest - background).sum(axis=2) > 30).mean() > 0.08, "the avatar is barely visible"
-    p.page.screenshot(path=str(artefacts / "viewer.png"))
     p.page.locator("input[data-morph=jawOpen]").fill("1")
     assert p.weights()["jawOpen"] == pytest.approx(1.0)
     opened = p.canvas()
     assert _changed(rest, opened) > 0.003, "moving the jawOpen slider did not change the canvas"
-    p.page.screenshot(path=str(artefacts / "viewer-jawopen.png"))
+    p.page.screenshot(path=str(artefacts / "viewer.png"))
 
     # a preset sets several morphs at once and the sliders follow
     p.page.locator("button[data-preset=smile]").click()
@@ -266,11 +269,10 @@ def test_open_glb_sliders_presets_and_weights_file(page, site, artefacts, tmp_pa
     p.page.set_input_files("#weights", str(take))
     p.wait("() => window.toonface.player !== null")
     assert "60 frames at 30.0 fps" in p.page.locator("#weightsinfo").text_content()
-    seen = []
-    for _ in range(8):
-        seen.append(p.weights()["jawOpen"])
-        p.page.wait_for_timeout(120)
-    assert max(seen) - min(seen) > 0.2, f"the weights file did not move jawOpen: {seen}"
+    # the take lasts 2 s and loops: jawOpen is seen low and high (page-side sampling, every frame)
+    p.js("""() => { window.jawSeen = []; window.toonface.viewer.onFrame(() =>
+                      window.jawSeen.push(window.toonface.viewer.getWeight('jawOpen'))); }""")
+    p.wait("() => window.jawSeen.some(v => v < 0.3) && window.jawSeen.some(v => v > 0.7)", 20)
     assert p.js("() => window.toonface.viewer.pivot.quaternion.y") != 0, "headYaw did not turn the head"
     p.page.locator("#stopweights").click()
 

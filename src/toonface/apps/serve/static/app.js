@@ -40,6 +40,7 @@ const state = {
   blocked: [],   // requests the page's Content-Security-Policy refused (tasks-vision's usage logging)
 };
 window.toonface = state;
+state.timings.modules = performance.now();   // the page's modules fetched and run
 document.addEventListener("securitypolicyviolation", (e) => state.blocked.push(e.blockedURI));
 
 function setStatus(text, error = false) {
@@ -357,12 +358,16 @@ async function main() {
     if (state.live.running) $("fps").textContent = `${state.live.fps} fps`;
     if (t - lastSync > 150) { syncSliders(); lastSync = t; }
   });
+  $("envlight").checked = Boolean(state.viewer.scene.environment);
   wire();
+  state.timings.wired = performance.now();
   await detectServer();
+  state.timings.server = performance.now();
   // ?avatar=URL opens an avatar at start (a same-origin path: bench/ and scripts use it)
   const url = new URLSearchParams(location.search).get("avatar");
   if (url) await showAvatar(() => state.viewer.loadURL(url), url.split("/").pop());
   else setStatus(state.server ? "drop a portrait to make an avatar, or open a .glb" : "open a .glb from disk");
+  state.timings.ready = performance.now();
   state.ready = true;
 }
 

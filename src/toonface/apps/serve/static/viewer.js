@@ -38,15 +38,17 @@ export class Viewer {
     this.controls.dampingFactor = 0.12;
 
     this.ambient = new THREE.HemisphereLight(0xffffff, 0x404050, 0.6);
+    this.ambientLevel = 0.6;
     this.key = new THREE.DirectionalLight(0xffffff, 2.0);
     this.fill = new THREE.DirectionalLight(0xc8d8ff, 0.5);
     this.fill.position.set(-1, 0.2, 0.8);
     this.scene.add(this.ambient, this.key, this.fill);
     this.setKeyAngle(35);
-    const pmrem = new THREE.PMREMGenerator(this.renderer);
-    this.envMap = pmrem.fromScene(new RoomEnvironment(), 0.04).texture;
-    this.scene.environment = this.envMap;
+    // image-based light from a generated room; its prefiltering costs a software rasteriser
+    // about 15 s of the first frame, so there it waits until asked for (the "room" checkbox)
+    this.envMap = null;
     this.scene.environmentIntensity = 0.5;
+    this.setEnvironment(!this.software);
 
     this.root = null;          // the loaded glTF scene
     this.morphs = new Map();   // name -> [{mesh, index}]
@@ -76,8 +78,19 @@ export class Viewer {
   onFrame(f) { this.frameListeners.push(f); }
 
   setKeyLight(v) { this.key.intensity = v; }
-  setAmbient(v) { this.ambient.intensity = v; }
-  setEnvironment(on) { this.scene.environment = on ? this.envMap : null; }
+  setAmbient(v) {
+    this.ambientLevel = v;
+    this.ambient.intensity = v * (this.scene.environment ? 1 : 1.6);
+  }
+  setEnvironment(on) {
+    if (on && !this.envMap) {
+      const pmrem = new THREE.PMREMGenerator(this.renderer);
+      this.envMap = pmrem.fromScene(new RoomEnvironment(), 0.04).texture;
+      pmrem.dispose();
+    }
+    this.scene.environment = on ? this.envMap : null;
+    this.ambient.intensity = this.ambientLevel * (on ? 1 : 1.6);   // brighter without the room
+  }
   setKeyAngle(deg) {
     const a = THREE.MathUtils.degToRad(deg);
     this.key.position.set(Math.sin(a), 0.6, Math.cos(a));
