@@ -79,6 +79,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--size", default="960x640", help="browser viewport WxH")
+    ap.add_argument("--camera", default="640x480", help="the camera size the page asks for (?camera=WxH)")
     args = ap.parse_args()
     if not (STATIC / "vendor" / "three").is_dir():
         raise SystemExit(f"{STATIC / 'vendor'} is missing: run `make web`")
@@ -103,7 +104,7 @@ def main() -> None:
             version = browser.version
             for _ in range(args.repeats):
                 page = browser.new_page(viewport={"width": width, "height": height}, bypass_csp=True)
-                page.goto(base + "/index.html?avatar=avatar.glb")
+                page.goto(f"{base}/index.html?avatar=avatar.glb&camera={args.camera}")
                 page.wait_for_function("() => window.toonface && window.toonface.ready", timeout=120000)
                 idle.append(rates(page, args.seconds / 2)[0])
                 page.locator("#live").click()
@@ -112,13 +113,14 @@ def main() -> None:
                 live_render.append(render)
                 live_fps.append(detections)
                 detect_ms.append(page.evaluate("() => window.toonface.live.detectMs"))
+                video = page.evaluate("() => window.toonface.live.videoSize")
                 page.close()
             browser.close()
         server.shutdown()
 
     med = statistics.median
     print(f"Chromium {version}, SwiftShader WebGL, viewport {width}x{height}, clip {args.clip.name}, "
-          f"{args.repeats} repeats of {args.seconds:g} s (median; min-max)")
+          f"camera {video[0]}x{video[1]}, {args.repeats} repeats of {args.seconds:g} s (median; min-max)")
     print("| measure | median | min | max |\n|---|---:|---:|---:|")
     for label, xs in [("viewer idle, render fps", idle), ("live, detections/s (page's fps)", live_fps),
                       ("live, render fps", live_render), ("live, detectForVideo ms", detect_ms)]:

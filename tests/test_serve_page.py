@@ -276,6 +276,15 @@ def test_open_glb_sliders_presets_and_weights_file(page, site, artefacts, tmp_pa
     assert p.js("() => window.toonface.viewer.pivot.quaternion.y") != 0, "headYaw did not turn the head"
     p.page.locator("#stopweights").click()
 
+    # animate's JSON forms parse to the same frames (a list, or an object with fps and times)
+    parsed = p.js("""async () => { const { parseWeights } = await import('./weights.js');
+        return [parseWeights('[{"jawOpen": 0.5}, {"jawOpen": 1, "eyeBlinkLeft": 0.2}]', 'a.json'),
+                parseWeights('{"frames": [{"time": 0, "jawOpen": 0}, {"time": 0.04, "jawOpen": 1}]}', 'b.json'),
+                parseWeights('{"fps": 12, "frames": [{"mouthSmileLeft": 1}]}', 'c.json')]; }""")
+    assert parsed[0]["names"] == ["jawOpen", "eyeBlinkLeft"] and parsed[0]["fps"] == 30
+    assert parsed[0]["frames"][1] == {"jawOpen": 1, "eyeBlinkLeft": 0.2}
+    assert parsed[1]["fps"] == pytest.approx(25) and parsed[2]["fps"] == 12
+
     # a bad weights file is reported with its line, not thrown
     bad = tmp_path / "bad.csv"
     bad.write_text("jawOpen,eyeBlinkLeft\n0.1,abc\n")

@@ -260,6 +260,7 @@ async function makeAvatar(event) {
   const form = new FormData();
   form.append("image", chosen, chosen.name);
   for (const el of $("options").elements) if (el.name && el.value !== "") form.append(el.name, el.value);
+  if (!$("rig").checked) form.append("rig", "false");
   $("upload").disabled = true;
   $("job").hidden = false;
   $("progress").value = 0;

@@ -29,6 +29,9 @@ export class Live {
     this.stream = null;
     this.running = false;
     this.mirror = true;
+    // the camera picture asked for: ?camera=WxH, default 640x480
+    const ask = /^(\d{2,4})x(\d{2,4})$/.exec(new URLSearchParams(location.search).get("camera") || "");
+    this.cameraSize = ask ? [Number(ask[1]), Number(ask[2])] : [640, 480];
     this.smoothed = new Map();
     this.head = new THREE.Quaternion();
     this.lastVideoTime = -1;
@@ -55,7 +58,8 @@ export class Live {
         outputFacialTransformationMatrixes: true,
       });
     }
-    this.stream = await navigator.mediaDevices.getUserMedia({ video: { width: 640, height: 480 }, audio: false });
+    const [width, height] = this.cameraSize;
+    this.stream = await navigator.mediaDevices.getUserMedia({ video: { width, height }, audio: false });
     this.video.srcObject = this.stream;
     await this.video.play();
     this.running = true;
@@ -77,6 +81,7 @@ export class Live {
     this.lastT = now;
     if (this.video.currentTime !== this.lastVideoTime) {
       this.lastVideoTime = this.video.currentTime;
+      this.videoSize = [this.video.videoWidth, this.video.videoHeight];
       const t0 = performance.now();
       const result = this.landmarker.detectForVideo(this.video, t0);
       const spent = performance.now() - t0;
