@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -401,6 +402,9 @@ def test_upload_a_photo_through_the_page_reaches_the_viewer(page, server, artefa
     assert p.js("() => window.TOONFACE_STATIC") == "./static/"
     p.page.set_input_files("#photo", str(photo))
     assert p.page.locator("#upload").is_enabled()
+    # no morph targets: the rig is most of the pipeline's time (the other tests view a rigged
+    # avatar made by the same pipeline); the page sends rig=false for this checkbox
+    p.page.locator("#rig").uncheck()
     p.page.screenshot(path=str(artefacts / "upload.png"))
     p.page.locator("#upload").click()
     p.wait("() => window.toonface.job && ['running', 'done', 'failed'].includes(window.toonface.job.status)", 60)
@@ -410,6 +414,14 @@ def test_upload_a_photo_through_the_page_reaches_the_viewer(page, server, artefa
     assert job["status"] == "done" and job["progress"] == pytest.approx(1.0)
     assert p.page.locator("#progress").evaluate("e => e.value") == pytest.approx(1.0)
     links = p.page.locator("#downloads a").evaluate_all("els => els.map(a => a.textContent)")
-    assert "avatar.glb" in links
-    assert set(ARKIT_NAMES) <= set(p.js("() => window.toonface.viewer.morphNames()"))
+    assert {"avatar.glb", "avatar.obj", "preview.png", "report.json"} <= set(links)
+    assert p.js("() => window.toonface.viewer.morphNames()") == []
+    assert "no morph targets" in p.page.locator("#sliders").text_content()
+    shot = p.canvas()
+    background = np.median(shot[:4].reshape(-1, 3), axis=0)
+    assert (np.abs(shot - background).sum(axis=2) > 30).mean() > 0.08, "the made avatar is barely visible"
+    # the result links are the server's files for this job
+    glb = p.page.locator("#downloads a", has_text="avatar.glb").get_attribute("href")
+    with urllib.request.urlopen(urllib.parse.urljoin(server + "/", glb), timeout=10) as r:
+        assert r.read(4) == b"glTF"
     p.page.screenshot(path=str(artefacts / "upload-viewer.png"))
