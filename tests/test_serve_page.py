@@ -425,3 +425,12 @@ def test_upload_a_photo_through_the_page_reaches_the_viewer(page, server, artefa
     with urllib.request.urlopen(urllib.parse.urljoin(server + "/", glb), timeout=10) as r:
         assert r.read(4) == b"glTF"
     p.page.screenshot(path=str(artefacts / "upload-viewer.png"))
+
+    # the server's refusal (415: not an image, though named .png) is shown, the viewer kept
+    fake = tmp_path / "notes.png"
+    fake.write_text("not a picture")
+    p.page.set_input_files("#photo", str(fake))
+    p.page.locator("#upload").click()
+    p.wait("() => window.toonface.error", 30)
+    assert "not an image" in p.page.locator("#status").text_content()
+    assert p.js("() => window.toonface.loaded") == 1

@@ -47,7 +47,7 @@ function setStatus(text, error = false) {
   const el = $("status");
   el.textContent = text;
   el.classList.toggle("error", error);
-  if (error) state.error = text;
+  state.error = error ? text : null;
 }
 
 // ---------------------------------------------------------------- sliders
@@ -181,6 +181,7 @@ async function toggleLive() {
     button.textContent = "Live (webcam)";
     $("video").hidden = true;
     $("fps").textContent = "";
+    state.viewer.setHeadRotation(new THREE.Quaternion());
     setStatus("live mode off");
     return;
   }
