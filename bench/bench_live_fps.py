@@ -80,6 +80,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--size", default="960x640", help="browser viewport WxH")
     ap.add_argument("--camera", default="640x480", help="the camera size the page asks for (?camera=WxH)")
+    ap.add_argument("--delegate", choices=("CPU", "GPU"), default="CPU", help="where the landmarker runs (?delegate=)")
     args = ap.parse_args()
     if not (STATIC / "vendor" / "three").is_dir():
         raise SystemExit(f"{STATIC / 'vendor'} is missing: run `make web`")
@@ -104,7 +105,7 @@ def main() -> None:
             version = browser.version
             for _ in range(args.repeats):
                 page = browser.new_page(viewport={"width": width, "height": height}, bypass_csp=True)
-                page.goto(f"{base}/index.html?avatar=avatar.glb&camera={args.camera}")
+                page.goto(f"{base}/index.html?avatar=avatar.glb&camera={args.camera}&delegate={args.delegate}")
                 page.wait_for_function("() => window.toonface && window.toonface.ready", timeout=120000)
                 idle.append(rates(page, args.seconds / 2)[0])
                 page.locator("#live").click()
@@ -120,7 +121,7 @@ def main() -> None:
 
     med = statistics.median
     print(f"Chromium {version}, SwiftShader WebGL, viewport {width}x{height}, clip {args.clip.name}, "
-          f"camera {video[0]}x{video[1]}, {args.repeats} repeats of {args.seconds:g} s (median; min-max)")
+          f"camera {video[0]}x{video[1]}, delegate {args.delegate}, {args.repeats} repeats of {args.seconds:g} s (median; min-max)")
     print("| measure | median | min | max |\n|---|---:|---:|---:|")
     for label, xs in [("viewer idle, render fps", idle), ("live, detections/s (page's fps)", live_fps),
                       ("live, render fps", live_render), ("live, detectForVideo ms", detect_ms)]:

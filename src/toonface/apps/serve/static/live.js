@@ -32,6 +32,8 @@ export class Live {
     // the camera picture asked for: ?camera=WxH, default 640x480
     const ask = /^(\d{2,4})x(\d{2,4})$/.exec(new URLSearchParams(location.search).get("camera") || "");
     this.cameraSize = ask ? [Number(ask[1]), Number(ask[2])] : [640, 480];
+    // where the landmarker runs: ?delegate=GPU (WebGL) or CPU (wasm, the default)
+    this.delegate = new URLSearchParams(location.search).get("delegate") === "GPU" ? "GPU" : "CPU";
     this.smoothed = new Map();
     this.head = new THREE.Quaternion();
     this.lastVideoTime = -1;
@@ -51,7 +53,7 @@ export class Live {
     if (!this.landmarker) {
       const fileset = await FilesetResolver.forVisionTasks(this.base + "vendor/tasks-vision/wasm");
       this.landmarker = await FaceLandmarker.createFromOptions(fileset, {
-        baseOptions: { modelAssetPath: await modelURL(this.base), delegate: "CPU" },
+        baseOptions: { modelAssetPath: await modelURL(this.base), delegate: this.delegate },
         runningMode: "VIDEO",
         numFaces: 1,
         outputFaceBlendshapes: true,
