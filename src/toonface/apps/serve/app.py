@@ -12,9 +12,11 @@
 
 Every error is JSON ``{"error": message}``.  Nothing is fetched from anywhere but this server.
 """
+import io
 import os
 import shutil
 import tempfile
+import zipfile
 from contextlib import asynccontextmanager
 from dataclasses import asdict
 from importlib import resources
@@ -24,7 +26,7 @@ from typing import Annotated
 from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from PIL import Image, UnidentifiedImageError
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -34,7 +36,7 @@ from toonface.apps.serve.settings import MAX_PIXELS, ServeSettings
 from toonface.apps.validate import EXAGGERATE_RANGE
 from toonface.errors import TemplateError
 from toonface.io.assets import FACE_LANDMARKER, load_model
-from toonface.templates.registry import BODY_TEMPLATES, TEMPLATES, template_spec
+from toonface.templates.registry import BODY_TEMPLATES, DEFAULT_TEMPLATE, TEMPLATES, template_spec
 from toonface.version import __version__
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -47,6 +49,8 @@ DRAIN_LIMIT = 128 * 1024 * 1024
 #: formats that call out to external programs
 IMAGE_FORMATS = ("JPEG", "PNG", "WEBP", "AVIF", "TIFF", "BMP", "GIF")   # JPEG covers MPO
 STYLES = ("toon", "none")
+#: a file made on request: the OBJ with its .mtl and textures in one download
+OBJ_ZIP = "avatar_obj.zip"
 DOCS_STATIC = "/docs-assets"
 MEDIA_TYPES = {".glb": "model/gltf-binary", ".obj": "text/plain", ".mtl": "text/plain",
                ".png": "image/png", ".json": "application/json"}
@@ -139,7 +143,7 @@ def check_options(style, template, exaggerate, body, rig, keep_expression) -> di
     style = (style or "toon").strip().lower()
     if style not in STYLES:
         raise ApiError(400, f"style={style!r}: one of {', '.join(STYLES)} (model files are not taken over HTTP)")
-    template = (template or "builtin").strip().lower()
+    template = (template or DEFAULT_TEMPLATE).strip().lower()
     name, sep, argument = template.partition(":")
     entry = TEMPLATES.get(name)
     offered = [n for n, e in TEMPLATES.items() if e[1] is not True]
@@ -199,16 +203,30 @@ def _display_name(filename: str | None) -> str:
     return clean or "upload"
 
 
+def _obj_zip(folder: Path, names: list[str]) -> Response:
+    """avatar.obj, avatar.mtl and the textures (not the preview) zipped in memory (a few MB)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for name in names:
+            if name.endswith((".obj", ".mtl")):
+                zf.write(folder / name, name, compress_type=zipfile.ZIP_DEFLATED)
+            elif name.endswith(".png") and name != "preview.png":
+                zf.write(folder / name, name, compress_type=zipfile.ZIP_STORED)
+    return Response(buf.getvalue(), media_type="application/zip",
+                    headers={"Content-Disposition": f'attachment; filename="{OBJ_ZIP}"'})
+
+
 def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: int = 20_000_000,
                max_pixels: int = MAX_PIXELS, max_side: int = 2048, job_timeout_s: float = 900.0,
-               static_dir: str | os.PathLike | None = None) -> FastAPI:
+               preload: tuple[str, ...] | None = None, static_dir: str | os.PathLike | None = None) -> FastAPI:
     """The server: jobs under ``data_dir`` run by ``workers`` processes, at most ``queue``
     waiting; uploads up to ``max_upload_bytes`` and ``max_pixels``, downscaled to ``max_side``
-    before fitting; a job running longer than ``job_timeout_s`` is stopped.  The workers start
+    before fitting; a job running longer than ``job_timeout_s`` is stopped; each worker loads the
+    templates in ``preload`` (None: the default template) before it takes jobs.  The workers start
     with the app (its lifespan) and stop with it."""
     settings = ServeSettings(data_dir=str(Path(data_dir).resolve()), workers=workers, queue=queue,
                              max_upload_bytes=max_upload_bytes, max_pixels=max_pixels, max_side=max_side,
-                             job_timeout_s=job_timeout_s)
+                             job_timeout_s=job_timeout_s, preload=tuple(preload) if preload else None)
     static = Path(static_dir) if static_dir else STATIC_DIR
     manager = JobManager(settings, JobStore(settings.data_dir))
     landmarker = load_model(FACE_LANDMARKER)            # a missing or damaged model stops the start here
@@ -231,6 +249,10 @@ def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: 
     @app.exception_handler(StarletteHTTPException)     # FastAPI's HTTPException and the router's 404/405
     async def http_error(request: Request, exc: StarletteHTTPException):
         return _error(exc.status_code, str(exc.detail), getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)       # anything unexpected: still JSON (and logged by uvicorn)
+    async def internal_error(request: Request, exc: Exception):
+        return _error(500, f"internal error ({type(exc).__name__})")
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError):
@@ -282,7 +304,7 @@ def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: 
                          415: {"description": "not an image"}, 503: {"description": "the queue is full"}})
     def create_avatar(image: Annotated[UploadFile, File(description="the portrait: JPEG, PNG, WebP, TIFF, BMP or GIF")],
                       style: Annotated[str | None, Form(description="toon (default) or none (already a cartoon)")] = None,
-                      template: Annotated[str | None, Form(description="builtin (default) or makehuman[:head|bust|full]")] = None,
+                      template: Annotated[str | None, Form(description=f"makehuman[:head|bust|full] or builtin (default {DEFAULT_TEMPLATE})")] = None,
                       exaggerate: Annotated[str | None, Form(description="toon style: 0..1 (default 0.5)")] = None,
                       body: Annotated[str | None, Form(description="makehuman: head, bust (default) or full")] = None,
                       rig: Annotated[str | None, Form(description="false: no morph targets (a static head, fast)")] = None,
@@ -313,7 +335,8 @@ def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: 
             view = manager.view(job_id)
         except UnknownJob:
             raise ApiError(404, "no such avatar") from None
-        view["files"] = {name: f"{UPLOAD_PATH}/{job_id}/{name}" for name in view["files"]}
+        names = view["files"] + ([OBJ_ZIP] if "avatar.obj" in view["files"] else [])
+        view["files"] = {name: f"{UPLOAD_PATH}/{job_id}/{name}" for name in names}
         return view
 
     @app.get(UPLOAD_PATH + "/{job_id}", summary="A job's status",
@@ -321,7 +344,9 @@ def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: 
     def avatar_status(job_id: str):
         return JSONResponse(_view(job_id), headers={"Cache-Control": "no-store"})
 
-    @app.get(UPLOAD_PATH + "/{job_id}/{name}", summary="A result file: avatar.glb, avatar.obj, preview.png, report.json, ...",
+    @app.get(UPLOAD_PATH + "/{job_id}/{name}",
+             summary="A result file: avatar.glb, avatar.obj, preview.png, report.json, ..., avatar_obj.zip (the OBJ, "
+                     "its .mtl and textures)",
              responses={404: {"description": "unknown id or file"}, 409: {"description": "not finished yet"},
                         415: {"description": "the job failed: the upload was not a decodable image"},
                         422: {"description": "the job failed: the face could not be used"}})
@@ -331,6 +356,8 @@ def create_app(data_dir, *, workers: int = 1, queue: int = 8, max_upload_bytes: 
             raise ApiError(view["error_code"] or 500, view["error"] or "the job failed")
         if view["status"] != "done":
             raise ApiError(409, f"not finished yet ({view['status']})")
+        if name == OBJ_ZIP and name in view["files"]:
+            return _obj_zip(manager.store.result_dir(job_id), [n for n in view["files"] if n != OBJ_ZIP])
         if not FILE_RE.fullmatch(name) or name not in view["files"]:
             raise ApiError(404, f"{name}: no such file (this avatar has {', '.join(view['files'])})")
         path = manager.store.result_dir(job_id) / name

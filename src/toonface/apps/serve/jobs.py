@@ -170,8 +170,9 @@ class WorkerProcess:
         self.stopping = False
 
 
-def worker_command() -> list[str]:
-    return [sys.executable, "-m", "toonface.apps.serve.worker"]
+def worker_command(preload: tuple[str, ...] | None = None) -> list[str]:
+    """The worker's command line; ``preload``: the template specs it loads before it is ready."""
+    return [sys.executable, "-m", "toonface.apps.serve.worker", *(f"--preload={p}" for p in preload or ())]
 
 
 class JobManager:
@@ -181,7 +182,7 @@ class JobManager:
 
     def __init__(self, settings: ServeSettings, store: JobStore | None = None, command: list[str] | None = None):
         self.settings = settings
-        self.command = command or worker_command()     # another program speaking worker.py's protocol
+        self.command = command or worker_command(settings.preload)   # or a program speaking worker.py's protocol
         self.store = store or JobStore(settings.data_dir)
         self.lock = threading.RLock()
         self.jobs: dict[str, Job] = {}
@@ -336,7 +337,9 @@ class JobManager:
             ready = sum(1 for w in live if w.ready)
             problems = sorted({w.warmup_error for w in live if w.warmup_error})
             gave_up = sum(1 for i, w in enumerate(self.workers) if w is None and self.early_deaths[i] >= RESPAWN_LIMIT)
-            status = "ok" if ready and not problems else ("degraded" if problems or gave_up else "starting")
+            # ok: a worker takes jobs (a template it could not preload is listed in problems and
+            # fails only the jobs that ask for it); degraded: no worker could be started at all
+            status = "ok" if ready else ("degraded" if gave_up == len(self.workers) else "starting")
             counts = {s: 0 for s in STATUSES}
             for j in self.jobs.values():
                 counts[j.status] += 1
