@@ -373,7 +373,7 @@ def server(tmp_path_factory):
     data = tmp_path_factory.mktemp("serve-data")
     env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
     proc = subprocess.Popen([sys.executable, "-m", "toonface", "serve", "--host", "127.0.0.1", "--port", str(port),
-                             "--data", str(data), "--workers", "1"], env=env,
+                             "--data", str(data), "--workers", "1", "--preload", "builtin", "-q"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
     try:
@@ -405,6 +405,7 @@ def test_upload_a_photo_through_the_page_reaches_the_viewer(page, server, artefa
     # no morph targets: the rig is most of the pipeline's time (the other tests view a rigged
     # avatar made by the same pipeline); the page sends rig=false for this checkbox
     p.page.locator("#rig").uncheck()
+    p.page.locator("select[name=template]").select_option("builtin")   # the one the server preloaded
     p.page.screenshot(path=str(artefacts / "upload.png"))
     p.page.locator("#upload").click()
     p.wait("() => window.toonface.job && ['running', 'done', 'failed'].includes(window.toonface.job.status)", 60)
@@ -414,7 +415,8 @@ def test_upload_a_photo_through_the_page_reaches_the_viewer(page, server, artefa
     assert job["status"] == "done" and job["progress"] == pytest.approx(1.0)
     assert p.page.locator("#progress").evaluate("e => e.value") == pytest.approx(1.0)
     links = p.page.locator("#downloads a").evaluate_all("els => els.map(a => a.textContent)")
-    assert {"avatar.glb", "avatar.obj", "preview.png", "report.json"} <= set(links)
+    assert {"avatar.glb", "preview.png", "report.json"} <= set(links)
+    assert {"avatar.obj", "avatar_obj.zip"} & set(links)
     assert p.js("() => window.toonface.viewer.morphNames()") == []
     assert "no morph targets" in p.page.locator("#sliders").text_content()
     shot = p.canvas()

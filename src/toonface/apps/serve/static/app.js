@@ -224,7 +224,9 @@ async function showAvatar(load, label) {
 function setDownloads(files) {
   const box = $("downloads");
   box.textContent = "";
-  for (const name of ["avatar.glb", "avatar.obj", "preview.png", "report.json"]) {
+  // avatar_obj.zip: the OBJ with its .mtl and textures, when the server offers it
+  const names = ["avatar.glb", files && files["avatar_obj.zip"] ? "avatar_obj.zip" : "avatar.obj", "preview.png", "report.json"];
+  for (const name of names) {
     if (!files || !files[name]) continue;
     const a = document.createElement("a");
     a.href = files[name];
