@@ -41,14 +41,17 @@ from toonface.templates.registry import DEFAULT_TEMPLATE, get_template
 
 #: rough share of a job's time per stage (the rig is ~90 % of a rigged job on the sample
 #: portrait); a job without a rig leaves the rig out and spreads the rest
-STAGE_WEIGHTS = {"load": 0.01, "detect": 0.02, "stylize": 0.02, "template": 0.01, "coarse": 0.02,
-                 "fine": 0.01, "texture": 0.04, "rig": 0.80, "eyes": 0.01, "export": 0.06}
-assert set(STAGE_WEIGHTS) == set(STAGES) | {"export"}
+# each stage's rough share of a job (the MakeHuman bust, the default; progress only): a stage
+# missing here counts DEFAULT_STAGE_WEIGHT, so a new pipeline stage cannot stop a worker
+STAGE_WEIGHTS = {"load": 0.01, "detect": 0.05, "stylize": 0.04, "template": 0.01, "coarse": 0.05,
+                 "fine": 0.02, "texture": 0.15, "rig": 0.35, "eyes": 0.03, "hair": 0.07, "export": 0.22}
+DEFAULT_STAGE_WEIGHT = 0.02
 
 
 def stage_starts(rig: bool) -> dict[str, float]:
     """Each stage's start as a fraction of the job (0 for load; the stages in pipeline order)."""
-    weights = {k: (0.0 if k == "rig" and not rig else w) for k, w in STAGE_WEIGHTS.items()}
+    weights = {k: (0.0 if k == "rig" and not rig else STAGE_WEIGHTS.get(k, DEFAULT_STAGE_WEIGHT))
+               for k in (*STAGES, "export")}
     total = sum(weights.values())
     starts, acc = {}, 0.0
     for name in (*STAGES, "export"):
