@@ -85,7 +85,9 @@ def test_options_body_builds_that_kind():
     import toonface
     from toonface.pipeline import Options, fit_face
 
-    fit = fit_face(toonface.sample_portrait(512), Options(template="makehuman", body="head", style="none"))
+    # (the head kind's own measured response is not what this checks: skipped, ~20 s)
+    fit = fit_face(toonface.sample_portrait(512), Options(template="makehuman", body="head", style="none",
+                                                          detector_response=False))
     assert fit.template.kind == "head"
 
 
