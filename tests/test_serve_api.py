@@ -58,7 +58,12 @@ class Server:
         self.url = f"http://127.0.0.1:{m.group(1)}"
         threading.Thread(target=self.proc.stdout.read, daemon=True).start()   # keep the pipe drained
         self.client = httpx.Client(base_url=self.url, timeout=60)
-        self.wait_ready()
+        try:
+            self.wait_ready()
+        except BaseException:    # a server that never got ready must not outlive the test run
+            self.proc.kill()
+            self.proc.wait(timeout=30)
+            raise
 
     def wait_ready(self, timeout: float = 120) -> dict:
         """Until /healthz answers with every worker ready."""

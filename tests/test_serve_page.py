@@ -365,10 +365,7 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    """`toonface serve` on loopback (skipped until the server exists)."""
-    if importlib.util.find_spec("toonface.apps.serve") is None or not list(
-            (REPO / "src" / "toonface" / "apps" / "serve").glob("*.py")):
-        pytest.skip("toonface.apps.serve (the server) is not in this tree yet")
+    """`toonface serve` on loopback."""
     port = _free_port()
     data = tmp_path_factory.mktemp("serve-data")
     env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
