@@ -61,12 +61,14 @@ _NORMAL_DELTA_EPS = 1e-6  # normal-delta components below this count as zero (fl
 
 # -- geometry helpers (also used by export_obj) -----------------------------------------------
 _PNG_MEMO: dict[bytes, bytes] = {}
+PNG_MEMO_ENTRIES = 8     # an avatar's textures: atlas, two eyes, hair, with room to spare
 
 
 def png_bytes(image: np.ndarray) -> bytes:
-    """PNG encoding of an (h, w), (h, w, 3) or (h, w, 4) uint8 image.  The last encoding is
-    remembered by the pixels' digest: ``Avatar.save`` writes the same texture into the glb and
-    beside the obj, and a 4096 x 2048 atlas takes most of a second to encode."""
+    """PNG encoding of an (h, w), (h, w, 3) or (h, w, 4) uint8 image.  The last
+    ``PNG_MEMO_ENTRIES`` encodings are remembered by the pixels' digest: ``Avatar.save`` writes
+    the same textures (atlas, eyes, hair) into the glb and beside the obj, and a 4096 x 2048
+    atlas takes most of a second to encode."""
     import hashlib
 
     from PIL import Image
@@ -81,7 +83,8 @@ def png_bytes(image: np.ndarray) -> bytes:
         return hit
     buf = io.BytesIO()
     Image.fromarray(arr).save(buf, format="PNG")
-    _PNG_MEMO.clear()
+    while len(_PNG_MEMO) >= PNG_MEMO_ENTRIES:
+        del _PNG_MEMO[next(iter(_PNG_MEMO))]     # the oldest (dicts keep insertion order)
     _PNG_MEMO[key] = buf.getvalue()
     return _PNG_MEMO[key]
 
