@@ -31,10 +31,12 @@ def _jump(out: np.ndarray, disc: np.ndarray) -> float:
 
 
 def test_image_layer_meets_the_base_without_a_seam():
-    from toonface.templates.ict.texture import _fill_holes, blend_into_base
+    from scipy import ndimage
+
+    from toonface.templates.ict.texture import blend_into_base
 
     base, image, inside = _scene()
-    disc = _fill_holes(inside)
+    disc = ndimage.binary_fill_holes(inside)
     # no feather: what is measured is the matching alone (a feather only blurs a seam)
     hard = blend_into_base(base, image, inside, reach=0, feather=0)
     soft = blend_into_base(base, image, inside, reach=12, feather=0)

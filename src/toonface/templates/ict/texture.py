@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from toonface.fit.coarse import project_orthographic
 from toonface.fit.eyes import iris_angle_on_ball, iris_colour, measure_iris, paint_eye
@@ -412,7 +413,7 @@ def blend_into_base(base: np.ndarray, image: np.ndarray, inside: np.ndarray,
     img, bas = image, base
     holes = np.zeros(inside.shape, bool)
     if reach > 0:
-        filled = _fill_holes(inside)
+        filled = ndimage.binary_fill_holes(inside)
         f8 = filled.astype(np.uint8)
         # the rim band a few texels in: the toon style's outlines run along the face oval itself
         rim = inside & cv2.erode(f8, k3, iterations=3).astype(bool) & ~cv2.erode(f8, k3, iterations=7).astype(bool)
@@ -461,22 +462,13 @@ def inset_outer(inside: np.ndarray, fraction: float = CARTOON_INSET) -> np.ndarr
     if n < 1:
         return inside
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * n + 1, 2 * n + 1))
-    return inside & cv2.erode(_fill_holes(inside).astype(np.uint8), k).astype(bool)
+    return inside & cv2.erode(ndimage.binary_fill_holes(inside).astype(np.uint8), k).astype(bool)
 
 
 def _fade(d: np.ndarray, length: float) -> np.ndarray:
     """1 at distance 0, 0 from ``length`` on, smooth (1 - smoothstep)."""
     t = np.clip(d / length, 0.0, 1.0)
     return 1.0 - t * t * (3.0 - 2.0 * t)
-
-
-def _fill_holes(mask: np.ndarray) -> np.ndarray:
-    """``mask`` with its enclosed holes filled: everything not reachable from the border
-    through unmasked texels."""
-    m = np.pad(mask.astype(np.uint8), 1)
-    flood = m.copy()
-    cv2.floodFill(flood, np.zeros((m.shape[0] + 2, m.shape[1] + 2), np.uint8), (0, 0), 2)
-    return (flood != 2)[1:-1, 1:-1]
 
 
 # ICT's helper meshes that only make sense with translucent / alpha-tested shading (Unreal's eye
