@@ -318,7 +318,7 @@ class JobManager:
     def delete(self, job_id: str) -> None:
         """Forget the job and remove its folder; a running job's worker is stopped first."""
         with self.lock:
-            job = self._job(job_id)
+            self._job(job_id)                       # UnknownJob (404) for an id it does not hold
             del self.jobs[job_id]
             if job_id in self.waiting:
                 self.waiting.remove(job_id)

@@ -16,12 +16,11 @@ from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks.topology import ARKIT_NAMES
 from toonface.templates.base import AvatarParts
 from toonface.templates.builtin.rig import gaze_shapes
-from toonface.templates.ict.texture import pad_across_seams, raster_uv
 from toonface.templates.makehuman.body import BodyMesh, build_body, hm08_to_metres, submesh
 from toonface.templates.makehuman.data import CREDIT, DECIMETRES_TO_METRES, base_mesh, face_unit
 from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
-from toonface.templates.makehuman.texture import PAD_TEXELS, base_colours
+from toonface.templates.makehuman.texture import base_atlas
 from toonface.types import Eyeball, Skin, Texture
 
 RIG_CREDIT = ("Bone placement and rest frames: TalkingHead's hm08 rig (talkinghead.mpfbskel, MIT, "
@@ -36,14 +35,11 @@ IRIS_ANGLE = 0.50     # radians from the eyeball's front pole
 
 def outfit_texture(kind: str, size: int = TEXTURE_SIZE) -> np.ndarray:
     """(size, size, 3) uint8 in MakeHuman's UV layout: the fitted avatars' base layer
-    (texture.base_colours) with no photo: :data:`NEUTRAL_SKIN_RGB` skin and the plain outfit
+    (texture.base_atlas) with no photo: :data:`NEUTRAL_SKIN_RGB` skin and the plain outfit
     in its default colour (a shirt, darker trousers, shoes), so the mean body is never bare;
     teeth, tongue, mouth and sockets in their colours."""
     model = makehuman_template(kind)
-    base = base_colours(model, model.vertices, {"skin": np.asarray(NEUTRAL_SKIN_RGB, np.float64)})
-    attr = np.column_stack([base / 255.0, np.ones(len(base))])
-    img = raster_uv(model.uv, model.faces, attr, (size, size), dtype="f1")
-    return pad_across_seams(img[..., :3], img[..., 3] > 127, PAD_TEXELS)
+    return base_atlas(model, model.vertices, {"skin": np.asarray(NEUTRAL_SKIN_RGB, np.float64)}, size)
 
 
 def eye_texture(width: int = 256, height: int = 128) -> np.ndarray:

@@ -103,7 +103,6 @@ class MakeHumanTemplate:
             rest, removed = neutralise(model, rest, coeffs if coeffs is not None else obs.blendshapes)
             system = rig_system(model)
             rest, closed = close_lips(model, rest[weld], system.head.skin, system.skin_faces)
-            rest = rest[weld]
             if closed:
                 corrections.append(closed)
         rest, untangled = untangle_mouth(model, rest[weld])

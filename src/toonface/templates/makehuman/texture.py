@@ -129,6 +129,15 @@ def base_colours(model: FaceModel, vertices: np.ndarray, colours: dict[str, np.n
     return col
 
 
+def base_atlas(model: FaceModel, vertices: np.ndarray, colours: dict[str, np.ndarray], size: int) -> np.ndarray:
+    """(size, size, 3) uint8: layer 1, :func:`base_colours` rasterised in MakeHuman's UV layout
+    and padded across the islands' seams."""
+    base = base_colours(model, vertices, colours)
+    attr = np.column_stack([base / 255.0, np.ones(len(base))])
+    img = raster_uv(model.uv, model.faces, attr, (size, size), dtype="f1")
+    return pad_across_seams(img[..., :3], img[..., 3] > 127, PAD_TEXELS)
+
+
 def image_layer(model: FaceModel, pose: Pose, vertices: np.ndarray, obs: FaceObservation,
                 image_size: tuple[int, int], size: int):
     """``mapx``, ``mapy`` (size, size) float32: the input pixel each atlas texel samples, and
@@ -186,9 +195,6 @@ def build_texture_makehuman(model: FaceModel, pose: Pose, vertices: np.ndarray, 
         # UV island meets the body's, which the edge matching cannot reach)
         seen = cv2.remap(image, mapx, mapy, cv2.INTER_LINEAR)[inside].astype(np.float64)
         colours["skin"] = 0.5 * colours["skin"] + 0.5 * np.median(seen, axis=0)
-    base = base_colours(model, vertices, colours)
-    attr = np.column_stack([base / 255.0, np.ones(len(base))])
-    base_img = raster_uv(model.uv, model.faces, attr, (size, size), dtype="f1")
-    atlas = pad_across_seams(base_img[..., :3], base_img[..., 3] > 127, PAD_TEXELS)
+    atlas = base_atlas(model, vertices, colours, size)
     paste_image_layer(atlas, image, mapx, mapy, inside, (size, size))
     return Texture(uv=np.asarray(model.uv, np.float64), image=np.ascontiguousarray(atlas))
