@@ -55,12 +55,16 @@ BELOW_HEAD_M = 0.07    # renders frame a body avatar's vertices above this far u
 
 
 def head_frame(avatar) -> np.ndarray:
-    """The vertices the renders frame: the head and some neck of an avatar whose skeleton has
-    a ``Head`` joint (a bust or a body), else render/gl.py's preview frame (a face)."""
+    """The vertices the renders frame: the head, its hair and some neck of an avatar whose
+    skeleton has a ``Head`` joint (a bust or a body), else render/gl.py's preview frame (a face).
+    (Not render/gl.py's ``preview_frame(avatar, below, width)``: older trees' takes no limits.)"""
     skeleton = getattr(avatar, "skeleton", None)
     if skeleton is None or "Head" not in skeleton.names:
         return preview_frame(avatar)
     v = np.asarray(avatar.vertices)
+    hair = getattr(avatar, "hair", None)
+    if hair is not None:   # the hair stands above the scalp: frame it too (as the preview does)
+        v = np.concatenate([v, np.asarray(hair.vertices, v.dtype)])
     head_y = float(skeleton.positions[skeleton.names.index("Head"), 1])
     return v[v[:, 1] > head_y - BELOW_HEAD_M]
 
