@@ -7,6 +7,8 @@ is missing.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import khronos_report, needs_gl
@@ -102,7 +104,7 @@ def test_front_outline_follows_the_photo(built):
     from toonface.render.gl import image_view, render_meshes
 
     avatar, fit, model = built
-    region = segment_hair(fit.pixels, fit.observation)
+    region = segment_hair(fit.pixels, fit.observation.landmarks, fit.observation.person_mask)
     assert region is not None
     h, w = fit.pixels.shape[:2]
     black, white = np.zeros((2, 2, 3), np.uint8), np.full((2, 2, 3), 255, np.uint8)
@@ -116,21 +118,27 @@ def test_front_outline_follows_the_photo(built):
 
 
 def test_bald_portrait_gets_no_hair(built):
-    """The same portrait with its hair painted in its skin colour: no region, no hair mesh."""
+    """The same portrait with its hair painted in its skin colour: no region, no hair mesh; and
+    the hair mesh follows the cartoon's drawn hair (none drawn, none made)."""
     from toonface.templates.base import AvatarParts
     from toonface.templates.makehuman.hair import makehuman_hair
 
     avatar, fit, model = built
-    region = segment_hair(fit.pixels, fit.observation)
+    region = segment_hair(fit.pixels, fit.observation.landmarks, fit.observation.person_mask)
     lm = fit.observation.landmarks[:, :2]
     x0, y0 = lm[mpt.RIGHT_EYE_LOWER].min(axis=0)
     cheek = fit.pixels[int(y0) + 12:int(y0) + 30, int(x0):int(x0) + 20].reshape(-1, 3)
     bald = fit.pixels.copy()
     bald[region.mask] = np.median(cheek, axis=0).astype(np.uint8)
-    assert segment_hair(bald, fit.observation) is None
+    assert segment_hair(bald, fit.observation.landmarks, fit.observation.person_mask) is None
     parts = AvatarParts(avatar.vertices, avatar.faces, avatar.texture, avatar.expressions, avatar.eyeballs,
                         skeleton=avatar.skeleton, skin=avatar.skin)
-    assert makehuman_hair(model, parts, avatar.camera, bald, fit.observation) is None
+    # the segmentation of the bald image (as --style none has it), and a cartoon that drew no hair
+    assert fit.observation.hair_mask is not None and fit.observation.hair_mask.any()
+    assert makehuman_hair(model, parts, avatar.camera, bald, replace(fit.observation, hair_mask=None)) is None
+    no_hair = replace(fit.observation, hair_mask=np.zeros_like(fit.observation.hair_mask))
+    assert makehuman_hair(model, parts, avatar.camera, fit.pixels, no_hair) is None
+    assert makehuman_hair(model, parts, avatar.camera, fit.pixels, fit.observation) is not None
 
 
 def _edges(faces: np.ndarray) -> np.ndarray:

@@ -129,6 +129,8 @@ def fit_face(image: LoadedImage, options: Options | None = None, timer: Timer | 
                 obs = replace(obs, landmarks=styled.landmarks)
             if styled.person_mask is not None and obs.person_mask is not None:
                 obs = replace(obs, person_mask=styled.person_mask)   # moved with the image by the warp
+            if styled.hair_mask is not None:
+                obs = replace(obs, hair_mask=styled.hair_mask)       # the drawn hair: the 3D hair follows it
     with timer.stage("template"):
         template = get_template(template_spec(opt.template, opt.body))
     with timer.stage("coarse"):

@@ -61,6 +61,8 @@ class FaceObservation:
     face_index : which of the detected faces this is (sorted largest first).
     num_faces : how many faces the detector found.
     person_mask : (h, w) float32 in [0, 1] from the selfie segmenter, or None.
+    hair_mask : (h, w) bool, the hair region the stylizer drew (the cartoon's), or None: then the
+        hair stage segments the image itself (fit/hair.py).
     """
 
     landmarks: np.ndarray
@@ -70,6 +72,7 @@ class FaceObservation:
     face_index: int = 0
     num_faces: int = 1
     person_mask: np.ndarray | None = None
+    hair_mask: np.ndarray | None = None
 
     @property
     def bbox(self) -> tuple[float, float, float, float]:

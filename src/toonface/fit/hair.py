@@ -6,14 +6,23 @@ There is no hair model in the project; the region comes from what is already det
    the mask was not computed, an ellipse about the face three face widths wide;
 2. **not face**: the face oval of the landmarks, below the brows' top, is never hair (a fringe
    above the brows is allowed);
-3. **colour**: skin is the cheeks' median (CIELAB), hair's seed the median of the person's
-   non-skin pixels in a band above the face oval.  No seed (the band is skin or background:
-   a bald head, a hat of skin tone) means no hair.  Every person pixel in a box about the head
-   is then given to the nearer of the two colours (and must lie within ``HAIR_SPREAD`` times
-   the seed's robust spread of the hair colour);
-4. **connected**: only the components touching the band above the head (hair is one mass on
-   the head; a jumper of the same colour below the chin is not hair), closed and hole-filled.
+3. **colour**: skin is the cheeks' median (CIELAB), or the forehead's where that is lit skin
+   rather than a fringe; hair's seed the median of the person's non-skin pixels in a band above
+   the face oval.  No seed (the band is skin or background: a bald head, a hat of skin tone)
+   means no hair.  Every person pixel in a box about the head is then given to the nearer of
+   the two colours (and must lie within ``HAIR_SPREAD`` times the seed's robust spread of the
+   hair colour);
+4. **the head** (above the nose's base): only the components touching the band above the head
+   (hair is one mass on the head), columns filled down to the face, holes filled;
+5. **hanging hair** (below it, :func:`hanging_hair`): only what hangs from the head's hair down
+   the sides of the face, in locks, beside the neck.  A suit, a dark collar or a shadowed neck
+   under a short cut is the hair's colour but starts under an ear, the jaw or the background,
+   so it is never hair (the old single connected region gave short-haired men in suits
+   shoulder-length hair).
 
+:func:`hair_region` is what the templates call: the cartoon's drawn hair when the stylizer drew
+one (it is :func:`segment_hair` run on the warped photo, so the 2D and the 3D hair agree), else
+:func:`segment_hair` on the image itself.
 :func:`segment_hair` returns the mask, the hair colour (median RGB of the mask) and the facts
 the mesh builders use (top row, lowest row at each side of the face).
 """
@@ -38,6 +47,12 @@ MIN_CLUSTER_SHARE = 0.08     # of the seed pixels: smaller clusters are noise
 BOX_SIDE, BOX_ABOVE, BOX_BELOW = 0.9, 1.0, 1.0   # the search box about the face, in face widths/heights
 FOREHEAD_KEEP = 0.2         # skin colour this close above the face oval (face heights) stays skin
 MIN_AREA_FRACTION = 0.04     # of the face oval's area: less hair than this is no hair
+FOREHEAD_DARKER = 8.0        # CIELAB L: a forehead sample darker than the cheeks by more is a fringe, not skin
+FOREHEAD_CHROMA = 12.0       # CIELAB a/b: ... or one whose colour differs by more (a lit forehead is only lighter)
+HANG_FROM = 2                # MediaPipe point under the nose: below its row hair must hang from the head's
+HANG_COVER = 0.6             # of the rows from the eyes down to the split: hair there for hair to hang below
+LOCK_WIDTH = 0.15           # of the face width: hanging hair narrower than this is an edge, not a lock
+NECK_HALF_WIDTH = 0.25       # of the face width: no hair hangs in front of the neck's middle
 
 
 @dataclass(frozen=True)
@@ -71,11 +86,16 @@ def _polygon_mask(shape: tuple[int, int], polygon: np.ndarray) -> np.ndarray:
     return out.astype(bool)
 
 
-def person_region(obs: FaceObservation, shape: tuple[int, int]) -> np.ndarray:
+def _bbox(landmarks: np.ndarray) -> tuple[float, float, float, float]:
+    p = landmarks[:, :2]
+    return float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max())
+
+
+def person_region(landmarks: np.ndarray, person_mask: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
     """(h, w) bool: the segmenter's person mask, or an ellipse about the face when it is absent."""
-    if obs.person_mask is not None and obs.person_mask.shape == shape:
-        return obs.person_mask > 0.5
-    x0, y0, x1, y1 = obs.bbox
+    if person_mask is not None and person_mask.shape == shape:
+        return person_mask > 0.5
+    x0, y0, x1, y1 = _bbox(landmarks)
     out = np.zeros(shape, np.uint8)
     centre = (int(round(0.5 * (x0 + x1))), int(round(0.5 * (y0 + y1))))
     axes = (int(round(1.5 * (x1 - x0))), int(round(1.4 * (y1 - y0))))
@@ -91,14 +111,24 @@ def face_region(lm: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return oval & (rows >= brow_top)
 
 
+def _box_median(lab: np.ndarray, x0: float, x1: float, y0: float, y1: float) -> np.ndarray | None:
+    """(3,) median of ``lab`` in the box (pixels, clipped to the image), or None when empty."""
+    h, w = lab.shape[:2]
+    xa, xb = int(max(0, x0)), int(min(w, x1))
+    ya, yb = int(max(0, y0)), int(min(h, y1))
+    if xb <= xa or yb <= ya:
+        return None
+    return np.median(lab[ya:yb, xa:xb].reshape(-1, 3), axis=0)
+
+
 def skin_colour(lab: np.ndarray, lm: np.ndarray) -> np.ndarray:
     """(3,) CIELAB median of the two cheeks (boxes under the eyes, beside the nose)."""
-    h, w = lab.shape[:2]
     fw = float(lm[:, 0].max() - lm[:, 0].min())
     samples = []
     for eye, mouth in ((mpt.RIGHT_EYE_LOWER, 61), (mpt.LEFT_EYE_LOWER, 291)):
         cx = 0.5 * (lm[eye, 0].mean() + lm[mouth, 0])
         top, bottom = lm[eye, 1].max() + 0.04 * fw, lm[mouth, 1] - 0.04 * fw
+        h, w = lab.shape[:2]
         half = 0.06 * fw
         x0, x1 = int(max(0, cx - half)), int(min(w, cx + half))
         y0, y1 = int(max(0, top)), int(min(h, max(top + 2, bottom)))
@@ -107,6 +137,31 @@ def skin_colour(lab: np.ndarray, lm: np.ndarray) -> np.ndarray:
     if not samples:
         return np.median(lab.reshape(-1, 3), axis=0)
     return np.median(np.concatenate(samples), axis=0)
+
+
+def forehead_colour(lab: np.ndarray, lm: np.ndarray, cheeks: np.ndarray) -> np.ndarray | None:
+    """(3,) CIELAB median of the forehead between the brows' inner ends, from the brows up to the
+    face oval's top, when it is skin (not darker than the cheeks by ``FOREHEAD_DARKER`` and within
+    ``FOREHEAD_CHROMA`` of their colour: a lit forehead is lighter than the cheeks, a fringe over
+    it darker), else None."""
+    inner = lm[[107, 336]]                     # the brows' inner ends
+    brow_top = float(lm[np.concatenate([mpt.RIGHT_BROW, mpt.LEFT_BROW]), 1].min())
+    top = float(lm[10, 1])
+    x0, x1 = float(inner[:, 0].min()), float(inner[:, 0].max())
+    med = _box_median(lab, x0, x1, top + 0.15 * (brow_top - top), brow_top - 0.1 * (brow_top - top))
+    if med is None or med[0] < cheeks[0] - FOREHEAD_DARKER or np.linalg.norm(med[1:] - cheeks[1:]) > FOREHEAD_CHROMA:
+        return None
+    return med
+
+
+def skin_distance(lab: np.ndarray, lm: np.ndarray) -> np.ndarray:
+    """(h, w) CIELAB distance of each pixel to the nearer of the cheeks' and the forehead's skin."""
+    cheeks = skin_colour(lab, lm)
+    d = np.linalg.norm(lab - cheeks, axis=2)
+    forehead = forehead_colour(lab, lm, cheeks)
+    if forehead is not None:
+        d = np.minimum(d, np.linalg.norm(lab - forehead, axis=2))
+    return d
 
 
 def hair_clusters(seed_lab: np.ndarray, k: int = HAIR_CLUSTERS) -> tuple[np.ndarray, np.ndarray]:
@@ -142,24 +197,62 @@ def fill_columns(mask: np.ndarray, face: np.ndarray, fillable: np.ndarray) -> np
     return mask | (above & below & ~face & fillable)
 
 
-def segment_hair(image: np.ndarray, obs: FaceObservation) -> HairRegion | None:
-    """The hair region of ``image`` (h, w, 3 uint8) about the face ``obs`` (module docstring),
-    or None when the portrait shows no hair (bald, shaved, or hair hidden)."""
+def hanging_hair(head_hair: np.ndarray, cand: np.ndarray, split: int, eye_row: int, neck: tuple[float, float],
+                 gap: int, min_width: int) -> np.ndarray:
+    """(h, w) bool: hair below row ``split`` (the nose's base), which must hang from the head's
+    hair: in each column, the unbroken run of candidate pixels (``cand``, vertical gaps up to
+    ``gap`` rows bridged) under a column whose ``head_hair`` covers at least ``HANG_COVER`` of
+    the rows from ``eye_row`` to the split (the side of the head is hair all the way down),
+    outside the neck's columns ``neck`` (x0, x1); then only what is at least ``min_width``
+    columns wide and still joins the split row, widened by up to ``min_width`` into the candidates
+    beside it (not the straight-down columns' hard edges).  A dark collar or a suit below a short
+    haircut starts under skin (an ear, the jaw, the neck) or background, not under hair, so it
+    never starts a run; long hair falling past the jaw does."""
+    h, w = cand.shape
+    out = np.zeros((h, w), bool)
+    if split >= h or split <= 0:
+        return out
+    bridged = cand if gap < 2 else cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_CLOSE,
+                                                    np.ones((gap, 1), np.uint8)).astype(bool)
+    # a column hangs only where the head's hair runs down its side: from the eyes to the split
+    start = head_hair[min(max(0, eye_row), split - 1):split].mean(axis=0) >= HANG_COVER
+    cols = np.arange(w)
+    start &= (cols < neck[0]) | (cols > neck[1])
+    below = bridged[split:] & start[None, :]
+    out[split:] = np.logical_and.accumulate(below, axis=0) & cand[split:]
+    # hanging hair is a lock, not a line of pixels: runs narrower than ``min_width`` are edges
+    out = cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_OPEN, np.ones((1, min_width), np.uint8)).astype(bool)
+    labels, n = ndimage.label(out)
+    if n:
+        attached = np.unique(labels[split][labels[split] > 0])
+        out = np.isin(labels, attached)
+    # a lock widens below the jaw (it falls over the shoulders and in front of the neck's sides):
+    # it takes the candidate pixels next to it, up to ``min_width`` away, never the neck's middle
+    allowed = cand & (cols[None, :] < neck[0]) | cand & (cols[None, :] > neck[1])
+    allowed[:split] = False
+    if out.any():
+        out = ndimage.binary_dilation(out, iterations=min_width, mask=allowed) | out
+    return out
+
+
+def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarray | None = None) -> HairRegion | None:
+    """The hair region of ``image`` (h, w, 3 uint8) about the face whose landmarks (478, 2|3, image
+    pixels) are ``landmarks``, inside ``person_mask`` (h, w float, or None: an ellipse about the
+    face) (module docstring), or None when the portrait shows no hair (bald, shaved, or hidden)."""
     full_h, full_w = image.shape[:2]
-    x0, y0, x1, y1 = obs.bbox
+    x0, y0, x1, y1 = _bbox(landmarks)
     fw, fh = x1 - x0, y1 - y0
     # everything happens in the search box about the face (a quarter of a 1024 px portrait)
     bx0, bx1 = int(max(0, x0 - BOX_SIDE * fw)), int(min(full_w, x1 + BOX_SIDE * fw))
     by0, by1 = int(max(0, y0 - BOX_ABOVE * fh)), int(min(full_h, y1 + BOX_BELOW * fh))
-    image = image[by0:by1, bx0:bx1]
-    person = person_region(obs, (full_h, full_w))[by0:by1, bx0:bx1]
+    image_full, image = image, image[by0:by1, bx0:bx1]
+    person = person_region(landmarks, person_mask, (full_h, full_w))[by0:by1, bx0:bx1]
     h, w = image.shape[:2]
-    lm = obs.landmarks[:, :2] - np.array([bx0, by0], float)
+    lm = landmarks[:, :2] - np.array([bx0, by0], float)
     x0, x1, y0, y1 = x0 - bx0, x1 - bx0, y0 - by0, y1 - by0
     lab = _lab(image)
     face = face_region(lm, (h, w))
-    skin = skin_colour(lab, lm)
-    d_skin = np.linalg.norm(lab - skin, axis=2)
+    d_skin = skin_distance(lab, lm)
 
     top = float(lm[mpt.FACE_OVAL, 1].min())
     cx = 0.5 * (x0 + x1)
@@ -176,28 +269,56 @@ def segment_hair(image: np.ndarray, obs: FaceObservation) -> HairRegion | None:
     k = max(3, int(round(0.03 * fw)) | 1)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_CLOSE, kernel).astype(bool) & person & ~face
-    labels, n = ndimage.label(cand)
+    # the head: above the nose's base, the components that reach the band over the face
+    split = int(np.clip(round(float(lm[HANG_FROM, 1])), 1, h))
+    rows = np.arange(h)[:, None]
+    head_cand = cand & (rows < split)
+    labels, n = ndimage.label(head_cand)
     if n == 0:
         return None
-    keep = np.unique(labels[band & cand])
+    keep = np.unique(labels[band & head_cand])
     keep = keep[keep > 0]
     mask = np.isin(labels, keep)
     oval = _polygon_mask((h, w), lm[mpt.FACE_OVAL])
     # skin-coloured pixels are filled only well above the face (a highlight, not a high forehead)
-    fillable = (d_skin > MIN_SKIN_DISTANCE) | (np.arange(h)[:, None] < top - FOREHEAD_KEEP * fh)
+    fillable = ((d_skin > MIN_SKIN_DISTANCE) | (rows < top - FOREHEAD_KEEP * fh)) & (rows < split)
     mask = fill_columns(mask, oval, fillable)
+    mask = ndimage.binary_fill_holes(mask) & person & ~face
+    # below it, only hair that hangs from the head's (long hair), beside the neck
+    neck = (cx - NECK_HALF_WIDTH * fw, cx + NECK_HALF_WIDTH * fw)
+    eye_row = int(round(float(lm[np.concatenate([mpt.RIGHT_EYE, mpt.LEFT_EYE]), 1].mean())))
+    mask |= hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=max(3, int(round(LOCK_WIDTH * fw))))
     mask = ndimage.binary_fill_holes(mask) & person & ~face
     oval_area = float(oval.sum())
     if mask.sum() < MIN_AREA_FRACTION * oval_area:
         return None
-    rows = np.flatnonzero(mask.any(axis=1))
+    full = np.zeros((full_h, full_w), bool)
+    full[by0:by1, bx0:bx1] = mask
+    return region_from_mask(full, image_full, landmarks)
+
+
+def region_from_mask(mask: np.ndarray, image: np.ndarray, landmarks: np.ndarray) -> HairRegion | None:
+    """The :class:`HairRegion` of a given hair ``mask`` (h, w bool) on ``image`` about the face of
+    ``landmarks``: its colour, top row and lowest rows beside the face; None when it is empty."""
+    if not mask.any():
+        return None
+    x0, _, x1, _ = _bbox(landmarks)
+    fw = x1 - x0
+    cx = 0.5 * (x0 + x1)
+    top = float(landmarks[mpt.FACE_OVAL, 1].min())
     ys, xs = np.nonzero(mask)
     bottoms = []
     for side in (xs < cx, xs >= cx):
         beside = side & ((xs < x0 + 0.15 * fw) | (xs > x1 - 0.15 * fw))
         bottoms.append(float(ys[beside].max()) if beside.any() else top)
     colour = np.median(image[mask].reshape(-1, 3).astype(np.float64), axis=0)
-    full = np.zeros((full_h, full_w), bool)
-    full[by0:by1, bx0:bx1] = mask
-    return HairRegion(mask=full, colour=colour, top_px=float(rows[0]) + by0, bottom_px=np.array(bottoms) + by0,
-                      face_top_px=top + by0)
+    return HairRegion(mask=mask, colour=colour, top_px=float(ys.min()), bottom_px=np.array(bottoms), face_top_px=top)
+
+
+def hair_region(image: np.ndarray, obs: FaceObservation) -> HairRegion | None:
+    """The hair of the portrait ``image`` seen as ``obs``: the stylizer's hair (``obs.hair_mask``,
+    the cartoon's hair region, so the 3D hair and the drawn hair are one) when it drew one, else
+    :func:`segment_hair` on ``image`` (``--style none``)."""
+    if obs.hair_mask is not None and obs.hair_mask.shape == image.shape[:2]:
+        return region_from_mask(obs.hair_mask, image, obs.landmarks)
+    return segment_hair(image, obs.landmarks, obs.person_mask)

@@ -15,7 +15,7 @@ each direction:
   projection (a fringe, a parting, a receding hairline) and never within ``BROW_CLEARANCE_M`` of
   the brows; the others (sides, back, top) are hair down to the region's lowest row beside the
   face on their side (short hair: the nape at least; long hair: down to the shoulders at most);
-- **long hair hangs**: when the region reaches below the ears, the shell's horizontal radius
+- **long hair hangs**: when the region reaches below the chin, the shell's horizontal radius
   towards the back never shrinks below the skull's widest (a curtain falling straight down
   rather than hugging the neck; the sides keep the photo's outline), and the hair ends where
   the body first stands out of that curtain below the ears (it does not drape the shoulders);
@@ -59,7 +59,9 @@ class HeadFrame:
     skin : (n, 3) rest skin vertices the hair must stay outside, skin_faces (f, 3) their triangles.
     shapes : (k, n, 3) displacements of the skin (expression shapes; may be empty).
     brow_top_y : the brows' top height, brow_half_width : their outer ends' distance from the
-        centre's x (a fringe keeps clear of the brows between them); ear_bottom_y : below this a hair region is long hair.
+        centre's x (a fringe keeps clear of the brows between them); ear_bottom_y : the back's hair
+        reaches at least this low (the nape); chin_y : a hair region reaching below this is long
+        hair (it hangs as a curtain).
     floor_y : no hair below this height (the shoulders).
     """
 
@@ -71,6 +73,7 @@ class HeadFrame:
     brow_half_width: float
     ear_bottom_y: float
     floor_y: float
+    chin_y: float
 
 
 def grid() -> tuple[np.ndarray, np.ndarray]:
@@ -291,7 +294,7 @@ def hair_radii(head: HeadFrame, pose: Pose, region: HairRegion) -> tuple[np.ndar
     taper = taper * taper * (3 - 2 * taper)
     radius = floor + t * taper
     lowest = min(_model_y_of_row(pose, head.centre, b) for b in region.bottom_px)
-    if lowest < head.ear_bottom_y:
+    if lowest < head.chin_y:
         # long hair: below the skull's widest level the horizontal radius never shrinks (a curtain)
         rho = radius * np.cos(phi[:, :-1])
         lo, hi = np.searchsorted(phi[:, 0], [np.radians(-25.0), 0.35])

@@ -122,7 +122,8 @@ def person_mask(pixels: np.ndarray, model_path: str | None = None) -> np.ndarray
     seg = _segmenter(load_model(SELFIE_SEGMENTER, model_path))
     with gl_lock:
         result = seg.segment(mp_image(pixels))
-    mask = np.asarray(result.confidence_masks[0].numpy_view(), dtype=np.float32)
+    # a copy: the view is MediaPipe's buffer, which its next segmentation overwrites
+    mask = np.array(result.confidence_masks[0].numpy_view(), dtype=np.float32, copy=True)
     return mask.reshape(pixels.shape[:2])
 
 

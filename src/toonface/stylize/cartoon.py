@@ -31,6 +31,7 @@ import time
 import cv2
 import numpy as np
 
+from toonface.fit.hair import segment_hair
 from toonface.landmarks import topology as mpt
 
 BACKGROUND, SKIN, HAIR, CLOTHES, BROWS, EYES, LIPS, MOUTH, TEETH = range(9)
@@ -129,9 +130,10 @@ def _skin_distance(lab: np.ndarray, ref: np.ndarray, spread: np.ndarray, shadow:
     return np.sqrt(np.einsum("...i,...i->...", d, d))
 
 
-def label_regions(small: np.ndarray, lm: np.ndarray, person: np.ndarray | None):
+def label_regions(small: np.ndarray, lm: np.ndarray, person: np.ndarray | None, hair: np.ndarray | None = None):
     """Region labels of the working-scale image ``small`` (h, w, 3) uint8 with landmarks ``lm``
-    (478, 2) and the person probability ``person`` (h, w) float or None.
+    (478, 2), the person probability ``person`` (h, w) float or None and the hair region ``hair``
+    (h, w) bool (fit/hair.py's :func:`segment_hair`) or None (no hair).
 
     Returns (labels (h, w) uint8 of :data:`REGION_NAMES`, clothes tones (h, w) uint8 (1 ..
     :data:`CLOTHES_TONES` on clothes, else 0), feature masks, lab image, face width px, eye width px)."""
@@ -157,18 +159,16 @@ def label_regions(small: np.ndarray, lm: np.ndarray, person: np.ndarray | None):
     on = np.ones((h, w), bool) if person is None else person > 0.5
     yy = np.arange(h, dtype=np.float32)[:, None]
     chin_y = float(lm[mpt.CHIN, 1])
-    top_y = float(lm[mpt.FACE_OVAL, 1].min())
     cx = float(lm[mpt.FACE_OVAL, 0].mean())
     xx = np.arange(w, dtype=np.float32)[None, :]
-    # seeds: hair in a band above the face, clothes in a block below the chin (person, not skin)
-    band = (yy > top_y - 0.25 * fh) & (yy < top_y + 0.02 * fh) & (np.abs(xx - cx) < 0.45 * fw)
-    hair_seed = _median(lab, band & on & (dskin > 1.5), None) if (band & on & (dskin > 1.5)).sum() >= 16 else None
+    # the clothes' seed: a block below the chin (person, not skin)
     block = (yy > chin_y + 0.35 * fh) & (np.abs(xx - cx) < 0.9 * fw)
     cloth_seed = _median(lab, block & on & (dskin > 1.5), None) if (block & on & (dskin > 1.5)).sum() >= 16 else None
     labels = np.full((h, w), BACKGROUND, np.uint8)
     labels[on] = SKIN
     # the neck: skin in the jaw's shadow is still skin
-    neck = (yy > chin_y - 0.1 * fh) & (yy < chin_y + 0.45 * fh) & (np.abs(xx - cx) < 0.35 * fw)
+    # (an ellipse under the chin: a box's corners showed as a skin-coloured rectangle over the hair and collar)
+    neck = ((xx - cx) / (0.35 * fw)) ** 2 + ((yy - chin_y - 0.15 * fh) / (0.3 * fh)) ** 2 < 1.0
     ny = np.flatnonzero(neck.any(axis=1))
     nx = np.flatnonzero(neck.any(axis=0))
     if len(ny) and len(nx):
@@ -176,31 +176,12 @@ def label_regions(small: np.ndarray, lm: np.ndarray, person: np.ndarray | None):
         dskin[box] = np.where(neck[box], _skin_distance(lab[box], ref.astype(np.float32), spread, SHADOW_TOLERANCE),
                               dskin[box])
     other = on & ~face & (dskin > 1.0)
-    brow_y = float(lm[np.concatenate([mpt.RIGHT_BROW, mpt.LEFT_BROW]), 1].min())
-    eye_y = float(lm[[mpt.RIGHT_EYE_OUTER, mpt.LEFT_EYE_OUTER], 1].mean())
-    if hair_seed is not None:
-        dh = _skin_distance(lab, hair_seed.astype(np.float32), spread)
-        # above the eyes and off the face, the person is hair (its highlights may match the skin)
-        other |= on & ~face & (yy < eye_y)
-        other |= on & ~face & (yy < chin_y) & (dh < dskin)
-        if cloth_seed is not None:
-            dc = _skin_distance(lab, cloth_seed.astype(np.float32), spread)
-            is_hair = (yy < chin_y) | (dh < dc)
-        else:
-            is_hair = np.ones((h, w), bool)
-        labels[other & is_hair] = HAIR
-        labels[other & ~is_hair] = CLOTHES
-        # a fringe: hair-coloured pixels in the upper forehead
-        # (only patches that join the hair off the face, and not small ones: no islands)
-        fringe = face & (yy < brow_y - 0.25 * eye_w) & (dskin > 1.6) & (dh < dskin) & ~any_feat
-        n, comp, stats, _ = cv2.connectedComponentsWithStats(fringe.astype(np.uint8), connectivity=8)
-        if n > 1:
-            hair_off = cv2.dilate(((labels == HAIR) & ~face).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-            keep = np.zeros(n, bool)
-            keep[np.unique(comp[hair_off & fringe])] = True
-            keep &= stats[:, cv2.CC_STAT_AREA] >= 0.004 * fw * fh
-            keep[0] = False
-            labels[keep[comp]] = HAIR
+    if hair is not None and hair.any():
+        # the hair is fit/hair.py's region (the same one the 3D hair follows); the rest of the
+        # person off the face is clothes below the chin, skin above it (ears, neck, a bald head)
+        labels[other] = CLOTHES if cloth_seed is not None else SKIN
+        labels[other & (yy < chin_y)] = SKIN
+        labels[on & hair] = HAIR
     else:
         labels[other] = CLOTHES if cloth_seed is not None else SKIN
         labels[other & (yy < chin_y)] = SKIN       # bald or short hair the colours cannot tell
@@ -213,10 +194,8 @@ def label_regions(small: np.ndarray, lm: np.ndarray, person: np.ndarray | None):
         touch[np.unique(comp[near_face])] = True
         touch[0] = True
         stray = ~touch[comp]
-        if hair_seed is not None and cloth_seed is not None:
-            labels[stray] = np.where((yy < chin_y) | (dh < dc), HAIR, CLOTHES)[stray]
-        elif hair_seed is not None or cloth_seed is not None:
-            labels[stray] = HAIR if hair_seed is not None else CLOTHES
+        if cloth_seed is not None:
+            labels[stray & (yy >= chin_y)] = CLOTHES
     # mode filter: each pixel takes the label most common around it (speckle and thin strands go)
     kk = max(5, int(round(fw * 0.035)) | 1)
     votes = np.stack([cv2.boxFilter((labels == c).astype(np.float32), -1, (kk, kk)) for c in (BACKGROUND, SKIN, HAIR, CLOTHES)])
@@ -415,7 +394,8 @@ def cartoon(warped: np.ndarray, lms: np.ndarray, person: np.ndarray | None,
     if person is not None:
         pm = cv2.resize(person.astype(np.float32), (sw, sh), interpolation=cv2.INTER_AREA) if scale < 1 else person
     lm_small = lms[:, :2] * scale
-    labels, tones, feats, lab, fw, eye_w = label_regions(small, lm_small, pm)
+    region = segment_hair(small, lm_small, pm)
+    labels, tones, feats, lab, fw, eye_w = label_regions(small, lm_small, pm, None if region is None else region.mask)
     timings["regions"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     flat, cols = compose(small, labels, tones, lab, fw, feats["skin_core"] > 127)

@@ -46,7 +46,7 @@ import numpy as np
 from toonface.errors import ModelFileError, ToonfaceError
 from toonface.landmarks import topology as mpt
 from toonface.landmarks.detect import person_mask as detect_person_mask
-from toonface.stylize.cartoon import cartoon
+from toonface.stylize.cartoon import REGION_NAMES, cartoon
 
 STYLES = ("toon", "none", "onnx:PATH")
 EYE_GAIN = 0.35      # eye contour scale is 1 + EYE_GAIN * exaggerate
@@ -84,6 +84,11 @@ class StyleResult:
     timings: dict = field(default_factory=dict, compare=False)
     person_mask: np.ndarray | None = field(default=None, compare=False)
     regions: np.ndarray | None = field(default=None, compare=False)
+
+    @property
+    def hair_mask(self) -> np.ndarray | None:
+        """(h, w) bool: the hair the cartoon drew (fit/hair.py's region, warped), or None."""
+        return None if self.regions is None else self.regions == REGION_NAMES.index("hair")
 
 
 @dataclass(frozen=True)

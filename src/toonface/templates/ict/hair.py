@@ -4,14 +4,15 @@ the hair is a plain mesh on the head (no joint), over its painted scalp.
 
 The head frame: the centre midway between the eyeballs in x/y and between the face and the back
 of the skull at that height in z; the skin is ICT's outer surface (``face`` and ``head_neck``)
-with every expression shape of the rig; a fringe stops above the brows' landmark vertices; below
-the nose tip's height a region is long hair; nothing hangs lower than ``ABOVE_NECK_CUT_M`` over
+with every expression shape of the rig; a fringe stops above the brows' landmark vertices; the
+back's hair reaches the nose tip's height at least, and a region reaching below the chin is long
+hair; nothing hangs lower than ``ABOVE_NECK_CUT_M`` over
 the neck's cut."""
 from __future__ import annotations
 
 import numpy as np
 
-from toonface.fit.hair import segment_hair
+from toonface.fit.hair import hair_region
 from toonface.fit.hair_shell import HeadFrame, build_hair_shell
 from toonface.landmarks import topology as mpt
 from toonface.templates.base import AvatarParts
@@ -42,14 +43,14 @@ def head_frame(model: FaceModel, parts: AvatarParts) -> HeadFrame:
     return HeadFrame(centre=centre, skin=v, skin_faces=f[skin[f].all(axis=1)], shapes=shapes,
                      brow_top_y=float(v[brows, 1].max()),
                      brow_half_width=float(np.abs(v[brows, 0] - centre[0]).max()),
-                     ear_bottom_y=float(v[lv[mpt.NOSE_TIP], 1]),
+                     ear_bottom_y=float(v[lv[mpt.NOSE_TIP], 1]), chin_y=float(v[lv[mpt.CHIN], 1]),
                      floor_y=float(v[skin, 1].min()) + ABOVE_NECK_CUT_M)
 
 
 def ict_hair(model: FaceModel, parts: AvatarParts, pose: Pose, image: np.ndarray,
              obs: FaceObservation) -> Hair | None:
     """The hair mesh for a finished ICT avatar, or None when the photo shows no hair."""
-    region = segment_hair(image, obs)
+    region = hair_region(image, obs)
     if region is None:
         return None
     return build_hair_shell(head_frame(model, parts), pose, region, joint=None)

@@ -5,14 +5,14 @@ The head frame the shell needs, from the finished parts: the centre midway betwe
 joints in x/y and between the face and the back of the skull at that height in z; the skin is
 the whole mesh (triangles within ``HEAD_REACH_M`` of the centre: not the bust's floor marker)
 with every morph target of the rig (52 ARKit + 15 visemes), so the shell clears the forehead in
-any expression; a fringe stops above the brows' landmark vertices; below the nose tip's height a
-region is long hair; nothing hangs lower than ``BELOW_NECK_M`` under the ``Neck`` joint (the
-shoulders)."""
+any expression; a fringe stops above the brows' landmark vertices; the back's hair reaches the
+nose tip's height at least, and a region reaching below the chin is long hair; nothing hangs
+lower than ``BELOW_NECK_M`` under the ``Neck`` joint (the shoulders)."""
 from __future__ import annotations
 
 import numpy as np
 
-from toonface.fit.hair import segment_hair
+from toonface.fit.hair import hair_region
 from toonface.fit.hair_shell import HeadFrame, build_hair_shell
 from toonface.landmarks import topology as mpt
 from toonface.templates.base import AvatarParts
@@ -44,14 +44,15 @@ def head_frame(model: FaceModel, parts: AvatarParts) -> HeadFrame:
     brows = lv[np.concatenate([mpt.RIGHT_BROW, mpt.LEFT_BROW])]
     return HeadFrame(centre=centre, skin=v, skin_faces=faces, shapes=shapes,
                      brow_top_y=float(v[brows, 1].max()),
-                     brow_half_width=float(np.abs(v[brows, 0] - centre[0]).max()) + BROW_MARGIN_M, ear_bottom_y=float(v[lv[mpt.NOSE_TIP], 1]),
+                     brow_half_width=float(np.abs(v[brows, 0] - centre[0]).max()) + BROW_MARGIN_M,
+                     ear_bottom_y=float(v[lv[mpt.NOSE_TIP], 1]), chin_y=float(v[lv[mpt.CHIN], 1]),
                      floor_y=float(sk.positions[sk.index("Neck"), 1]) - BELOW_NECK_M)
 
 
 def makehuman_hair(model: FaceModel, parts: AvatarParts, pose: Pose, image: np.ndarray,
                    obs: FaceObservation) -> Hair | None:
     """The hair mesh for a finished MakeHuman avatar, or None when the photo shows no hair."""
-    region = segment_hair(image, obs)
+    region = hair_region(image, obs)
     if region is None or parts.skeleton is None:
         return None
     return build_hair_shell(head_frame(model, parts), pose, region, joint=HAIR_JOINT)
