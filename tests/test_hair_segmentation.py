@@ -140,3 +140,15 @@ def test_the_3d_hair_is_as_long_as_the_photos(rel, long):
         assert lowest < chin_y - 0.02, f"long hair ends {100 * (lowest - chin_y):.1f} cm from the chin"
     else:
         assert lowest > chin_y, f"short hair hangs {100 * (chin_y - lowest):.1f} cm below the chin"
+
+
+def test_fill_holes_matches_scipy():
+    """fit/hair.fill_holes (one labelling) fills exactly what scipy's binary_fill_holes does."""
+    from scipy import ndimage
+
+    from toonface.fit.hair import fill_holes
+
+    rng = np.random.default_rng(3)
+    for shape, p in (((60, 80), 0.4), ((97, 53), 0.55), ((40, 40), 0.7)):
+        mask = ndimage.binary_opening(rng.random(shape) > p)
+        assert np.array_equal(fill_holes(mask), ndimage.binary_fill_holes(mask))

@@ -154,13 +154,19 @@ def forehead_colour(lab: np.ndarray, lm: np.ndarray, cheeks: np.ndarray) -> np.n
     return med
 
 
+def _distance(lab: np.ndarray, colour: np.ndarray) -> np.ndarray:
+    """(h, w) float32 CIELAB distance of each pixel of ``lab`` to ``colour``."""
+    diff = lab - np.asarray(colour, np.float32)
+    return np.sqrt(np.einsum("hwk,hwk->hw", diff, diff))
+
+
 def skin_distance(lab: np.ndarray, lm: np.ndarray) -> np.ndarray:
     """(h, w) CIELAB distance of each pixel to the nearer of the cheeks' and the forehead's skin."""
     cheeks = skin_colour(lab, lm)
-    d = np.linalg.norm(lab - cheeks, axis=2)
+    d = _distance(lab, cheeks)
     forehead = forehead_colour(lab, lm, cheeks)
     if forehead is not None:
-        d = np.minimum(d, np.linalg.norm(lab - forehead, axis=2))
+        d = np.minimum(d, _distance(lab, forehead))
     return d
 
 
@@ -197,6 +203,19 @@ def fill_columns(mask: np.ndarray, face: np.ndarray, fillable: np.ndarray) -> np
     return mask | (above & below & ~face & fillable)
 
 
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with the background components that do not reach the image border filled (as
+    scipy's ``binary_fill_holes``, by one labelling instead of its repeated erosions)."""
+    labels, n = ndimage.label(~mask)
+    if n == 0:
+        return mask
+    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    outside = np.zeros(n + 1, bool)
+    outside[border] = True
+    outside[0] = True
+    return mask | ~outside[labels]
+
+
 def hanging_hair(head_hair: np.ndarray, cand: np.ndarray, split: int, eye_row: int, neck: tuple[float, float],
                  gap: int, min_width: int) -> np.ndarray:
     """(h, w) bool: hair below row ``split`` (the nose's base), which must hang from the head's
@@ -231,7 +250,8 @@ def hanging_hair(head_hair: np.ndarray, cand: np.ndarray, split: int, eye_row: i
     allowed = cand & (cols[None, :] < neck[0]) | cand & (cols[None, :] > neck[1])
     allowed[:split] = False
     if out.any():
-        out = ndimage.binary_dilation(out, iterations=min_width, mask=allowed) | out
+        grown = cv2.dilate(out.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * min_width + 1,) * 2))
+        out = (grown.astype(bool) & allowed) | out
     return out
 
 
@@ -263,7 +283,7 @@ def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarr
     if band_person.sum() < 16 or seed.sum() < MIN_SEED_FRACTION * band_person.sum():
         return None
     centres, radii = hair_clusters(lab[seed])
-    d_hair = np.min([np.linalg.norm(lab - c, axis=2) / r for c, r in zip(centres, radii)], axis=0)
+    d_hair = np.min([_distance(lab, c) / np.float32(r) for c, r in zip(centres, radii)], axis=0)
 
     cand = person & ~face & (d_skin > MIN_SKIN_DISTANCE) & (d_hair < 1.0)
     k = max(3, int(round(0.03 * fw)) | 1)
@@ -283,12 +303,12 @@ def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarr
     # skin-coloured pixels are filled only well above the face (a highlight, not a high forehead)
     fillable = ((d_skin > MIN_SKIN_DISTANCE) | (rows < top - FOREHEAD_KEEP * fh)) & (rows < split)
     mask = fill_columns(mask, oval, fillable)
-    mask = ndimage.binary_fill_holes(mask) & person & ~face
+    mask = fill_holes(mask) & person & ~face
     # below it, only hair that hangs from the head's (long hair), beside the neck
     neck = (cx - NECK_HALF_WIDTH * fw, cx + NECK_HALF_WIDTH * fw)
     eye_row = int(round(float(lm[np.concatenate([mpt.RIGHT_EYE, mpt.LEFT_EYE]), 1].mean())))
     mask |= hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=max(3, int(round(LOCK_WIDTH * fw))))
-    mask = ndimage.binary_fill_holes(mask) & person & ~face
+    mask = fill_holes(mask) & person & ~face
     oval_area = float(oval.sum())
     if mask.sum() < MIN_AREA_FRACTION * oval_area:
         return None

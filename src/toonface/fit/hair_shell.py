@@ -20,7 +20,7 @@ each direction:
   rather than hugging the neck; the sides keep the photo's outline), and the hair ends where
   the body first stands out of that curtain below the ears (it does not drape the shoulders);
 - **the rim** tapers to the floor over ``TAPER_CELLS`` grid cells, so the hair meets the skin
-  with no gap.
+  with no gap, and its nodes sit on a smooth outline (:func:`smooth_rim`), not the cells' steps.
 
 The mesh is the covered grid cells (two triangles each, outward facing), its uv the grid, its
 texture the hair colour with a soft vertical gradient, a highlight band and strand lines.
@@ -49,6 +49,8 @@ HEM_TOLERANCE_M = 0.015      # long hair stops where the body stands this far ou
 TAPER_CELLS = 3.0            # the rim's fade from the floor to the full thickness
 FACING_IMAGE = 0.3           # directions facing the camera more than this take the image's word
 TEXTURE_SIZE = (256, 256)
+RIM_SIGMA_CELLS = 1.5        # the rim follows the coverage blurred this much (no cell staircase)
+RIM_MAX_STEP = 0.9           # cells a rim node may move towards that outline
 
 
 @dataclass(frozen=True)
@@ -332,11 +334,51 @@ def hair_texture(colour: np.ndarray, size: tuple[int, int] = TEXTURE_SIZE) -> np
     return np.clip(np.round(rgb), 0, 255).astype(np.uint8)
 
 
+def smooth_rim(phi: np.ndarray, theta: np.ndarray, radius: np.ndarray, cover: np.ndarray,
+               sigma: float = RIM_SIGMA_CELLS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The grid nodes on the hair's rim moved onto a smooth outline (a named step on the grid, so
+    the fringe and temples show no cell staircase): the rim is the covered nodes next to an
+    uncovered one; each takes one Newton step, at most ``RIM_MAX_STEP`` cells, towards the 0.5
+    level of the coverage blurred by ``sigma`` cells, and its radius is read there (bilinear).
+    Returns the nodes' (phi, theta, radius), each (N_PHI, N_THETA + 1); the seam column keeps
+    repeating the first."""
+    cov = cover[:, :-1].astype(float)
+    field = ndimage.gaussian_filter(cov, sigma, mode=("nearest", "wrap"))
+    covered = cover[:, :-1]
+    open_nb = ndimage.binary_dilation(~covered, structure=np.ones((3, 3), bool), border_value=0)
+    open_nb |= np.roll(~covered, 1, axis=1) | np.roll(~covered, -1, axis=1)
+    rim = covered & open_nb
+    rows, cols = np.nonzero(rim)
+    if not len(rows):
+        return phi, theta, radius
+    g_row, g_col = np.gradient(field, axis=0), (np.roll(field, -1, axis=1) - np.roll(field, 1, axis=1)) / 2.0
+    gr, gc = g_row[rows, cols], g_col[rows, cols]
+    norm2 = gr * gr + gc * gc
+    ok = norm2 > 1e-6
+    step = np.where(ok, (0.5 - field[rows, cols]) / np.where(ok, norm2, 1.0), 0.0)
+    dr, dc = step * gr, step * gc
+    length = np.hypot(dr, dc)
+    scale = np.minimum(1.0, RIM_MAX_STEP / np.maximum(length, 1e-12))
+    new_r = np.clip(rows + dr * scale, 0.0, N_PHI - 1.0)
+    new_c = cols + dc * scale
+    step_phi = (phi[1, 0] - phi[0, 0])
+    step_theta = (theta[0, 1] - theta[0, 0])
+    phi, theta, radius = phi.copy(), theta.copy(), radius.copy()
+    wrapped = np.pad(radius[:, :-1], ((0, 0), (0, 1)), mode="wrap")
+    rad = ndimage.map_coordinates(wrapped, [new_r, new_c % N_THETA], order=1, mode="nearest")
+    phi[rows, cols] = phi[0, 0] + new_r * step_phi
+    theta[rows, cols] = theta[0, 0] + new_c * step_theta
+    radius[rows, cols] = rad
+    phi[:, -1], theta[:, -1], radius[:, -1] = phi[:, 0], theta[:, 0] + 2 * np.pi, radius[:, 0]
+    return phi, theta, radius
+
+
 def build_hair_shell(head: HeadFrame, pose: Pose, region: HairRegion, joint: str | None = None) -> Hair | None:
     """The hair mesh over ``head`` for the photo's ``region`` seen through ``pose`` (module
     docstring), or None when no grid cell is covered."""
     radius, cover = hair_radii(head, pose, region)
     phi, theta = grid()
+    phi, theta, radius = smooth_rim(phi, theta, radius, cover)
     points = head.centre + directions(phi, theta) * radius[..., None]
     n_rows, n_cols = cover.shape
     ids = np.arange(n_rows * n_cols).reshape(n_rows, n_cols)
