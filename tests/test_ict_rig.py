@@ -145,3 +145,66 @@ def test_back_of_head_is_skin_or_hair_not_black(built):
     assert np.percentile(col.sum(axis=1), 5) > 150       # no black texels
     # warm (skin / brown hair): red >= blue
     assert np.mean(col[:, 0] >= col[:, 2]) > 0.9
+
+
+def test_ict_hair_covers_the_crown_and_never_crosses_the_skin(built):
+    """ICT's hair shell (fit/hair_shell.py on its outer skin, no joint): the sample's brown hair
+    is there, over the crown, and no hair edge passes through the skin (nor a skin edge through
+    the hair) at rest, in any of the 52 shapes at full weight, or with every brow shape on; the
+    same hair sunk 2 cm towards its centre does cross (the check can fail)."""
+    from hair_helpers import HairBodyCrossings
+
+    avatar, model = built
+    hair = avatar.hair
+    assert hair is not None and hair.joint is None and len(hair.faces) > 500
+    assert hair.colour[0] > hair.colour[2]                     # the sample's brown
+    skin = np.concatenate([model.parts["face"], model.parts["head_neck"]])
+    top = skin[np.argmax(avatar.vertices[skin, 1])]
+    above = hair.vertices[np.linalg.norm(hair.vertices[:, [0, 2]] - avatar.vertices[top, [0, 2]], axis=1) < 0.02]
+    assert len(above) and above[:, 1].max() > avatar.vertices[top, 1]
+    hv, hf = np.asarray(hair.vertices, np.float64), np.asarray(hair.faces)
+    lo, hi = hv.min(axis=0) - 0.05, hv.max(axis=0) + 0.05
+    near = np.all((avatar.vertices > lo) & (avatar.vertices < hi), axis=1)
+    body_f = avatar.faces[near[avatar.faces].all(axis=1)]
+    count = HairBodyCrossings(len(avatar.vertices), body_f, hf)
+    names = list(avatar.expressions)
+    poses = [{}] + [{k: 1.0} for k in names] + [{k: 1.0 for k in names if k.startswith("brow")}]
+    crossings = {",".join(w) or "rest": n for w in poses
+                 if (n := count(np.asarray(avatar.pose(w), np.float64), hv))}
+    assert not crossings, crossings
+    centre = hv.mean(axis=0)
+    sunk = hv - 0.02 * (hv - centre) / np.linalg.norm(hv - centre, axis=1, keepdims=True)
+    assert count(np.asarray(avatar.vertices, np.float64), sunk) > 0
+
+
+def test_ict_eyeballs_are_painted_clean_discs(built):
+    """ICT's eyeballs take fit/eyes.paint_eye's texture in the atlas's eye cell (one front
+    projection for both balls): one dark iris disc about the cell's centre, a white sclera all
+    round it (no lid or lash stroke cut from the photo), the iris coloured like the photo's."""
+    import cv2
+
+    from toonface.templates.ict.texture import ATLAS_COLUMNS, ATLAS_ROWS, EYE_CELL
+
+    avatar, model = built
+    atlas = avatar.texture.image
+    h, w = atlas.shape[:2]
+    cw, ch = w // ATLAS_COLUMNS, h // ATLAS_ROWS
+    x0, y0 = (EYE_CELL % ATLAS_COLUMNS) * cw, (EYE_CELL // ATLAS_COLUMNS) * ch
+    cell = np.ascontiguousarray(atlas[y0:y0 + ch, x0:x0 + cw, :3])
+    yy, xx = np.mgrid[0:ch, 0:cw].astype(np.float64)
+    x, y = ((xx + 0.5) / cw - 0.5) / 0.48, -((yy + 0.5) / ch - 0.5) / 0.48
+    on_ball = x * x + y * y < 0.95
+    rho = np.arccos(np.sqrt(np.clip(1.0 - x * x - y * y, 0.0, 1.0)))      # angle from the gaze
+    lab = cv2.cvtColor(cell.astype(np.float32) / 255.0, cv2.COLOR_RGB2LAB)
+    dark = on_ball & (lab[..., 0] < 80)
+    assert dark.any()
+    iris = float(rho[dark].max())
+    assert 0.2 < iris < 0.9, np.degrees(iris)
+    white = on_ball & (rho > iris + 0.05)
+    assert white.sum() > 0.3 * on_ball.sum()
+    assert lab[white][:, 0].min() > 85, lab[white][:, 0].min()
+    ring = on_ball & (rho > 0.55 * iris) & (rho < 0.8 * iris)
+    assert np.median(lab[ring][:, 0]) < np.median(lab[white][:, 0]) - 20
+    # the sample's brown-grey iris, not a blue or green one
+    a, b = np.median(lab[ring][:, 1]), np.median(lab[ring][:, 2])
+    assert b > -5 and abs(a) < 25, (a, b)
