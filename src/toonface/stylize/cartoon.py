@@ -176,15 +176,20 @@ def label_regions(small: np.ndarray, lm: np.ndarray, person: np.ndarray | None, 
         dskin[box] = np.where(neck[box], _skin_distance(lab[box], ref.astype(np.float32), spread, SHADOW_TOLERANCE),
                               dskin[box])
     other = on & ~face & (dskin > 1.0)
-    if hair is not None and hair.any():
-        # the hair is fit/hair.py's region (the same one the 3D hair follows); the rest of the
-        # person off the face is clothes below the chin, skin above it (ears, neck, a bald head)
-        labels[other] = CLOTHES if cloth_seed is not None else SKIN
-        labels[other & (yy < chin_y)] = SKIN
-        labels[on & hair] = HAIR
+    # the hair is fit/hair.py's region (the same one the 3D hair follows); the rest of the person
+    # off the face is clothes where it rises from below the chin (a collar, high shoulders), else
+    # skin (ears, the neck, a bald head: colours the hair's region did not take)
+    hair = np.zeros((h, w), bool) if hair is None else hair
+    rest = other & ~hair
+    if cloth_seed is not None:
+        n, comp = cv2.connectedComponents(rest.astype(np.uint8), connectivity=8)
+        rising = np.zeros(n, bool)
+        rising[np.unique(comp[rest & (yy >= chin_y)])] = True
+        rising[0] = False
+        labels[rest] = np.where(rising[comp], CLOTHES, SKIN)[rest]
     else:
-        labels[other] = CLOTHES if cloth_seed is not None else SKIN
-        labels[other & (yy < chin_y)] = SKIN       # bald or short hair the colours cannot tell
+        labels[rest] = SKIN
+    labels[on & hair] = HAIR
     # skin-coloured patches off the face that do not touch it (highlights in the hair, a
     # beige shirt) are not skin: they go to the nearer of hair and clothes
     near_face = cv2.dilate(feats["face"], cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
