@@ -3,6 +3,25 @@ and bench/bench_hair_lengths.py: the hair/body crossing counter, the hand-labell
 from __future__ import annotations
 
 import numpy as np
+import pytest
+
+
+def makehuman_avatar(image):
+    """(avatar, model) made by the MakeHuman template from ``image``; skips naming what is missing
+    (the MakeHuman data, MediaPipe)."""
+    from toonface.errors import TemplateError
+    from toonface.templates.makehuman.data import data_root
+
+    try:
+        data_root()
+    except TemplateError as exc:
+        pytest.skip(str(exc))
+    pytest.importorskip("mediapipe")
+    from toonface.pipeline import Options, make_avatar
+    from toonface.templates.registry import get_template
+
+    opt = Options(template="makehuman")
+    return make_avatar(image, options=opt), get_template(opt.template).model
 
 
 def _edges(faces: np.ndarray) -> np.ndarray:

@@ -12,9 +12,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from conftest import khronos_report, needs_gl
-from hair_helpers import HairBodyCrossings
+from hair_helpers import HairBodyCrossings, makehuman_avatar
 
-from toonface.errors import TemplateError
 from toonface.fit.hair import segment_hair
 from toonface.landmarks import topology as mpt
 
@@ -23,22 +22,14 @@ IOU_MIN = 0.75          # the sample's visible hair vs its segmented region (mea
 
 @pytest.fixture(scope="module")
 def built():
-    from toonface.templates.makehuman.data import data_root
-
-    try:
-        data_root()
-    except TemplateError as exc:
-        pytest.skip(str(exc))
-    pytest.importorskip("mediapipe")
     import toonface
-    from toonface.pipeline import Options, fit_face, make_avatar
-    from toonface.templates.registry import get_template
+    from toonface.pipeline import Options, fit_face
 
-    opt = Options(template="makehuman")
     image = toonface.sample_portrait(512)
-    avatar = make_avatar(image, options=opt)
+    avatar, model = makehuman_avatar(image)
+    opt = Options(template="makehuman")
     fit = fit_face(image, opt)        # the observation the hair was segmented on (warped landmarks)
-    return avatar, fit, get_template(opt.template).model
+    return avatar, fit, model
 
 
 def _ray_hits(origins: np.ndarray, targets: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

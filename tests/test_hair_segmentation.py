@@ -22,7 +22,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from conftest import EVALDATA, require
-from hair_helpers import LONG, LONG_BELOW_CHIN, NECK_HAIR_MAX, SHORT, SIZE, hair_length
+from hair_helpers import LONG, LONG_BELOW_CHIN, NECK_HAIR_MAX, SHORT, SIZE, hair_length, makehuman_avatar
 
 from toonface.io.image import load_image
 
@@ -87,21 +87,9 @@ def test_person_masks_do_not_share_the_segmenters_buffer():
 def test_the_3d_hair_is_as_long_as_the_photos(rel, long):
     """The avatar's hair mesh ends above the chin for the short cut over a suit and hangs below
     it for the long hair (the shell's curtain rule follows the region: fit/hair_shell.py)."""
-    from toonface.errors import TemplateError
-    from toonface.templates.makehuman.data import data_root
-
-    try:
-        data_root()
-    except TemplateError as exc:
-        pytest.skip(str(exc))
-    pytest.importorskip("mediapipe")
     from toonface.landmarks import topology as mpt
-    from toonface.pipeline import Options, make_avatar
-    from toonface.templates.registry import get_template
 
-    opt = Options(template="makehuman")
-    avatar = make_avatar(load_image(require(EVALDATA / rel), max_side=SIZE), options=opt)
-    model = get_template(opt.template).model
+    avatar, model = makehuman_avatar(load_image(require(EVALDATA / rel), max_side=SIZE))
     chin_y = float(avatar.vertices[model.landmark_vertices[mpt.CHIN], 1])
     assert avatar.hair is not None
     lowest = float(avatar.hair.vertices[:, 1].min())
