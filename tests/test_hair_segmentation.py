@@ -21,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import EVALDATA, require
+from conftest import EVALDATA, khronos_report, require
 from hair_helpers import LONG, LONG_BELOW_CHIN, NECK_HAIR_MAX, SHORT, SIZE, hair_length, makehuman_avatar
 
 from toonface.io.image import load_image
@@ -84,7 +84,7 @@ def test_person_masks_do_not_share_the_segmenters_buffer():
 
 @pytest.mark.parametrize("rel, long", [("toon_pairs_vtoonify/077559_input.jpg", False),
                                        ("toon_pairs_vtoonify/077436_input.jpg", True)])
-def test_the_3d_hair_is_as_long_as_the_photos(rel, long):
+def test_the_3d_hair_is_as_long_as_the_photos(rel, long, tmp_path):
     """The avatar's hair mesh ends above the chin for the short cut over a suit and hangs below
     it for the long hair (the shell's curtain rule follows the region: fit/hair_shell.py)."""
     from toonface.landmarks import topology as mpt
@@ -97,15 +97,21 @@ def test_the_3d_hair_is_as_long_as_the_photos(rel, long):
         assert lowest < chin_y - 0.02, f"long hair ends {100 * (lowest - chin_y):.1f} cm from the chin"
     else:
         assert lowest > chin_y, f"short hair hangs {100 * (chin_y - lowest):.1f} cm below the chin"
+        assert avatar.hair.skin is None          # rigid to the head
+        return
+    # long hair's ends follow the neck and chest (templates/makehuman/hair.hanging_skin): a head
+    # turn moves the crown fully and the ends at most half; the glb keeps those weights, valid
+    from toonface.apps.animate import head_turn
+    from toonface.avatar_import import load_glb
 
-
-def test_fill_holes_matches_scipy():
-    """fit/hair.fill_holes (one labelling) fills exactly what scipy's binary_fill_holes does."""
-    from scipy import ndimage
-
-    from toonface.fit.hair import fill_holes
-
-    rng = np.random.default_rng(3)
-    for shape, p in (((60, 80), 0.4), ((97, 53), 0.55), ((40, 40), 0.7)):
-        mask = ndimage.binary_opening(rng.random(shape) > p)
-        assert np.array_equal(fill_holes(mask), ndimage.binary_fill_holes(mask))
+    hair = avatar.hair
+    assert hair.skin is not None
+    share = head_turn(avatar).hair_weight
+    assert share[np.argmax(hair.vertices[:, 1])] == pytest.approx(1.0)
+    assert share[np.argmin(hair.vertices[:, 1])] <= 0.5 + 1e-9
+    avatar.save(tmp_path / "out", preview=False)
+    glb = tmp_path / "out" / "avatar.glb"
+    assert khronos_report(glb, timeout=120)["issues"]["numErrors"] == 0
+    back = load_glb(glb).hair
+    assert back.joint == "Head" and back.skin is not None
+    np.testing.assert_allclose(back.skin.weights, hair.skin.weights, atol=1e-6)

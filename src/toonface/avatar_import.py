@@ -6,7 +6,7 @@ with one triangle primitive (POSITION, TEXCOORD_0, indices, a base-colour textur
 morph targets are the expressions, named in ``mesh.extras.targetNames`` (or
 ``primitive.extras.targetNames``), and optional ``"eye_left"`` / ``"eye_right"`` nodes whose
 translation is the eyeball centre and whose mesh vertices are relative to it; an optional
-``"Hair"`` node becomes ``Avatar.hair`` (its joint read from its skin).
+``"Hair"`` node becomes ``Avatar.hair`` (its joint and, unless rigid, its skin read back).
 
 A skinned file (the MakeHuman avatars: root ``"Armature"``, see the writer) is read too: the mesh
 node is ``"body"``, its eyeballs are in model coordinates with ``extras.center`` / ``extras.radius``,
@@ -200,12 +200,18 @@ def _hair(r: _Reader, node, skeleton: Skeleton | None) -> Hair | None:
     if node is None:
         return None
     vertices, faces, uv, texture, _ = r.mesh(node, "Hair")
-    joint = None
+    joint, skin = None, None
     attrs = r.g.meshes[node.mesh].primitives[0].attributes
     if skeleton is not None and node.skin is not None and attrs.JOINTS_0 is not None:
-        joint = skeleton.names[int(r.accessor(attrs.JOINTS_0)[0, 0])]
+        joints = r.accessor(attrs.JOINTS_0).astype(np.int64)
+        weights = r.accessor(attrs.WEIGHTS_0).astype(np.float64) if attrs.WEIGHTS_0 is not None \
+            else np.tile([1.0, 0.0, 0.0, 0.0], (len(joints), 1))
+        top = int(np.argmax(vertices[:, 1]))              # the crown hangs from the hair's joint
+        joint = skeleton.names[int(joints[top, np.argmax(weights[top])])]
+        if not np.all(weights[:, 0] == 1.0) or np.unique(joints[:, 0]).size > 1:
+            skin = Skin(joints=joints, weights=weights)
     colour = np.median(np.asarray(texture).reshape(-1, np.asarray(texture).shape[-1])[:, :3], axis=0).astype(float)
-    return Hair(vertices=vertices, faces=faces, uv=uv, texture=texture, colour=colour, joint=joint)
+    return Hair(vertices=vertices, faces=faces, uv=uv, texture=texture, colour=colour, joint=joint, skin=skin)
 
 
 def load_glb(path: str | os.PathLike, *, require_morph_targets: bool = True) -> Avatar:

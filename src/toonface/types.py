@@ -221,7 +221,9 @@ class Hair:
 
     vertices (m, 3), faces (g, 3), uv (m, 2) into ``texture`` (h, w, 3) uint8 (the hair colour
     with a soft shading); colour : (3,) float, the photo's hair colour (RGB).
-    joint : the skeleton joint the mesh is skinned to rigidly (``"Head"``), or None.
+    joint : the skeleton joint the mesh hangs from (``"Head"``), or None (no skeleton).
+    skin : per-vertex :class:`Skin` weights into the skeleton (long hair's ends follow the neck
+        and chest, not only the head), or None: skinned rigidly to ``joint``.
     """
 
     vertices: np.ndarray
@@ -230,6 +232,7 @@ class Hair:
     texture: np.ndarray
     colour: np.ndarray
     joint: str | None = None
+    skin: "Skin | None" = None
 
 
 @dataclass(frozen=True)

@@ -654,11 +654,13 @@ class HeadTurn:
     and the joints below it, plus :data:`NECK_SHARE` of its neck weights; the eyeballs take it
     all), about ``centre`` (3,) the head joint; ``framed`` the vertices the camera frames (the
     head, neck and shoulders: everything above ``FRAME_BELOW_NECK_M`` under the neck joint and
-    within ``FRAME_HALF_WIDTH_M`` of the head joint sideways)."""
+    within ``FRAME_HALF_WIDTH_M`` of the head joint sideways); ``hair_weight`` the same share for
+    each hair vertex (1: hair skinned rigidly to the head)."""
 
     weight: np.ndarray
     centre: np.ndarray
     framed: np.ndarray
+    hair_weight: np.ndarray | float = 1.0
 
 
 def head_turn(avatar) -> HeadTurn | None:
@@ -683,7 +685,9 @@ def head_turn(avatar) -> HeadTurn | None:
     near = (v[:, 1] > floor) & (np.abs(v[:, 0] - sk.positions[head, 0]) < FRAME_HALF_WIDTH_M)
     hair = [np.asarray(avatar.hair.vertices)] if getattr(avatar, "hair", None) is not None else []
     framed = np.concatenate([v[near]] + eyes + hair)
-    return HeadTurn(weight, np.asarray(sk.positions[head], dtype=np.float64), framed)
+    hair_skin = getattr(getattr(avatar, "hair", None), "skin", None)
+    hair_weight = 1.0 if hair_skin is None else np.sum(share[hair_skin.joints] * hair_skin.weights, axis=1)
+    return HeadTurn(weight, np.asarray(sk.positions[head], dtype=np.float64), framed, hair_weight)
 
 
 def turned(vertices: np.ndarray, rotation: np.ndarray, centre: np.ndarray, weight: np.ndarray | float) -> np.ndarray:
@@ -703,8 +707,9 @@ def render_turned(avatar, turn: HeadTurn, view: np.ndarray, size: int, weights: 
     for eye, ev in zip(avatar.eyeballs or (), avatar.pose_eyes(weights)):
         meshes.append((turned(ev, rotation, turn.centre, 1.0), eye.faces, eye.uv, eye.texture))
     hair = getattr(avatar, "hair", None)
-    if hair is not None:   # skinned rigidly to the head joint
-        meshes.append((turned(hair.vertices, rotation, turn.centre, 1.0), hair.faces, hair.uv, hair.texture))
+    if hair is not None:   # skinned to the head (long hair's ends partly to the neck and chest)
+        meshes.append((turned(hair.vertices, rotation, turn.centre, turn.hair_weight), hair.faces, hair.uv,
+                       hair.texture))
     rgb, _ = render_meshes(meshes, view, (size, size), background=background, shading="lambert", samples=samples)
     return rgb
 

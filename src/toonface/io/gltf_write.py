@@ -334,8 +334,8 @@ def _eye_node(b: _Builder, eye: Any) -> int:
 
 
 def _hair_node(b: _Builder, hair: Any, skeleton: Any = None) -> int:
-    """The ``Hair`` node: its mesh and texture; with a skeleton, skinned rigidly to
-    ``hair.joint`` (``Head`` when it names none the skeleton has)."""
+    """The ``Hair`` node: its mesh and texture; with a skeleton, skinned by ``hair.skin`` or,
+    without one, rigidly to ``hair.joint`` (``Head`` when it names none the skeleton has)."""
     verts = np.asarray(hair.vertices, np.float64)
     material = b.material(hair.texture, HAIR_NODE, HAIR_ROUGHNESS)
     b.gltf.materials[material].doubleSided = True     # one sheet: its inside shows under long hair
@@ -343,9 +343,13 @@ def _hair_node(b: _Builder, hair: Any, skeleton: Any = None) -> int:
     if skeleton is None:
         return _add_node(b, name=HAIR_NODE, mesh=_add_mesh(b, HAIR_NODE, prim, []))
     names = list(skeleton.names)
-    joint = names.index(hair.joint) if hair.joint in names else names.index("Head")
-    m = len(verts)
-    _skin_attributes(b, prim, np.tile([joint, 0, 0, 0], (m, 1)), np.tile([1.0, 0.0, 0.0, 0.0], (m, 1)), len(names))
+    skin = getattr(hair, "skin", None)
+    if skin is not None:
+        _skin_attributes(b, prim, np.asarray(skin.joints), np.asarray(skin.weights), len(names))
+    else:
+        joint = names.index(hair.joint) if hair.joint in names else names.index("Head")
+        m = len(verts)
+        _skin_attributes(b, prim, np.tile([joint, 0, 0, 0], (m, 1)), np.tile([1.0, 0.0, 0.0, 0.0], (m, 1)), len(names))
     return _add_node(b, name=HAIR_NODE, mesh=_add_mesh(b, HAIR_NODE, prim, []), skin=0)
 
 

@@ -1,5 +1,5 @@
 """Hair on the MakeHuman template (issue 14): the photo's hair region (fit/hair.py) as a shell
-over the fitted head (fit/hair_shell.py), skinned rigidly to the ``Head`` joint.
+over the fitted head (fit/hair_shell.py), skinned to the ``Head`` joint.
 
 The head frame the shell needs, from the finished parts: the centre midway between the eyes'
 joints in x/y and between the face and the back of the skull at that height in z; the skin is
@@ -7,8 +7,12 @@ the whole mesh (triangles within ``HEAD_REACH_M`` of the centre: not the bust's 
 with every morph target of the rig (52 ARKit + 15 visemes), so the shell clears the forehead in
 any expression; a fringe stops above the brows' landmark vertices; the back's hair reaches the
 nose tip's height at least, and a region reaching below the chin is long hair; nothing hangs
-lower than ``BELOW_NECK_M`` under the ``Neck`` joint (the shoulders)."""
+lower than ``BELOW_NECK_M`` under the ``Neck`` joint (the shoulders).  Hair hanging below the
+chin is skinned partly to ``Neck`` and ``Spine2`` (:func:`hanging_skin`), the rest rigidly to
+``Head``."""
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -16,7 +20,7 @@ from toonface.fit.hair import hair_region
 from toonface.fit.hair_shell import HeadFrame, build_hair_shell
 from toonface.landmarks import topology as mpt
 from toonface.templates.base import AvatarParts
-from toonface.types import FaceModel, FaceObservation, Hair, Pose
+from toonface.types import FaceModel, FaceObservation, Hair, Pose, Skeleton, Skin
 
 HEAD_REACH_M = 0.32       # skin triangles further than this from the head centre are not the head
 BELOW_NECK_M = 0.02       # long hair ends this far under the Neck joint (the shoulders' top)
@@ -49,10 +53,31 @@ def head_frame(model: FaceModel, parts: AvatarParts) -> HeadFrame:
                      floor_y=float(sk.positions[sk.index("Neck"), 1]) - BELOW_NECK_M)
 
 
+def hanging_skin(vertices: np.ndarray, skeleton: Skeleton, chin_y: float) -> Skin | None:
+    """Skin weights for hair that hangs below the chin: ``Head`` above the chin, blending down to
+    an even share of ``Neck`` and ``Spine2`` at the neck joint's height and below, so long hair's
+    ends stay with the shoulders when the head turns (rigid to ``Head`` they would pass through
+    them); None when no vertex hangs below the chin (short hair: rigid to ``Head``)."""
+    y = np.asarray(vertices, np.float64)[:, 1]
+    if y.min() >= chin_y:
+        return None
+    names = list(skeleton.names)
+    neck_y = float(skeleton.positions[names.index("Neck"), 1])
+    t = np.clip((y - neck_y) / max(chin_y - neck_y, 1e-6), 0.0, 1.0)
+    head = t * t * (3.0 - 2.0 * t)
+    joints = np.tile([names.index(HAIR_JOINT), names.index("Neck"), names.index("Spine2"), 0], (len(y), 1))
+    weights = np.column_stack([head, 0.5 * (1.0 - head), 0.5 * (1.0 - head), np.zeros_like(head)])
+    return Skin(joints=joints.astype(np.int64), weights=weights)
+
+
 def makehuman_hair(model: FaceModel, parts: AvatarParts, pose: Pose, image: np.ndarray,
                    obs: FaceObservation) -> Hair | None:
     """The hair mesh for a finished MakeHuman avatar, or None when the photo shows no hair."""
     region = hair_region(image, obs)
     if region is None or parts.skeleton is None:
         return None
-    return build_hair_shell(head_frame(model, parts), pose, region, joint=HAIR_JOINT)
+    frame = head_frame(model, parts)
+    hair = build_hair_shell(frame, pose, region, joint=HAIR_JOINT)
+    if hair is None:
+        return None
+    return replace(hair, skin=hanging_skin(hair.vertices, parts.skeleton, frame.chin_y))
