@@ -189,3 +189,29 @@ def test_neutral_full_body_wears_the_plain_outfit():
     assert np.linalg.norm(colour_at(chest) - np.asarray(DEFAULT_CLOTH_RGB)) < 25, colour_at(chest)
     assert np.linalg.norm(colour_at(thigh) - skin) > 80 and colour_at(thigh).mean() < colour_at(chest).mean()
     assert np.linalg.norm(colour_at(face) - skin) < 25, colour_at(face)
+
+
+def test_uv_seams_shade_smooth_and_creases_stay_sharp(bust_glb):
+    """In the glb, the UV-seam copies of one surface point carry one normal (no shading line
+    down the head and neck: geom/mesh.seam_weld), while the bust's cap edge keeps two (a
+    crease): measured on the NORMAL accessor three.js and Blender read."""
+    g = gl.GLTF2().load_binary(str(bust_glb))
+    node = next(n for n in g.nodes if n.name == "body")
+    attrs = g.meshes[node.mesh].primitives[0].attributes
+
+    def read(i):
+        acc, blob = g.accessors[i], g.binary_blob()
+        view = g.bufferViews[acc.bufferView]
+        start = (view.byteOffset or 0) + (acc.byteOffset or 0)
+        return np.frombuffer(blob, np.float32, acc.count * 3, start).reshape(-1, 3)
+
+    pos, nrm = read(attrs.POSITION), read(attrs.NORMAL)
+    _, first, inverse = np.unique(np.round(pos / 1e-6), axis=0, return_index=True, return_inverse=True)
+    rep = first[inverse.reshape(-1)]
+    copy = np.flatnonzero(rep != np.arange(len(pos)))
+    assert len(copy) > 100
+    angle = np.degrees(np.arccos(np.clip((nrm[copy] * nrm[rep[copy]]).sum(axis=1), -1, 1)))
+    smooth, crease = angle < 0.5, angle > 45
+    assert smooth.sum() > 0.4 * len(copy), f"{smooth.sum()} of {len(copy)} seam copies share a normal"
+    assert crease.sum() > 20                      # the cap's rim and the sockets' rims stay sharp
+    assert np.all(smooth | crease)                # nothing half-way: copies are joined or kept

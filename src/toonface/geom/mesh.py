@@ -4,10 +4,12 @@ from __future__ import annotations
 import numpy as np
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None) -> np.ndarray:
     """Smooth, area-weighted unit vertex normals.
 
     vertices : (n, 3) float; faces : (f, 3) int, counter-clockwise seen from outside.
+    weld : (n,) int or None, each vertex's representative (:func:`seam_weld`): vertices sharing one
+        get one normal, summed over all their triangles (UV-seam copies show no shading line).
     Returns (n, 3) float64.  Vertices on no (or only degenerate) triangles get (0, 0, 1).
     """
     v = np.asarray(vertices, dtype=np.float64)
@@ -15,15 +17,47 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     n = v.shape[0]
     # the cross product's length is twice the triangle area: summing it weights by area
     cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (f, 3)
-    idx = f.reshape(-1)  # (3f,)
+    idx = f.reshape(-1) if weld is None else np.asarray(weld, dtype=np.int64)[f.reshape(-1)]  # (3f,)
     acc = np.stack(
         [np.bincount(idx, weights=np.repeat(cross[:, k], 3), minlength=n) for k in range(3)], axis=1
     )  # (n, 3)
+    if weld is not None:
+        acc = acc[np.asarray(weld, dtype=np.int64)]
     length = np.linalg.norm(acc, axis=1)
     bad = length < 1e-20
     out = np.where(bad[:, None], 0.0, acc / np.where(bad, 1.0, length)[:, None])
     out[bad] = (0.0, 0.0, 1.0)
     return out
+
+
+SEAM_POSITION_M = 1e-7      # vertices this close count as one position
+SEAM_MAX_ANGLE_DEG = 70.0   # seam copies whose one-sided normals differ more keep them (a crease: a cap, a socket)
+
+
+def seam_weld(vertices: np.ndarray, faces: np.ndarray, motions=(), max_angle_deg: float = SEAM_MAX_ANGLE_DEG,
+              ) -> np.ndarray | None:
+    """(n,) int: each vertex's representative for :func:`vertex_normals` (the first vertex at its
+    position), or None when no vertex shares its position.  A copy joins its representative only
+    when it moves alike in every displacement array of ``motions`` (a UV-seam copy; not a closed
+    lip over its partner) and their one-sided normals at rest differ by less than
+    ``max_angle_deg`` (a smooth surface cut by the UV layout, not a crease such as a bust's cap
+    edge or an eye socket's rim, which stay sharp)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    key = np.round(v / SEAM_POSITION_M).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    rep = first[inverse.reshape(-1)]
+    copy = np.flatnonzero(rep != np.arange(len(v)))
+    if not len(copy):
+        return None
+    ok = np.ones(len(copy), bool)
+    for d in motions:
+        d = np.asarray(d, dtype=np.float64)
+        ok &= np.all(np.abs(d[copy] - d[rep[copy]]) <= SEAM_POSITION_M, axis=1)
+    n = vertex_normals(v, faces)
+    ok &= (n[copy] * n[rep[copy]]).sum(axis=1) > np.cos(np.radians(max_angle_deg))
+    out = np.arange(len(v))
+    out[copy[ok]] = rep[copy[ok]]
+    return out if ok.any() else None
 
 
 def mirror_map(vertices: np.ndarray) -> np.ndarray:

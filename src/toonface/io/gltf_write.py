@@ -48,7 +48,7 @@ import numpy as np
 import pygltflib as gl
 from scipy.spatial.transform import Rotation
 
-from toonface.geom.mesh import vertex_normals  # noqa: F401  (export_obj and tests use it from here)
+from toonface.geom.mesh import seam_weld, vertex_normals  # noqa: F401  (export_obj and tests use vertex_normals from here)
 from toonface.io.files import atomic_write_bytes
 from toonface.version import __version__
 
@@ -243,15 +243,17 @@ def _indices(faces: np.ndarray, num_vertices: int) -> np.ndarray:
 
 
 def _add_primitive(
-    b: _Builder, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, material: int
+    b: _Builder, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, material: int,
+    weld: np.ndarray | None = None,
 ) -> tuple[gl.Primitive, np.ndarray]:
     """Primitive with POSITION / NORMAL / TEXCOORD_0 / indices.
 
-    vertices (n, 3), faces (f, 3), uv (n, 2) top-left origin.  Returns the primitive and its
+    vertices (n, 3), faces (f, 3), uv (n, 2) top-left origin; weld: geom.mesh.seam_weld's
+    representatives (UV-seam copies share a normal) or None.  Returns the primitive and its
     (n, 3) float64 normals.
     """
     pos = np.asarray(vertices, dtype=np.float32)
-    normals = vertex_normals(vertices, faces)
+    normals = vertex_normals(vertices, faces, weld)
     attributes = gl.Attributes(
         POSITION=b.accessor(pos, bounds=True),
         NORMAL=b.accessor(normals.astype(np.float32)),
@@ -268,11 +270,12 @@ def _add_morph_targets(
     faces: np.ndarray,
     normals: np.ndarray,
     expressions: Mapping[str, np.ndarray],
+    weld: np.ndarray | None = None,
 ) -> list[str]:
     """One target per expression (dict order) with POSITION and NORMAL deltas.
 
-    vertices (n, 3) neutral; normals (n, 3) its vertex normals; expressions name -> (n, 3).
-    Returns the target names.
+    vertices (n, 3) neutral; normals (n, 3) its vertex normals; expressions name -> (n, 3);
+    weld as for :func:`_add_primitive`.  Returns the target names.
     """
     base = np.asarray(vertices, dtype=np.float64)
     for name, disp in expressions.items():
@@ -280,7 +283,7 @@ def _add_morph_targets(
         if disp.shape != base.shape:
             raise ValueError(f"expression {name!r}: displacement shape {disp.shape} != vertices {base.shape}")
         dpos = disp.astype(np.float32)
-        dnrm = (vertex_normals(base + disp, faces) - normals).astype(np.float32)
+        dnrm = (vertex_normals(base + disp, faces, weld) - normals).astype(np.float32)
         dnrm[np.abs(dnrm) < _NORMAL_DELTA_EPS] = 0.0
         prim.targets.append(
             gl.Attributes(
@@ -312,10 +315,11 @@ def _add_node(b: _Builder, **kwargs: Any) -> int:
 def _face_node(b: _Builder, avatar: Any) -> int:
     """The face: mesh, texture material and morph targets."""
     material = b.material(avatar.texture.image, "face", FACE_ROUGHNESS)
-    prim, normals = _add_primitive(b, avatar.vertices, avatar.faces, avatar.texture.uv, material)
+    weld = seam_weld(avatar.vertices, avatar.faces, avatar.expressions.values())
+    prim, normals = _add_primitive(b, avatar.vertices, avatar.faces, avatar.texture.uv, material, weld)
     names: list[str] = []
     if avatar.expressions:
-        names = _add_morph_targets(b, prim, avatar.vertices, avatar.faces, normals, avatar.expressions)
+        names = _add_morph_targets(b, prim, avatar.vertices, avatar.faces, normals, avatar.expressions, weld)
     return _add_node(b, name="face", mesh=_add_mesh(b, "face", prim, names))
 
 
@@ -415,11 +419,12 @@ def _build_skinned(b: _Builder, avatar: Any) -> None:
     b.gltf.skins.append(gl.Skin(name=SKIN_ROOT, inverseBindMatrices=ibm, joints=joint_ids, skeleton=joint_ids[0]))
 
     material = b.material(avatar.texture.image, BODY_NODE, FACE_ROUGHNESS)
-    prim, normals = _add_primitive(b, avatar.vertices, avatar.faces, avatar.texture.uv, material)
+    weld = seam_weld(avatar.vertices, avatar.faces, avatar.expressions.values())
+    prim, normals = _add_primitive(b, avatar.vertices, avatar.faces, avatar.texture.uv, material, weld)
     _skin_attributes(b, prim, skin.joints, skin.weights, n_joints)
     names: list[str] = []
     if avatar.expressions:
-        names = _add_morph_targets(b, prim, avatar.vertices, avatar.faces, normals, avatar.expressions)
+        names = _add_morph_targets(b, prim, avatar.vertices, avatar.faces, normals, avatar.expressions, weld)
     children = [joint_ids[i] for i, p in enumerate(skeleton.parents) if p < 0]
     children.append(_add_node(b, name=BODY_NODE, mesh=_add_mesh(b, BODY_NODE, prim, names), skin=0))
 
