@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from threadpoolctl import threadpool_limits
 
 from toonface.geom.align import estimate_similarity_weighted
 
@@ -71,7 +72,10 @@ class TransferSystem:
         rhs = self.matrix.T @ b + REGULARISATION * np.tile(self.target_rest, (1, k))
         n = self.n_vertices
         reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
-        x = self.lu.solve(np.asarray(reduced))
+        # one BLAS thread: SuperLU's many-column triangular solves ran 4-10x slower with two
+        # OpenBLAS threads on a 2-core machine that had other work (or the rig's own threads)
+        with threadpool_limits(1, user_api="blas"):
+            x = self.lu.solve(np.asarray(reduced))
         return x.reshape(n, k, 3).transpose(1, 0, 2)
 
 
@@ -98,20 +102,47 @@ def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutra
     return TransferSystem(a, lu, n_v4.tocsr(), inv4, n, rest, faces, (pose.rotation, pose.scale, pose.translation))
 
 
-def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutral: np.ndarray,
-             faces: np.ndarray, system: TransferSystem | None = None) -> np.ndarray:
-    """Deformation transfer of (k, n, 3) source shapes (absolute positions) onto
-    ``target_neutral``; returns (k, n, 3) target displacements from ``target_neutral``."""
-    system = system or transfer_system(target_neutral, faces, source_neutral)
+@dataclass(frozen=True)
+class SourceGradients:
+    """The source side of Eq. 15 for k shapes, which depends on the source (template) only, so
+    a caller transferring the same shapes onto many faces computes it once: per shape the
+    triangles it moves and their gradients (the others keep the identity)."""
+
+    triangles: tuple[np.ndarray, ...]     # per shape: (t_k,) triangle rows it moves
+    gradients: tuple[np.ndarray, ...]     # per shape: (t_k, 3, 3) Q_j on those triangles
+    n_faces: int
+
+    def dense(self) -> np.ndarray:
+        """(k, f, 3, 3) every triangle's gradient."""
+        q = np.broadcast_to(np.eye(3), (len(self.triangles), self.n_faces, 3, 3)).copy()
+        for k, (tri, g) in enumerate(zip(self.triangles, self.gradients)):
+            q[k, tri] = g
+        return q
+
+
+def source_gradients(source_neutral: np.ndarray, source_shapes: np.ndarray, faces: np.ndarray) -> SourceGradients:
+    """Paper Eq. 15 for (k, n, 3) source shapes (absolute positions) on ``source_neutral``."""
     inv = np.linalg.inv(frames(source_neutral, faces))
-    q = np.broadcast_to(np.eye(3), (len(source_shapes), len(faces), 3, 3)).copy()
-    for k, shape in enumerate(source_shapes):
+    tris, grads = [], []
+    for shape in source_shapes:
         # triangles the shape does not move keep the identity gradient
         moved = np.any(shape != source_neutral, axis=1)
         tri = np.flatnonzero(moved[faces].any(axis=1))
-        if len(tri):
-            q[k, tri] = frames(shape, faces[tri]) @ inv[tri]
-    solved = system.solve(q)                                            # aligned frame
+        tris.append(tri)
+        grads.append(frames(shape, faces[tri]) @ inv[tri] if len(tri) else np.zeros((0, 3, 3)))
+    return SourceGradients(tuple(tris), tuple(grads), len(faces))
+
+
+def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutral: np.ndarray,
+             faces: np.ndarray, system: TransferSystem | None = None,
+             gradients: SourceGradients | None = None) -> np.ndarray:
+    """Deformation transfer of (k, n, 3) source shapes (absolute positions) onto
+    ``target_neutral``; returns (k, n, 3) target displacements from ``target_neutral``.
+    ``system``: ``transfer_system(target_neutral, faces, source_neutral)`` when the caller has
+    it; ``gradients``: ``source_gradients(source_neutral, source_shapes, faces)``, likewise."""
+    system = system or transfer_system(target_neutral, faces, source_neutral)
+    gradients = gradients or source_gradients(source_neutral, source_shapes, faces)
+    solved = system.solve(gradients.dense())                            # aligned frame
     rot, scale, trans = system.align
     back = ((solved - trans) @ rot) / scale                             # to the target's frame
     # the solve fixes each shape up to a translation: anchor it where the source does not move

@@ -7,6 +7,8 @@ motion applied to both the mesh and its targets.
 """
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +37,55 @@ def uniform_laplacian(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
     deg = np.asarray(a.sum(axis=1)).ravel()
     inv = np.divide(1.0, deg, out=np.zeros_like(deg), where=deg > 0)
     return (sp.diags((deg > 0).astype(float)) - sp.diags(inv) @ a).tocsr()
+
+
+def topology_key(n_vertices: int, faces: np.ndarray) -> tuple:
+    """A key naming a mesh's topology by content (vertex count, triangle array's bytes): what
+    depends only on it (adjacency, Laplacians, their factorisations) is cached under it."""
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    return (int(n_vertices), f.shape, hashlib.blake2b(f.tobytes(), digest_size=16).hexdigest())
+
+
+_TOPOLOGY_CACHE: OrderedDict = OrderedDict()
+TOPOLOGY_CACHE_SIZE = 24      # entries (matrices and factorisations of the last few templates)
+
+
+def _cached(key: tuple, build):
+    """The cached value under ``key``, built by ``build()`` the first time (least recently used
+    entries dropped past ``TOPOLOGY_CACHE_SIZE``)."""
+    if key in _TOPOLOGY_CACHE:
+        _TOPOLOGY_CACHE.move_to_end(key)
+        return _TOPOLOGY_CACHE[key]
+    value = _TOPOLOGY_CACHE[key] = build()
+    while len(_TOPOLOGY_CACHE) > TOPOLOGY_CACHE_SIZE:
+        _TOPOLOGY_CACHE.popitem(last=False)
+    return value
+
+
+def cached_adjacency(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
+    """``adjacency``, built once per topology (do not modify the result)."""
+    return _cached(("adj",) + topology_key(n_vertices, faces), lambda: adjacency(n_vertices, faces))
+
+
+def cached_laplacian(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
+    """``uniform_laplacian``, built once per topology (do not modify the result)."""
+    return _cached(("lap",) + topology_key(n_vertices, faces), lambda: uniform_laplacian(n_vertices, faces))
+
+
+def cached_bilaplacian(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
+    """The uniform bi-Laplacian ``L^T L``, built once per topology (do not modify the result)."""
+    def build():
+        lap = cached_laplacian(n_vertices, faces)
+        return (lap.T @ lap).tocsr()
+    return _cached(("bilap",) + topology_key(n_vertices, faces), build)
+
+
+def cached_bilaplacian_solver(n_vertices: int, faces: np.ndarray, fixed: np.ndarray) -> "FixedSolver":
+    """A ``FixedSolver`` of the uniform bi-Laplacian for one fixed set, factored once per
+    (topology, fixed set) and shared by every caller that fixes the same vertices."""
+    fixed = np.ascontiguousarray(fixed, dtype=np.int64)
+    key = ("bilap-fixed",) + topology_key(n_vertices, faces) + (hashlib.blake2b(fixed.tobytes(), digest_size=16).hexdigest(),)
+    return _cached(key, lambda: FixedSolver(cached_bilaplacian(n_vertices, faces), fixed))
 
 
 def _factorize(matrix: sp.spmatrix):

@@ -14,13 +14,14 @@ Amounts are in millimetres on the canonical face (153 mm wide, eye opening 6.7 m
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Callable
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from toonface.fit.eyes import fit_eyeball_sphere
-from toonface.geom.laplacian import solve_with_fixed, uniform_laplacian
+from toonface.geom.laplacian import cached_bilaplacian, cached_laplacian, solve_with_fixed
 from toonface.geom.mesh import mirror_map
 from toonface.landmarks import topology as mpt
 from toonface.types import FaceModel
@@ -46,9 +47,13 @@ class Context:
         self.v = model.vertices
         self.n = len(self.v)
         self.face_width = float(np.ptp(self.v[:468, 0]))
-        self.lap = uniform_laplacian(self.n, model.faces)
-        self.bilap = (self.lap.T @ self.lap).tocsr()
-        self.mirror = mirror_map(self.v)
+        self.lap = cached_laplacian(self.n, model.faces)      # topology only: built once per template
+        self.bilap = cached_bilaplacian(self.n, model.faces)
+
+    @cached_property
+    def mirror(self) -> np.ndarray:
+        """(n,) each vertex's mirror vertex (the shape builders' Left -> Right)."""
+        return mirror_map(self.v)
 
     # -- groups -----------------------------------------------------------------------------
     def arc(self, loop_name: str, a: int, b: int, through: int) -> np.ndarray:

@@ -7,6 +7,7 @@ deformation transfer, the input's own expression removed, and the eyeballs' gaze
 from __future__ import annotations
 
 import hashlib
+from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Mapping
@@ -14,9 +15,10 @@ from typing import Mapping
 import numpy as np
 from scipy.optimize import lsq_linear
 from scipy.spatial.transform import Rotation
+from threadpoolctl import threadpool_limits
 
 from toonface.geom.align import estimate_similarity_weighted
-from toonface.geom.deformation_transfer import transfer, transfer_system
+from toonface.geom.deformation_transfer import SourceGradients, source_gradients, transfer, transfer_system
 from toonface.geom.intersections import (
     faces_near,
     patch_from_template,
@@ -24,7 +26,7 @@ from toonface.geom.intersections import (
     untangle,
     untangle_start,
 )
-from toonface.geom.laplacian import FixedSolver, adjacency, uniform_laplacian
+from toonface.geom.laplacian import cached_adjacency, cached_bilaplacian, cached_bilaplacian_solver
 from toonface.io.files import cache_dir, load_npz_cache, save_npz_cache
 from toonface.landmarks import topology as mpt
 from toonface.templates.builtin.expressions import (
@@ -93,34 +95,64 @@ def shape_corrections(step: str, before: Mapping[str, np.ndarray], after: Mappin
     return {"step": step, "shapes": touched} if touched else None
 
 
+_TEMPLATE_SHAPES: OrderedDict = OrderedDict()    # cache key -> the template's shapes (last few templates)
+_GRADIENTS: OrderedDict = OrderedDict()          # the template side of the transfer, per set of shapes
+
+
 def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
-    """The template's own shapes: ICT's sculpted ones, or the built-in's authored ones (cached)."""
+    """The template's own shapes: ICT's sculpted ones, or the built-in's authored ones (cached
+    on disk, and in this process once read: the same arrays every call)."""
     if model.expressions:
         return dict(model.expressions)
 
     key = hashlib.sha256(f"{model.version}:{len(model.vertices)}:{EXPRESSIONS_VERSION}".encode()).hexdigest()[:16]
+    if key in _TEMPLATE_SHAPES:
+        return dict(_TEMPLATE_SHAPES[key])
     path = cache_dir() / f"expressions-{key}.npz"
     cached = load_npz_cache(path)
     if cached is not None and set(mpt.ARKIT_NAMES) <= set(cached):
-        return {n: cached[n] for n in mpt.ARKIT_NAMES}
-    shapes = build_expressions(model)
-    normals = np.cross(model.vertices[model.faces[:, 1]] - model.vertices[model.faces[:, 0]],
-                       model.vertices[model.faces[:, 2]] - model.vertices[model.faces[:, 0]])
-    shapes = {n: d if n in UNFOLD_EXEMPT else unfold(model, model.vertices, d, normals) for n, d in shapes.items()}
-    if "mouth_bag" in model.parts:
-        # the authored shapes themselves keep the lips in order and the surface uncrossed
-        # (a pressed or shrugged lip pushed through the other one; measured per shape)
-        shapes = keep_lips_in_order(model, model.vertices, shapes)
-    save_npz_cache(path, shapes)
-    return shapes
+        shapes = {n: cached[n] for n in mpt.ARKIT_NAMES}
+    else:
+        shapes = build_expressions(model)
+        normals = np.cross(model.vertices[model.faces[:, 1]] - model.vertices[model.faces[:, 0]],
+                           model.vertices[model.faces[:, 2]] - model.vertices[model.faces[:, 0]])
+        shapes = {n: d if n in UNFOLD_EXEMPT else unfold(model, model.vertices, d, normals) for n, d in shapes.items()}
+        if "mouth_bag" in model.parts:
+            # the authored shapes themselves keep the lips in order and the surface uncrossed
+            # (a pressed or shrugged lip pushed through the other one; measured per shape)
+            shapes = keep_lips_in_order(model, model.vertices, shapes)
+        save_npz_cache(path, shapes)
+    _TEMPLATE_SHAPES[key] = shapes
+    while len(_TEMPLATE_SHAPES) > 2:
+        _TEMPLATE_SHAPES.popitem(last=False)
+    return dict(shapes)
 
 
-def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Paper Eq. 14-16 for all shapes at once: one factorisation for the user's face."""
+def template_gradients(model: FaceModel, shapes: Mapping[str, np.ndarray]) -> SourceGradients:
+    """The source side of the transfer (Eq. 15: each shape's gradients on the template) for
+    ``shapes`` in their order; computed once while the same arrays are passed (the template's
+    own shapes from ``template_expressions``), since it depends on the template only."""
+    names = list(shapes)
+    key = (id(model.vertices), id(model.faces)) + tuple((n, id(shapes[n])) for n in names)
+    hit = _GRADIENTS.get(key)
+    if hit is not None:
+        return hit[1]
+    grads = source_gradients(model.vertices, np.stack([model.vertices + shapes[n] for n in names]), model.faces)
+    # the arrays are kept with the entry, so their ids cannot be reused while it lives
+    _GRADIENTS[key] = ((model.vertices, model.faces, [shapes[n] for n in names]), grads)
+    while len(_GRADIENTS) > 2:
+        _GRADIENTS.popitem(last=False)
+    return grads
+
+
+def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[str, np.ndarray],
+                         gradients: SourceGradients | None = None) -> dict[str, np.ndarray]:
+    """Paper Eq. 14-16 for all shapes at once: one factorisation for the user's face.
+    ``gradients``: ``template_gradients(model, shapes)`` when the caller has them."""
     names = list(shapes)
     source = np.stack([model.vertices + shapes[n] for n in names])
     system = transfer_system(neutral, model.faces, model.vertices)
-    disp = transfer(model.vertices, source, neutral, model.faces, system)
+    disp = transfer(model.vertices, source, neutral, model.faces, system, gradients)
     out = {}
     for name, d in zip(names, disp):
         out[name] = d * locality_mask(model, shapes[name])[:, None]
@@ -278,8 +310,8 @@ class _LipFill:
 
     def fill(self, blocks: list[np.ndarray]) -> list[np.ndarray]:
 
-        if self._solver is None:            # factored once, whatever the rounds and shapes
-            self._solver = FixedSolver(_bilaplacian_cached(self.model), self.fixed)
+        if self._solver is None:            # factored once per fixed set, whatever the rounds and shapes
+            self._solver = cached_bilaplacian_solver(self.n, self.model.faces, self.fixed)
         out = self._solver.solve(np.hstack(blocks))
         return [out[:, 3 * i:3 * i + 3] for i in range(len(blocks))]
 
@@ -332,33 +364,14 @@ def order_rest_lips(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
     return v
 
 
-_TOPOLOGY: dict = {}
-
-
-def _topology_cached(model: FaceModel, what: str):
-    """The template's vertex adjacency (``"adj"``) or uniform bi-Laplacian (``"bilap"``),
-    built once per topology and kept (for the last template used)."""
-
-    key = (id(model.faces), len(model.vertices))
-    cache = _TOPOLOGY.get(key)
-    if cache is None:
-        _TOPOLOGY.clear()
-        cache = _TOPOLOGY[key] = {}
-    if what not in cache:
-        if what == "adj":
-            cache[what] = adjacency(len(model.vertices), model.faces)
-        else:
-            lap = uniform_laplacian(len(model.vertices), model.faces)
-            cache[what] = (lap.T @ lap).tocsr()
-    return cache[what]
-
-
 def _adjacency_cached(model: FaceModel):
-    return _topology_cached(model, "adj")
+    """The template's vertex adjacency, built once per topology (geom.laplacian's cache)."""
+    return cached_adjacency(len(model.vertices), model.faces)
 
 
 def _bilaplacian_cached(model: FaceModel):
-    return _topology_cached(model, "bilap")
+    """The template's uniform bi-Laplacian, built once per topology."""
+    return cached_bilaplacian(len(model.vertices), model.faces)
 
 
 def enforce_contacts(model: FaceModel, neutral: np.ndarray, shapes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -420,7 +433,14 @@ def gaze_shapes(eye: Eyeball) -> dict[str, np.ndarray]:
 def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
              keep_expression: bool = False) -> RigResult:
     """Transfer the template's 52 shapes onto the rest face, after removing the detected
-    expression from ``neutral`` (the fitted face) unless ``keep_expression``."""
+    expression from ``neutral`` (the fitted face) unless ``keep_expression``.  Runs with one
+    BLAS thread: the rig's own threads and its sparse solves share the machine's cores."""
+    with threadpool_limits(1, user_api="blas"):
+        return _rig_face(model, neutral, scores, keep_expression)
+
+
+def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
+              keep_expression: bool) -> RigResult:
     shapes = template_expressions(model)
     removed: dict[str, float] = {}
     corrections: list[dict | None] = []
@@ -458,7 +478,7 @@ def rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float],
         before = rest
         rest = untangle_rest(model, rest, cavity=True)
         corrections.append(correction_record("untangle_cavity", before, rest))
-    basis = transfer_expressions(model, rest, shapes)
+    basis = transfer_expressions(model, rest, shapes, template_gradients(model, shapes))
     if model.identity_basis is None and "mouth_bag" in model.parts and MEND_SHAPES:
         clean: dict = {}
         mended = untangle_shapes(model, rest, basis, shapes, clean=clean)
