@@ -4,7 +4,8 @@ does not touch, by signed volumes (a different formulation of the same test), no
 import numpy as np
 import pytest
 
-from toonface.geom.intersections import self_intersections
+from toonface.geom.crossing_search import crossing_pairs_dense, crossing_pairs_hashed
+from toonface.geom.intersections import self_intersections, unique_edges
 
 
 def orient(a, b, c, d) -> np.ndarray:
@@ -64,3 +65,22 @@ def test_finder_matches_brute_force_on_two_interpenetrating_sheets(seed):
     got = {tuple(map(int, r)) for r in self_intersections(verts, faces)}
     assert len(expected) > 5
     assert got == expected
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_dense_and_hashed_grids_match_the_oracle(seed):
+    """Both grids of the compiled search (crossing_search: dense cells for a small extent,
+    hashed cells past DENSE_CELLS) find exactly the oracle's pairs, at a cell size small
+    enough that every triangle spans many cells."""
+    rng = np.random.default_rng(200 + seed)
+    n = 7
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    verts = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)]) + rng.normal(0, 0.35, (n * n, 3))
+    faces = grid_faces(n).astype(np.int64)
+    edges = unique_edges(faces)
+    expected = oracle(verts, faces)
+    for search in (crossing_pairs_dense, crossing_pairs_hashed):
+        for size in (0.05, 0.3):
+            keys = np.unique(search(verts, edges, faces, size))
+            assert {(int(k // len(faces)), int(k % len(faces))) for k in keys} == expected
+    assert len(expected) > 10
