@@ -4,7 +4,7 @@ does not touch, by signed volumes (a different formulation of the same test), no
 import numpy as np
 import pytest
 
-from toonface.geom.crossing_search import crossing_pairs_dense, crossing_pairs_hashed
+from toonface.geom.crossing_search import crossing_pairs, crossing_pairs_dense, crossing_pairs_hashed
 from toonface.geom.intersections import self_intersections, unique_edges
 
 
@@ -79,8 +79,20 @@ def test_dense_and_hashed_grids_match_the_oracle(seed):
     faces = grid_faces(n).astype(np.int64)
     edges = unique_edges(faces)
     expected = oracle(verts, faces)
-    for search in (crossing_pairs_dense, crossing_pairs_hashed):
+    box = verts.min(axis=0), verts.max(axis=0)
+    searches = (lambda s: crossing_pairs_dense(verts, edges, faces, s, *box),
+                lambda s: crossing_pairs_hashed(verts, edges, faces, s),
+                lambda s: crossing_pairs(verts, edges, faces, s))
+    for search in searches:
         for size in (0.05, 0.3):
-            keys = np.unique(search(verts, edges, faces, size))
+            keys = np.unique(search(size))
             assert {(int(k // len(faces)), int(k % len(faces))) for k in keys} == expected
+    # a few edges against every triangle (the untangling rounds' search): the grid covers only
+    # the window where they can meet, and finds each of those edges' crossings
+    some = edges[rng.choice(len(edges), 12, replace=False)]
+    keys = np.unique(crossing_pairs(verts, some, faces, 0.05))
+    rows = {tuple(map(int, e)) for e in some}
+    want = {(r, t) for r, t in expected if tuple(map(int, edges[r])) in rows}
+    got = {(tuple(map(int, some[k // len(faces)])), int(k % len(faces))) for k in keys}
+    assert got == {(tuple(map(int, edges[r])), t) for r, t in want}
     assert len(expected) > 10

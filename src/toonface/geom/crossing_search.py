@@ -48,46 +48,81 @@ DENSE_CELLS = 4_000_000   # grids up to this many cells are dense arrays; larger
 
 
 @njit(cache=True, nogil=True)
+def search_window(v, edges, f):
+    """(lo, hi) (3,) the box where an edge of ``edges`` and a triangle of ``f`` can meet: the
+    intersection of the edges' and the triangles' bounding boxes (lo > hi on some axis: none)."""
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for ax in range(3):
+        elo, ehi, tlo, thi = np.inf, -np.inf, np.inf, -np.inf
+        for e in range(edges.shape[0]):
+            for k in range(2):
+                x = v[edges[e, k], ax]
+                elo = min(elo, x)
+                ehi = max(ehi, x)
+        for t in range(f.shape[0]):
+            for k in range(3):
+                x = v[f[t, k], ax]
+                tlo = min(tlo, x)
+                thi = max(thi, x)
+        lo[ax] = max(elo, tlo)
+        hi[ax] = min(ehi, thi)
+    return lo, hi
+
+
+@njit(cache=True, nogil=True)
 def crossing_pairs(v, edges, f, size):
     """(k,) int64 keys ``e * len(f) + t``, unsorted and each once, of every edge ``e`` of
     ``edges`` (m, 2) that passes strictly through a triangle ``t`` of ``f`` (t, 3) it does not
     touch; ``v`` (n, 3) float64 positions, ``size`` the grid's cell width.  A pair is tested
-    in the first grid cell both boxes touch, so it is tested once.  The grid is a dense array
-    of cells (``crossing_pairs_dense``) unless it would have more than ``DENSE_CELLS``
+    in the first grid cell both boxes touch, so it is tested once.  The grid covers only the
+    box where edges and triangles can meet (``search_window``: a few moved edges against many
+    triangles grid only the triangles near them); it is a dense array of cells
+    (``crossing_pairs_dense``) unless it would have more than ``DENSE_CELLS``
     (``crossing_pairs_hashed``); both find the same pairs."""
+    lo, hi = search_window(v, edges, f)
     cells = 1.0
     for ax in range(3):
-        cells *= np.floor((v[:, ax].max() - v[:, ax].min()) / size) + 1.0
+        if lo[ax] > hi[ax]:
+            return np.empty(0, np.int64)
+        cells *= np.floor((hi[ax] - lo[ax]) / size) + 1.0
     if cells <= DENSE_CELLS:
-        return crossing_pairs_dense(v, edges, f, size)
+        return crossing_pairs_dense(v, edges, f, size, lo, hi)
     return crossing_pairs_hashed(v, edges, f, size)
 
 
 @njit(cache=True, nogil=True)
-def crossing_pairs_dense(v, edges, f, size):
-    """``crossing_pairs`` on a dense grid: the triangles listed per cell by a counting sort
-    (cell ``c``'s triangles are ``owners[start[c]:start[c + 1]]``), no sorting or lookup."""
+def crossing_pairs_dense(v, edges, f, size, lo, hi):
+    """``crossing_pairs`` on a dense grid over the box ``lo``..``hi`` (``search_window``, or
+    any box holding every place an edge and a triangle can meet): the triangles listed per
+    cell by a counting sort (cell ``c``'s are ``owners[start[c]:start[c + 1]]``), no sorting or
+    lookup.  Triangles and edges outside the box are skipped; cell indices are clamped to it,
+    which leaves the first cell two overlapping boxes share where it was (it lies in the box)."""
     ne, nt = edges.shape[0], f.shape[0]
-    origin = np.empty(3)
     dims = np.empty(3, np.int64)
     for ax in range(3):
-        origin[ax] = v[:, ax].min()
-        dims[ax] = np.int64(np.floor((v[:, ax].max() - origin[ax]) / size)) + 1
+        dims[ax] = np.int64(np.floor((hi[ax] - lo[ax]) / size)) + 1
     ncell = dims[0] * dims[1] * dims[2]
     tlo = np.empty((nt, 3), np.int64)
     thi = np.empty((nt, 3), np.int64)
     tmin = np.empty((nt, 3))
     tmax = np.empty((nt, 3))
+    inside = np.empty(nt, np.bool_)
     start = np.zeros(ncell + 1, np.int64)
     for t in range(nt):
+        inside[t] = True
         for ax in range(3):
             a, b, c = v[f[t, 0], ax], v[f[t, 1], ax], v[f[t, 2], ax]
-            lo = min(a, min(b, c))
-            hi = max(a, max(b, c))
-            tmin[t, ax] = lo
-            tmax[t, ax] = hi
-            tlo[t, ax] = np.int64(np.floor((lo - origin[ax]) / size))
-            thi[t, ax] = np.int64(np.floor((hi - origin[ax]) / size))
+            low = min(a, min(b, c))
+            high = max(a, max(b, c))
+            tmin[t, ax] = low
+            tmax[t, ax] = high
+            if low > hi[ax] or high < lo[ax]:
+                inside[t] = False
+            tlo[t, ax] = max(np.int64(0), np.int64(np.floor((low - lo[ax]) / size)))
+            thi[t, ax] = min(dims[ax] - 1, np.int64(np.floor((high - lo[ax]) / size)))
+        if not inside[t]:
+            continue
         for x in range(tlo[t, 0], thi[t, 0] + 1):
             for y in range(tlo[t, 1], thi[t, 1] + 1):
                 for z in range(tlo[t, 2], thi[t, 2] + 1):
@@ -97,6 +132,8 @@ def crossing_pairs_dense(v, edges, f, size):
     owners = np.empty(start[ncell], np.int64)
     fill = start[:ncell].copy()
     for t in range(nt):
+        if not inside[t]:
+            continue
         for x in range(tlo[t, 0], thi[t, 0] + 1):
             for y in range(tlo[t, 1], thi[t, 1] + 1):
                 for z in range(tlo[t, 2], thi[t, 2] + 1):
@@ -111,11 +148,16 @@ def crossing_pairs_dense(v, edges, f, size):
     emax = np.empty(3)
     for e in range(ne):
         i, j = edges[e, 0], edges[e, 1]
+        outside = False
         for ax in range(3):
             emin[ax] = min(v[i, ax], v[j, ax])
             emax[ax] = max(v[i, ax], v[j, ax])
-            elo[ax] = np.int64(np.floor((emin[ax] - origin[ax]) / size))
-            ehi[ax] = np.int64(np.floor((emax[ax] - origin[ax]) / size))
+            if emin[ax] > hi[ax] or emax[ax] < lo[ax]:
+                outside = True
+            elo[ax] = max(np.int64(0), np.int64(np.floor((emin[ax] - lo[ax]) / size)))
+            ehi[ax] = min(dims[ax] - 1, np.int64(np.floor((emax[ax] - lo[ax]) / size)))
+        if outside:
+            continue
         for x in range(elo[0], ehi[0] + 1):
             for y in range(elo[1], ehi[1] + 1):
                 for z in range(elo[2], ehi[2] + 1):

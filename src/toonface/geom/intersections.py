@@ -17,11 +17,14 @@ from toonface.geom.laplacian import adjacency, solve_with_fixed
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
     """(m, 2) unique sorted vertex pairs of the triangles, in lexicographic order."""
-    pairs = np.sort(np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1).astype(np.int64)
-    if len(pairs) == 0:
-        return pairs.reshape(0, 2)
-    n = int(pairs.max()) + 1
-    key = np.unique(pairs[:, 0] * n + pairs[:, 1])
+    f = np.asarray(faces, dtype=np.int64)
+    if len(f) == 0:
+        return np.zeros((0, 2), np.int64)
+    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    n = int(max(a.max(), b.max())) + 1
+    key = np.sort(np.minimum(a, b) * n + np.maximum(a, b))
+    key = key[np.concatenate([[True], key[1:] != key[:-1]])]     # sorted, so repeats are adjacent
     return np.column_stack([key // n, key % n])
 
 
