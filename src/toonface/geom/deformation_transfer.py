@@ -78,6 +78,33 @@ class TransferSystem:
             x = self.lu.solve(np.asarray(reduced))
         return x.reshape(n, k, 3).transpose(1, 0, 2)
 
+    def solve_changes(self, gradients: "SourceGradients") -> np.ndarray:
+        """(k, n, 3) displacements of the target's vertices from its rest (aligned frame) for
+        source gradients that differ from the identity on ``gradients.triangles`` only.  The
+        target rest meets every identity gradient exactly (``A x_rest = b_I``), so the normal
+        equations give ``x = x_rest + (A^T A + eps I)^-1 A^T (b - b_I)``, and ``b - b_I`` is
+        nonzero on the moved triangles' rows alone: the right-hand side is a sparse product,
+        with no dense (3f, 3k) gradient matrix built."""
+        k, n = len(gradients.triangles), self.n_vertices
+        rows, cols, vals = [], [], []
+        c, d = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")      # (c, d) grids
+        for s, (tri, q) in enumerate(zip(gradients.triangles, gradients.gradients)):
+            if len(tri) == 0:
+                continue
+            delta = q - np.eye(3)                                          # (t, d, c)
+            rows.append((3 * tri[:, None, None] + c[None]).ravel())        # row (j, c)
+            cols.append(np.broadcast_to(3 * s + d[None], (len(tri), 3, 3)).ravel())   # column (shape, d)
+            vals.append(delta.transpose(0, 2, 1).ravel())                  # Q_j[d, c] at [(c, d)]
+        if not rows:
+            return np.zeros((k, n, 3))
+        b = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(self.matrix.shape[0], 3 * k))
+        rhs = (self.matrix.T @ b).toarray()
+        reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
+        with threadpool_limits(1, user_api="blas"):
+            x = self.lu.solve(np.asfortranarray(reduced))
+        return x.reshape(n, k, 3).transpose(1, 0, 2)
+
 
 def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutral: np.ndarray) -> TransferSystem:
     """Factor Eq. 16 for ``target_neutral`` (n, 3) after aligning it to ``source_neutral``."""
@@ -142,12 +169,11 @@ def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutr
     it; ``gradients``: ``source_gradients(source_neutral, source_shapes, faces)``, likewise."""
     system = system or transfer_system(target_neutral, faces, source_neutral)
     gradients = gradients or source_gradients(source_neutral, source_shapes, faces)
-    solved = system.solve(gradients.dense())                            # aligned frame
     rot, scale, trans = system.align
-    back = ((solved - trans) @ rot) / scale                             # to the target's frame
+    # displacements in the aligned frame, turned back to the target's (a similarity's linear part)
+    disp = (system.solve_changes(gradients) @ rot) / scale
     # the solve fixes each shape up to a translation: anchor it where the source does not move
     # (zero displacement there on average), or by the source's mean motion for a global shape
-    disp = back - target_neutral[None]
     src_disp = source_shapes - source_neutral[None]
     for k in range(len(disp)):
         still = ~np.any(src_disp[k] != 0, axis=1)
