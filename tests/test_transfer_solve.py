@@ -1,0 +1,55 @@
+"""The rig's shared solves: the deformation transfer's sparse right-hand side against the
+dense one, and the topology cache's factorisations (built once, right answers)."""
+import numpy as np
+import trimesh
+
+from toonface.geom.deformation_transfer import source_gradients, transfer_system
+from toonface.geom.laplacian import (
+    cached_bilaplacian,
+    cached_bilaplacian_solver,
+    solve_with_fixed,
+    uniform_laplacian,
+)
+
+
+def sphere():
+    m = trimesh.creation.icosphere(subdivisions=2)
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+
+
+def test_sparse_right_hand_side_solves_as_the_dense_one():
+    """solve_changes (only the moved triangles' gradient change) gives the dense solve's
+    vertices less the target rest, for local and global shapes on a squashed target."""
+    v, f = sphere()
+    rng = np.random.default_rng(3)
+    local = v.copy()
+    near = v[:, 2] > 0.6
+    local[near] += 0.1 * rng.normal(size=(near.sum(), 3))
+    twisted = v @ np.array([[1.0, 0.2, 0], [0, 1, 0], [0, 0, 0.8]])
+    shapes = np.stack([local, twisted, v])            # the last one does not move at all
+    target = v * [1.3, 0.9, 1.1] + [0.2, 0, 0]
+    system = transfer_system(target, f, v)
+    grads = source_gradients(v, shapes, f)
+    assert len(grads.triangles[2]) == 0 and 0 < len(grads.triangles[0]) < len(f)
+    dense = system.solve(grads.dense()) - system.target_rest[None, :len(v)]
+    sparse = system.solve_changes(grads)
+    # the dense solve carries rounding in the (weakly regularised) translation null space,
+    # which the transfer's anchoring removes: the two agree up to one translation per shape
+    diff = sparse - dense
+    assert np.abs(diff - diff.mean(axis=1, keepdims=True)).max() < 1e-9 * np.abs(dense).max()
+    assert np.abs(diff).max() < 1e-6 * np.abs(dense).max()
+    assert np.abs(sparse[2]).max() < 1e-12
+    assert np.abs(sparse[0]).max() > 1e-3
+
+
+def test_bilaplacian_solver_is_factored_once_per_fixed_set():
+    v, f = sphere()
+    fixed = np.flatnonzero(v[:, 2] < 0.2)
+    a = cached_bilaplacian_solver(len(v), f, fixed)
+    assert cached_bilaplacian_solver(len(v), f.copy(), fixed.copy()) is a      # same content, same factorisation
+    assert cached_bilaplacian_solver(len(v), f, fixed[1:]) is not a
+    lap = uniform_laplacian(len(v), f)
+    assert abs(cached_bilaplacian(len(v), f) - (lap.T @ lap)).max() < 1e-12
+    values = np.random.default_rng(0).normal(size=(len(fixed), 3))
+    want = solve_with_fixed((lap.T @ lap).tocsr(), fixed, values)
+    assert np.allclose(a.solve(values), want)
