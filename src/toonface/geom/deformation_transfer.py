@@ -9,6 +9,7 @@ and all shapes' right-hand sides are back-substituted together.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -86,24 +87,16 @@ class TransferSystem:
         nonzero on the moved triangles' rows alone: the right-hand side is a sparse product,
         with no dense (3f, 3k) gradient matrix built."""
         k, n = len(gradients.triangles), self.n_vertices
-        rows, cols, vals = [], [], []
-        c, d = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")      # (c, d) grids
-        for s, (tri, q) in enumerate(zip(gradients.triangles, gradients.gradients)):
-            if len(tri) == 0:
-                continue
-            delta = q - np.eye(3)                                          # (t, d, c)
-            rows.append((3 * tri[:, None, None] + c[None]).ravel())        # row (j, c)
-            cols.append(np.broadcast_to(3 * s + d[None], (len(tri), 3, 3)).ravel())   # column (shape, d)
-            vals.append(delta.transpose(0, 2, 1).ravel())                  # Q_j[d, c] at [(c, d)]
-        if not rows:
-            return np.zeros((k, n, 3))
-        b = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(self.matrix.shape[0], 3 * k))
-        rhs = (self.matrix.T @ b).toarray()
+        moving = gradients.moving
+        out = np.zeros((k, n, 3))
+        if len(moving) == 0:
+            return out
+        rhs = (self.matrix.T @ gradients.change).toarray()
         reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
         with threadpool_limits(1, user_api="blas"):
             x = self.lu.solve(np.asfortranarray(reduced))
-        return x.reshape(n, k, 3).transpose(1, 0, 2)
+        out[moving] = x.reshape(n, len(moving), 3).transpose(1, 0, 2)   # shapes that move nothing stay 0
+        return out
 
 
 def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutral: np.ndarray) -> TransferSystem:
@@ -138,6 +131,28 @@ class SourceGradients:
     triangles: tuple[np.ndarray, ...]     # per shape: (t_k,) triangle rows it moves
     gradients: tuple[np.ndarray, ...]     # per shape: (t_k, 3, 3) Q_j on those triangles
     n_faces: int
+
+    @cached_property
+    def moving(self) -> np.ndarray:
+        """Indices of the shapes that move some triangle (the others transfer to zero)."""
+        return np.array([k for k, tri in enumerate(self.triangles) if len(tri)], dtype=np.int64)
+
+    @cached_property
+    def change(self) -> sp.csc_matrix:
+        """(3f, 3m) sparse ``b - b_I`` of the moving shapes: row (triangle j, column c), column
+        (shape, coordinate d) holds ``Q_j[d, c] - I[d, c]``; built once (template side)."""
+        rows, cols, vals = [], [], []
+        c, d = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")      # (c, d) grids
+        for s, k in enumerate(self.moving):
+            tri = self.triangles[k]
+            delta = self.gradients[k] - np.eye(3)                          # (t, d, c)
+            rows.append((3 * tri[:, None, None] + c[None]).ravel())        # row (j, c)
+            cols.append(np.broadcast_to(3 * s + d[None], (len(tri), 3, 3)).ravel())   # column (shape, d)
+            vals.append(delta.transpose(0, 2, 1).ravel())                  # Q_j[d, c] at [(c, d)]
+        if not rows:
+            return sp.csc_matrix((3 * self.n_faces, 0))
+        return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                             shape=(3 * self.n_faces, 3 * len(self.moving)))
 
     def dense(self) -> np.ndarray:
         """(k, f, 3, 3) every triangle's gradient."""

@@ -39,11 +39,26 @@ def uniform_laplacian(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
     return (sp.diags((deg > 0).astype(float)) - sp.diags(inv) @ a).tocsr()
 
 
+_KEYS: OrderedDict = OrderedDict()      # id(faces) -> (faces, its digest): a template's array hashed once
+
+
 def topology_key(n_vertices: int, faces: np.ndarray) -> tuple:
     """A key naming a mesh's topology by content (vertex count, triangle array's bytes): what
-    depends only on it (adjacency, Laplacians, their factorisations) is cached under it."""
-    f = np.ascontiguousarray(faces, dtype=np.int64)
-    return (int(n_vertices), f.shape, hashlib.blake2b(f.tobytes(), digest_size=16).hexdigest())
+    depends only on it (adjacency, Laplacians, their factorisations) is cached under it.  The
+    digest of an array seen before (the same object, kept alive here so its id is not reused)
+    is remembered: like the rig's earlier id-keyed cache, this assumes triangle arrays are not
+    written in place (a template's never are)."""
+    seen = _KEYS.get(id(faces))
+    if seen is not None and seen[0] is faces and seen[1] == faces.shape:
+        digest = seen[2]
+    else:
+        f = np.ascontiguousarray(faces, dtype=np.int64)
+        digest = hashlib.blake2b(f.tobytes(), digest_size=16).hexdigest()
+        if isinstance(faces, np.ndarray):
+            _KEYS[id(faces)] = (faces, faces.shape, digest)
+            while len(_KEYS) > 8:
+                _KEYS.popitem(last=False)
+    return (int(n_vertices), tuple(np.shape(faces)), digest)
 
 
 _TOPOLOGY_CACHE: OrderedDict = OrderedDict()
