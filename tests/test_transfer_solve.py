@@ -4,6 +4,7 @@ import numpy as np
 import trimesh
 
 from toonface.geom.deformation_transfer import source_gradients, transfer_system
+from toonface.geom.folds import turned_over
 from toonface.geom.laplacian import (
     cached_bilaplacian,
     cached_bilaplacian_solver,
@@ -53,3 +54,17 @@ def test_bilaplacian_solver_is_factored_once_per_fixed_set():
     values = np.random.default_rng(0).normal(size=(len(fixed), 3))
     want = solve_with_fixed((lap.T @ lap).tocsr(), fixed, values)
     assert np.allclose(a.solve(values), want)
+
+
+def test_turned_over_matches_numpy():
+    """geom/folds.turned_over (the rig's unfolding check) finds the triangles numpy's cross
+    products call turned over, the invalid rows left out."""
+    v, f = sphere()
+    rng = np.random.default_rng(5)
+    n0 = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    posed = v + rng.normal(0, 0.15, v.shape)
+    n1 = np.cross(posed[f[:, 1]] - posed[f[:, 0]], posed[f[:, 2]] - posed[f[:, 0]])
+    valid = rng.random(len(f)) > 0.2
+    want = np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & valid)
+    assert len(want) > 5
+    assert np.array_equal(turned_over(n0, valid, posed, f), want)

@@ -19,6 +19,7 @@ from threadpoolctl import threadpool_limits
 
 from toonface.geom.align import estimate_similarity_weighted
 from toonface.geom.deformation_transfer import SourceGradients, source_gradients, transfer, transfer_system
+from toonface.geom.folds import turned_over
 from toonface.geom.intersections import (
     faces_near,
     patch_from_template,
@@ -207,13 +208,11 @@ def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: n
         rest_normals = np.cross(rest[model.faces[:, 1]] - rest[model.faces[:, 0]],
                                 rest[model.faces[:, 2]] - rest[model.faces[:, 0]])
     area = np.linalg.norm(rest_normals, axis=1)
-    n0 = rest_normals[tri]
+    n0 = np.ascontiguousarray(rest_normals[tri])
     valid = area[tri] > 0.1 * np.median(area)
 
     def folded(d):
-        p = rest + d
-        n1 = np.cross(p[faces[:, 1]] - p[faces[:, 0]], p[faces[:, 2]] - p[faces[:, 0]])
-        return np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & valid)
+        return turned_over(n0, valid, np.ascontiguousarray(rest + d), faces)
 
     bad = folded(disp)
     if len(bad) == 0:
