@@ -102,7 +102,7 @@ _GRADIENTS: OrderedDict = OrderedDict()          # the template side of the tran
 
 def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
     """The template's own shapes: ICT's sculpted ones, or the built-in's authored ones (cached
-    on disk, and in this process once read: the same arrays every call)."""
+    on disk, and in this process once read: the same read-only arrays every call)."""
     if model.expressions:
         return dict(model.expressions)
 
@@ -123,6 +123,8 @@ def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
             # (a pressed or shrugged lip pushed through the other one; measured per shape)
             shapes = keep_lips_in_order(model, model.vertices, shapes)
         save_npz_cache(path, shapes)
+    for d in shapes.values():
+        d.setflags(write=False)      # shared by every later call in this process
     _TEMPLATE_SHAPES[key] = shapes
     while len(_TEMPLATE_SHAPES) > 2:
         _TEMPLATE_SHAPES.popitem(last=False)
