@@ -4,7 +4,7 @@ does not touch, by signed volumes (a different formulation of the same test), no
 import numpy as np
 import pytest
 
-from toonface.geom.crossing_search import crossing_pairs, crossing_pairs_dense, crossing_pairs_hashed
+from toonface.geom.crossing_search import crossing_pairs, crossing_pairs_dense
 from toonface.geom.intersections import self_intersections, unique_edges
 
 
@@ -68,10 +68,11 @@ def test_finder_matches_brute_force_on_two_interpenetrating_sheets(seed):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_dense_and_hashed_grids_match_the_oracle(seed):
-    """Both grids of the compiled search (crossing_search: dense cells for a small extent,
-    hashed cells past DENSE_CELLS) find exactly the oracle's pairs, at a cell size small
-    enough that every triangle spans many cells."""
+def test_dense_grid_matches_the_oracle_at_any_cell_width(seed):
+    """The compiled search's dense grid (crossing_search) finds exactly the oracle's pairs at
+    cell widths where every triangle spans many cells or a few, over the whole box or its
+    search window, and at a width so small that the grid would pass DENSE_CELLS (the cells are
+    then widened)."""
     rng = np.random.default_rng(200 + seed)
     n = 7
     u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
@@ -81,10 +82,9 @@ def test_dense_and_hashed_grids_match_the_oracle(seed):
     expected = oracle(verts, faces)
     box = verts.min(axis=0), verts.max(axis=0)
     searches = (lambda s: crossing_pairs_dense(verts, edges, faces, s, *box),
-                lambda s: crossing_pairs_hashed(verts, edges, faces, s),
                 lambda s: crossing_pairs(verts, edges, faces, s))
     for search in searches:
-        for size in (0.05, 0.3):
+        for size in (0.05, 0.3) if search is searches[0] else (1e-5, 0.05, 0.3):
             keys = np.unique(search(size))
             assert {(int(k // len(faces)), int(k % len(faces))) for k in keys} == expected
     # a few edges against every triangle (the untangling rounds' search): the grid covers only

@@ -44,7 +44,7 @@ def segment_hits(p0, p1, a, b, c):
     return u > MARGIN and v > MARGIN and u + v < 1 - MARGIN and t > MARGIN and t < 1 - MARGIN
 
 
-DENSE_CELLS = 4_000_000   # grids up to this many cells are dense arrays; larger ones are hashed
+DENSE_CELLS = 4_000_000   # the most cells a search grid has (wider cells past it)
 
 
 @njit(cache=True, nogil=True)
@@ -77,18 +77,21 @@ def crossing_pairs(v, edges, f, size):
     touch; ``v`` (n, 3) float64 positions, ``size`` the grid's cell width.  A pair is tested
     in the first grid cell both boxes touch, so it is tested once.  The grid covers only the
     box where edges and triangles can meet (``search_window``: a few moved edges against many
-    triangles grid only the triangles near them); it is a dense array of cells
-    (``crossing_pairs_dense``) unless it would have more than ``DENSE_CELLS``
-    (``crossing_pairs_hashed``); both find the same pairs."""
+    triangles grid only the triangles near them), as a dense array of cells
+    (``crossing_pairs_dense``); where that box would need more than ``DENSE_CELLS`` cells of
+    ``size``, the cells are made wider (the pairs found do not depend on the width)."""
     lo, hi = search_window(v, edges, f)
     cells = 1.0
     for ax in range(3):
         if lo[ax] > hi[ax]:
             return np.empty(0, np.int64)
         cells *= np.floor((hi[ax] - lo[ax]) / size) + 1.0
-    if cells <= DENSE_CELLS:
-        return crossing_pairs_dense(v, edges, f, size, lo, hi)
-    return crossing_pairs_hashed(v, edges, f, size)
+    while cells > DENSE_CELLS:
+        size *= 1.5
+        cells = 1.0
+        for ax in range(3):
+            cells *= np.floor((hi[ax] - lo[ax]) / size) + 1.0
+    return crossing_pairs_dense(v, edges, f, size, lo, hi)
 
 
 @njit(cache=True, nogil=True)
@@ -174,84 +177,6 @@ def crossing_pairs_dense(v, edges, f, size, lo, hi):
                                 or emax[1] < tmin[t, 1] or emin[2] > tmax[t, 2] or emax[2] < tmin[t, 2]):
                             continue
                         if segment_hits(v[i], v[j], v[a], v[b], v[cc]):
-                            if count == out.shape[0]:
-                                bigger = np.empty(2 * count, np.int64)
-                                bigger[:count] = out
-                                out = bigger
-                            out[count] = e * nt + t
-                            count += 1
-    return out[:count]
-
-
-@njit(cache=True, nogil=True)
-def crossing_pairs_hashed(v, edges, f, size):
-    """``crossing_pairs`` on a hashed grid (one int64 key per cell, sorted; each edge's cells
-    looked up by binary search): for grids too large to hold densely."""
-    ne, nt = edges.shape[0], f.shape[0]
-    origin = np.empty(3)
-    for ax in range(3):
-        origin[ax] = v[:, ax].min()
-    tlo = np.empty((nt, 3), np.int64)
-    thi = np.empty((nt, 3), np.int64)
-    tmin = np.empty((nt, 3))
-    tmax = np.empty((nt, 3))
-    total = 0
-    for t in range(nt):
-        n = 1
-        for ax in range(3):
-            a, b, c = v[f[t, 0], ax], v[f[t, 1], ax], v[f[t, 2], ax]
-            lo = min(a, min(b, c))
-            hi = max(a, max(b, c))
-            tmin[t, ax] = lo
-            tmax[t, ax] = hi
-            tlo[t, ax] = np.int64(np.floor((lo - origin[ax]) / size))
-            thi[t, ax] = np.int64(np.floor((hi - origin[ax]) / size))
-            n *= thi[t, ax] - tlo[t, ax] + 1
-        total += n
-    keys = np.empty(total, np.int64)
-    owners = np.empty(total, np.int64)
-    k = 0
-    for t in range(nt):
-        for x in range(tlo[t, 0], thi[t, 0] + 1):
-            for y in range(tlo[t, 1], thi[t, 1] + 1):
-                for z in range(tlo[t, 2], thi[t, 2] + 1):
-                    keys[k] = cell_key(x, y, z)
-                    owners[k] = t
-                    k += 1
-    order = np.argsort(keys, kind="mergesort")
-    keys = keys[order]
-    owners = owners[order]
-    out = np.empty(64, np.int64)
-    count = 0
-    elo = np.empty(3, np.int64)
-    ehi = np.empty(3, np.int64)
-    emin = np.empty(3)
-    emax = np.empty(3)
-    for e in range(ne):
-        i, j = edges[e, 0], edges[e, 1]
-        for ax in range(3):
-            emin[ax] = min(v[i, ax], v[j, ax])
-            emax[ax] = max(v[i, ax], v[j, ax])
-            elo[ax] = np.int64(np.floor((emin[ax] - origin[ax]) / size))
-            ehi[ax] = np.int64(np.floor((emax[ax] - origin[ax]) / size))
-        for x in range(elo[0], ehi[0] + 1):
-            for y in range(elo[1], ehi[1] + 1):
-                for z in range(elo[2], ehi[2] + 1):
-                    key = cell_key(x, y, z)
-                    s = np.searchsorted(keys, key)
-                    while s < total and keys[s] == key:
-                        t = owners[s]
-                        s += 1
-                        a, b, c = f[t, 0], f[t, 1], f[t, 2]
-                        if a == i or a == j or b == i or b == j or c == i or c == j:
-                            continue
-                        # each pair once: in the first cell both boxes share
-                        if x != max(elo[0], tlo[t, 0]) or y != max(elo[1], tlo[t, 1]) or z != max(elo[2], tlo[t, 2]):
-                            continue
-                        if (emin[0] > tmax[t, 0] or emax[0] < tmin[t, 0] or emin[1] > tmax[t, 1]
-                                or emax[1] < tmin[t, 1] or emin[2] > tmax[t, 2] or emax[2] < tmin[t, 2]):
-                            continue
-                        if segment_hits(v[i], v[j], v[a], v[b], v[c]):
                             if count == out.shape[0]:
                                 bigger = np.empty(2 * count, np.int64)
                                 bigger[:count] = out
