@@ -8,6 +8,7 @@ motion applied to both the mesh and its targets.
 from __future__ import annotations
 
 import hashlib
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -39,7 +40,8 @@ def uniform_laplacian(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
     return (sp.diags((deg > 0).astype(float)) - sp.diags(inv) @ a).tocsr()
 
 
-_KEYS: OrderedDict = OrderedDict()      # id(faces) -> (faces, its digest): a template's array hashed once
+_LOCK = threading.RLock()     # the rig's threads share the caches (re-entrant: builds nest)
+_KEYS: OrderedDict = OrderedDict()      # id(faces) -> (faces, shape, digest): a template's array hashed once
 
 
 def topology_key(n_vertices: int, faces: np.ndarray) -> tuple:
@@ -48,16 +50,18 @@ def topology_key(n_vertices: int, faces: np.ndarray) -> tuple:
     digest of an array seen before (the same object, kept alive here so its id is not reused)
     is remembered: like the rig's earlier id-keyed cache, this assumes triangle arrays are not
     written in place (a template's never are)."""
-    seen = _KEYS.get(id(faces))
+    with _LOCK:
+        seen = _KEYS.get(id(faces))
     if seen is not None and seen[0] is faces and seen[1] == faces.shape:
         digest = seen[2]
     else:
         f = np.ascontiguousarray(faces, dtype=np.int64)
         digest = hashlib.blake2b(f.tobytes(), digest_size=16).hexdigest()
         if isinstance(faces, np.ndarray):
-            _KEYS[id(faces)] = (faces, faces.shape, digest)
-            while len(_KEYS) > 8:
-                _KEYS.popitem(last=False)
+            with _LOCK:
+                _KEYS[id(faces)] = (faces, faces.shape, digest)
+                while len(_KEYS) > 8:
+                    _KEYS.popitem(last=False)
     return (int(n_vertices), tuple(np.shape(faces)), digest)
 
 
@@ -67,14 +71,15 @@ TOPOLOGY_CACHE_SIZE = 24      # entries (matrices and factorisations of the last
 
 def _cached(key: tuple, build):
     """The cached value under ``key``, built by ``build()`` the first time (least recently used
-    entries dropped past ``TOPOLOGY_CACHE_SIZE``)."""
-    if key in _TOPOLOGY_CACHE:
-        _TOPOLOGY_CACHE.move_to_end(key)
-        return _TOPOLOGY_CACHE[key]
-    value = _TOPOLOGY_CACHE[key] = build()
-    while len(_TOPOLOGY_CACHE) > TOPOLOGY_CACHE_SIZE:
-        _TOPOLOGY_CACHE.popitem(last=False)
-    return value
+    entries dropped past ``TOPOLOGY_CACHE_SIZE``); one thread at a time."""
+    with _LOCK:
+        if key in _TOPOLOGY_CACHE:
+            _TOPOLOGY_CACHE.move_to_end(key)
+            return _TOPOLOGY_CACHE[key]
+        value = _TOPOLOGY_CACHE[key] = build()
+        while len(_TOPOLOGY_CACHE) > TOPOLOGY_CACHE_SIZE:
+            _TOPOLOGY_CACHE.popitem(last=False)
+        return value
 
 
 def cached_adjacency(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
