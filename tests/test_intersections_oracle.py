@@ -4,7 +4,8 @@ does not touch, by signed volumes (a different formulation of the same test), no
 import numpy as np
 import pytest
 
-from toonface.geom.intersections import self_intersections
+from toonface.geom.crossing_search import crossing_pairs, crossing_pairs_dense
+from toonface.geom.intersections import self_intersections, unique_edges
 
 
 def orient(a, b, c, d) -> np.ndarray:
@@ -64,3 +65,34 @@ def test_finder_matches_brute_force_on_two_interpenetrating_sheets(seed):
     got = {tuple(map(int, r)) for r in self_intersections(verts, faces)}
     assert len(expected) > 5
     assert got == expected
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_dense_grid_matches_the_oracle_at_any_cell_width(seed):
+    """The compiled search's dense grid (crossing_search) finds exactly the oracle's pairs at
+    cell widths where every triangle spans many cells or a few, over the whole box or its
+    search window, and at a width so small that the grid would pass DENSE_CELLS (the cells are
+    then widened)."""
+    rng = np.random.default_rng(200 + seed)
+    n = 7
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    verts = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)]) + rng.normal(0, 0.35, (n * n, 3))
+    faces = grid_faces(n).astype(np.int64)
+    edges = unique_edges(faces)
+    expected = oracle(verts, faces)
+    box = verts.min(axis=0), verts.max(axis=0)
+    searches = (lambda s: crossing_pairs_dense(verts, edges, faces, s, *box),
+                lambda s: crossing_pairs(verts, edges, faces, s))
+    for search in searches:
+        for size in (0.05, 0.3) if search is searches[0] else (1e-5, 0.05, 0.3):
+            keys = np.unique(search(size))
+            assert {(int(k // len(faces)), int(k % len(faces))) for k in keys} == expected
+    # a few edges against every triangle (the untangling rounds' search): the grid covers only
+    # the window where they can meet, and finds each of those edges' crossings
+    some = edges[rng.choice(len(edges), 12, replace=False)]
+    keys = np.unique(crossing_pairs(verts, some, faces, 0.05))
+    rows = {tuple(map(int, e)) for e in some}
+    want = {(r, t) for r, t in expected if tuple(map(int, edges[r])) in rows}
+    got = {(tuple(map(int, some[k // len(faces)])), int(k % len(faces))) for k in keys}
+    assert got == {(tuple(map(int, edges[r])), t) for r, t in want}
+    assert len(expected) > 10

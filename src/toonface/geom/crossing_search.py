@@ -44,46 +44,105 @@ def segment_hits(p0, p1, a, b, c):
     return u > MARGIN and v > MARGIN and u + v < 1 - MARGIN and t > MARGIN and t < 1 - MARGIN
 
 
+DENSE_CELLS = 4_000_000   # the most cells a search grid has (wider cells past it)
+
+
+@njit(cache=True, nogil=True)
+def search_window(v, edges, f):
+    """(lo, hi) (3,) the box where an edge of ``edges`` and a triangle of ``f`` can meet: the
+    intersection of the edges' and the triangles' bounding boxes (lo > hi on some axis: none)."""
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for ax in range(3):
+        elo, ehi, tlo, thi = np.inf, -np.inf, np.inf, -np.inf
+        for e in range(edges.shape[0]):
+            for k in range(2):
+                x = v[edges[e, k], ax]
+                elo = min(elo, x)
+                ehi = max(ehi, x)
+        for t in range(f.shape[0]):
+            for k in range(3):
+                x = v[f[t, k], ax]
+                tlo = min(tlo, x)
+                thi = max(thi, x)
+        lo[ax] = max(elo, tlo)
+        hi[ax] = min(ehi, thi)
+    return lo, hi
+
+
 @njit(cache=True, nogil=True)
 def crossing_pairs(v, edges, f, size):
     """(k,) int64 keys ``e * len(f) + t``, unsorted and each once, of every edge ``e`` of
     ``edges`` (m, 2) that passes strictly through a triangle ``t`` of ``f`` (t, 3) it does not
     touch; ``v`` (n, 3) float64 positions, ``size`` the grid's cell width.  A pair is tested
-    in the first grid cell both boxes touch, so it is tested once."""
-    ne, nt = edges.shape[0], f.shape[0]
-    origin = np.empty(3)
+    in the first grid cell both boxes touch, so it is tested once.  The grid covers only the
+    box where edges and triangles can meet (``search_window``: a few moved edges against many
+    triangles grid only the triangles near them), as a dense array of cells
+    (``crossing_pairs_dense``); where that box would need more than ``DENSE_CELLS`` cells of
+    ``size``, the cells are made wider (the pairs found do not depend on the width)."""
+    lo, hi = search_window(v, edges, f)
+    cells = 1.0
     for ax in range(3):
-        origin[ax] = v[:, ax].min()
+        if lo[ax] > hi[ax]:
+            return np.empty(0, np.int64)
+        cells *= np.floor((hi[ax] - lo[ax]) / size) + 1.0
+    while cells > DENSE_CELLS:
+        size *= 1.5
+        cells = 1.0
+        for ax in range(3):
+            cells *= np.floor((hi[ax] - lo[ax]) / size) + 1.0
+    return crossing_pairs_dense(v, edges, f, size, lo, hi)
+
+
+@njit(cache=True, nogil=True)
+def crossing_pairs_dense(v, edges, f, size, lo, hi):
+    """``crossing_pairs`` on a dense grid over the box ``lo``..``hi`` (``search_window``, or
+    any box holding every place an edge and a triangle can meet): the triangles listed per
+    cell by a counting sort (cell ``c``'s are ``owners[start[c]:start[c + 1]]``), no sorting or
+    lookup.  Triangles and edges outside the box are skipped; cell indices are clamped to it,
+    which leaves the first cell two overlapping boxes share where it was (it lies in the box)."""
+    ne, nt = edges.shape[0], f.shape[0]
+    dims = np.empty(3, np.int64)
+    for ax in range(3):
+        dims[ax] = np.int64(np.floor((hi[ax] - lo[ax]) / size)) + 1
+    ncell = dims[0] * dims[1] * dims[2]
     tlo = np.empty((nt, 3), np.int64)
     thi = np.empty((nt, 3), np.int64)
     tmin = np.empty((nt, 3))
     tmax = np.empty((nt, 3))
-    total = 0
+    inside = np.empty(nt, np.bool_)
+    start = np.zeros(ncell + 1, np.int64)
     for t in range(nt):
-        n = 1
+        inside[t] = True
         for ax in range(3):
             a, b, c = v[f[t, 0], ax], v[f[t, 1], ax], v[f[t, 2], ax]
-            lo = min(a, min(b, c))
-            hi = max(a, max(b, c))
-            tmin[t, ax] = lo
-            tmax[t, ax] = hi
-            tlo[t, ax] = np.int64(np.floor((lo - origin[ax]) / size))
-            thi[t, ax] = np.int64(np.floor((hi - origin[ax]) / size))
-            n *= thi[t, ax] - tlo[t, ax] + 1
-        total += n
-    keys = np.empty(total, np.int64)
-    owners = np.empty(total, np.int64)
-    k = 0
-    for t in range(nt):
+            low = min(a, min(b, c))
+            high = max(a, max(b, c))
+            tmin[t, ax] = low
+            tmax[t, ax] = high
+            if low > hi[ax] or high < lo[ax]:
+                inside[t] = False
+            tlo[t, ax] = max(np.int64(0), np.int64(np.floor((low - lo[ax]) / size)))
+            thi[t, ax] = min(dims[ax] - 1, np.int64(np.floor((high - lo[ax]) / size)))
+        if not inside[t]:
+            continue
         for x in range(tlo[t, 0], thi[t, 0] + 1):
             for y in range(tlo[t, 1], thi[t, 1] + 1):
                 for z in range(tlo[t, 2], thi[t, 2] + 1):
-                    keys[k] = cell_key(x, y, z)
-                    owners[k] = t
-                    k += 1
-    order = np.argsort(keys, kind="mergesort")
-    keys = keys[order]
-    owners = owners[order]
+                    start[(x * dims[1] + y) * dims[2] + z + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    owners = np.empty(start[ncell], np.int64)
+    fill = start[:ncell].copy()
+    for t in range(nt):
+        if not inside[t]:
+            continue
+        for x in range(tlo[t, 0], thi[t, 0] + 1):
+            for y in range(tlo[t, 1], thi[t, 1] + 1):
+                for z in range(tlo[t, 2], thi[t, 2] + 1):
+                    c = (x * dims[1] + y) * dims[2] + z
+                    owners[fill[c]] = t
+                    fill[c] += 1
     out = np.empty(64, np.int64)
     count = 0
     elo = np.empty(3, np.int64)
@@ -92,29 +151,32 @@ def crossing_pairs(v, edges, f, size):
     emax = np.empty(3)
     for e in range(ne):
         i, j = edges[e, 0], edges[e, 1]
+        outside = False
         for ax in range(3):
             emin[ax] = min(v[i, ax], v[j, ax])
             emax[ax] = max(v[i, ax], v[j, ax])
-            elo[ax] = np.int64(np.floor((emin[ax] - origin[ax]) / size))
-            ehi[ax] = np.int64(np.floor((emax[ax] - origin[ax]) / size))
+            if emin[ax] > hi[ax] or emax[ax] < lo[ax]:
+                outside = True
+            elo[ax] = max(np.int64(0), np.int64(np.floor((emin[ax] - lo[ax]) / size)))
+            ehi[ax] = min(dims[ax] - 1, np.int64(np.floor((emax[ax] - lo[ax]) / size)))
+        if outside:
+            continue
         for x in range(elo[0], ehi[0] + 1):
             for y in range(elo[1], ehi[1] + 1):
                 for z in range(elo[2], ehi[2] + 1):
-                    key = cell_key(x, y, z)
-                    s = np.searchsorted(keys, key)
-                    while s < total and keys[s] == key:
+                    c = (x * dims[1] + y) * dims[2] + z
+                    for s in range(start[c], start[c + 1]):
                         t = owners[s]
-                        s += 1
-                        a, b, c = f[t, 0], f[t, 1], f[t, 2]
-                        if a == i or a == j or b == i or b == j or c == i or c == j:
-                            continue
                         # each pair once: in the first cell both boxes share
                         if x != max(elo[0], tlo[t, 0]) or y != max(elo[1], tlo[t, 1]) or z != max(elo[2], tlo[t, 2]):
+                            continue
+                        a, b, cc = f[t, 0], f[t, 1], f[t, 2]
+                        if a == i or a == j or b == i or b == j or cc == i or cc == j:
                             continue
                         if (emin[0] > tmax[t, 0] or emax[0] < tmin[t, 0] or emin[1] > tmax[t, 1]
                                 or emax[1] < tmin[t, 1] or emin[2] > tmax[t, 2] or emax[2] < tmin[t, 2]):
                             continue
-                        if segment_hits(v[i], v[j], v[a], v[b], v[c]):
+                        if segment_hits(v[i], v[j], v[a], v[b], v[cc]):
                             if count == out.shape[0]:
                                 bigger = np.empty(2 * count, np.int64)
                                 bigger[:count] = out

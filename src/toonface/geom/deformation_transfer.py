@@ -9,10 +9,12 @@ and all shapes' right-hand sides are back-substituted together.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from threadpoolctl import threadpool_limits
 
 from toonface.geom.align import estimate_similarity_weighted
 
@@ -71,8 +73,30 @@ class TransferSystem:
         rhs = self.matrix.T @ b + REGULARISATION * np.tile(self.target_rest, (1, k))
         n = self.n_vertices
         reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
-        x = self.lu.solve(np.asarray(reduced))
+        # one BLAS thread: SuperLU's many-column triangular solves ran 4-10x slower with two
+        # OpenBLAS threads on a 2-core machine that had other work (or the rig's own threads)
+        with threadpool_limits(1, user_api="blas"):
+            x = self.lu.solve(np.asarray(reduced))
         return x.reshape(n, k, 3).transpose(1, 0, 2)
+
+    def solve_changes(self, gradients: "SourceGradients") -> np.ndarray:
+        """(k, n, 3) displacements of the target's vertices from its rest (aligned frame) for
+        source gradients that differ from the identity on ``gradients.triangles`` only.  The
+        target rest meets every identity gradient exactly (``A x_rest = b_I``), so the normal
+        equations give ``x = x_rest + (A^T A + eps I)^-1 A^T (b - b_I)``, and ``b - b_I`` is
+        nonzero on the moved triangles' rows alone: the right-hand side is a sparse product,
+        with no dense (3f, 3k) gradient matrix built."""
+        k, n = len(gradients.triangles), self.n_vertices
+        moving = gradients.moving
+        out = np.zeros((k, n, 3))
+        if len(moving) == 0:
+            return out
+        rhs = (self.matrix.T @ gradients.change).toarray()
+        reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
+        with threadpool_limits(1, user_api="blas"):
+            x = self.lu.solve(np.asfortranarray(reduced))
+        out[moving] = x.reshape(n, len(moving), 3).transpose(1, 0, 2)   # shapes that move nothing stay 0
+        return out
 
 
 def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutral: np.ndarray) -> TransferSystem:
@@ -98,25 +122,73 @@ def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutra
     return TransferSystem(a, lu, n_v4.tocsr(), inv4, n, rest, faces, (pose.rotation, pose.scale, pose.translation))
 
 
-def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutral: np.ndarray,
-             faces: np.ndarray, system: TransferSystem | None = None) -> np.ndarray:
-    """Deformation transfer of (k, n, 3) source shapes (absolute positions) onto
-    ``target_neutral``; returns (k, n, 3) target displacements from ``target_neutral``."""
-    system = system or transfer_system(target_neutral, faces, source_neutral)
+@dataclass(frozen=True)
+class SourceGradients:
+    """The source side of Eq. 15 for k shapes, which depends on the source (template) only, so
+    a caller transferring the same shapes onto many faces computes it once: per shape the
+    triangles it moves and their gradients (the others keep the identity)."""
+
+    triangles: tuple[np.ndarray, ...]     # per shape: (t_k,) triangle rows it moves
+    gradients: tuple[np.ndarray, ...]     # per shape: (t_k, 3, 3) Q_j on those triangles
+    n_faces: int
+
+    @cached_property
+    def moving(self) -> np.ndarray:
+        """Indices of the shapes that move some triangle (the others transfer to zero)."""
+        return np.array([k for k, tri in enumerate(self.triangles) if len(tri)], dtype=np.int64)
+
+    @cached_property
+    def change(self) -> sp.csc_matrix:
+        """(3f, 3m) sparse ``b - b_I`` of the moving shapes: row (triangle j, column c), column
+        (shape, coordinate d) holds ``Q_j[d, c] - I[d, c]``; built once (template side)."""
+        rows, cols, vals = [], [], []
+        c, d = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")      # (c, d) grids
+        for s, k in enumerate(self.moving):
+            tri = self.triangles[k]
+            delta = self.gradients[k] - np.eye(3)                          # (t, d, c)
+            rows.append((3 * tri[:, None, None] + c[None]).ravel())        # row (j, c)
+            cols.append(np.broadcast_to(3 * s + d[None], (len(tri), 3, 3)).ravel())   # column (shape, d)
+            vals.append(delta.transpose(0, 2, 1).ravel())                  # Q_j[d, c] at [(c, d)]
+        if not rows:
+            return sp.csc_matrix((3 * self.n_faces, 0))
+        return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                             shape=(3 * self.n_faces, 3 * len(self.moving)))
+
+    def dense(self) -> np.ndarray:
+        """(k, f, 3, 3) every triangle's gradient."""
+        q = np.broadcast_to(np.eye(3), (len(self.triangles), self.n_faces, 3, 3)).copy()
+        for k, (tri, g) in enumerate(zip(self.triangles, self.gradients)):
+            q[k, tri] = g
+        return q
+
+
+def source_gradients(source_neutral: np.ndarray, source_shapes: np.ndarray, faces: np.ndarray) -> SourceGradients:
+    """Paper Eq. 15 for (k, n, 3) source shapes (absolute positions) on ``source_neutral``."""
     inv = np.linalg.inv(frames(source_neutral, faces))
-    q = np.broadcast_to(np.eye(3), (len(source_shapes), len(faces), 3, 3)).copy()
-    for k, shape in enumerate(source_shapes):
+    tris, grads = [], []
+    for shape in source_shapes:
         # triangles the shape does not move keep the identity gradient
         moved = np.any(shape != source_neutral, axis=1)
         tri = np.flatnonzero(moved[faces].any(axis=1))
-        if len(tri):
-            q[k, tri] = frames(shape, faces[tri]) @ inv[tri]
-    solved = system.solve(q)                                            # aligned frame
+        tris.append(tri)
+        grads.append(frames(shape, faces[tri]) @ inv[tri] if len(tri) else np.zeros((0, 3, 3)))
+    return SourceGradients(tuple(tris), tuple(grads), len(faces))
+
+
+def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutral: np.ndarray,
+             faces: np.ndarray, system: TransferSystem | None = None,
+             gradients: SourceGradients | None = None) -> np.ndarray:
+    """Deformation transfer of (k, n, 3) source shapes (absolute positions) onto
+    ``target_neutral``; returns (k, n, 3) target displacements from ``target_neutral``.
+    ``system``: ``transfer_system(target_neutral, faces, source_neutral)`` when the caller has
+    it; ``gradients``: ``source_gradients(source_neutral, source_shapes, faces)``, likewise."""
+    system = system or transfer_system(target_neutral, faces, source_neutral)
+    gradients = gradients or source_gradients(source_neutral, source_shapes, faces)
     rot, scale, trans = system.align
-    back = ((solved - trans) @ rot) / scale                             # to the target's frame
+    # displacements in the aligned frame, turned back to the target's (a similarity's linear part)
+    disp = (system.solve_changes(gradients) @ rot) / scale
     # the solve fixes each shape up to a translation: anchor it where the source does not move
     # (zero displacement there on average), or by the source's mean motion for a global shape
-    disp = back - target_neutral[None]
     src_disp = source_shapes - source_neutral[None]
     for k in range(len(disp)):
         still = ~np.any(src_disp[k] != 0, axis=1)
