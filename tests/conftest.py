@@ -39,8 +39,8 @@ def builtin_model():
 
 @pytest.fixture(scope="session")
 def sample_avatar():
-    """The built-in (face-only) template's avatar of the sample portrait; the default
-    template's is ``default_avatar``."""
+    """The built-in (face-only) template's avatar of the sample portrait (the MakeHuman
+    avatars are built by their own modules' fixtures, e.g. tests/test_hair.py's)."""
     import toonface
 
     return toonface.make_avatar(toonface.sample_portrait(512), template="builtin")
