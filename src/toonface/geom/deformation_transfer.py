@@ -75,18 +75,39 @@ class TransferSystem:
         return x.reshape(n, k, 3).transpose(1, 0, 2)
 
 
-def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutral: np.ndarray) -> TransferSystem:
-    """Factor Eq. 16 for ``target_neutral`` (n, 3) after aligning it to ``source_neutral``."""
-    pose = estimate_similarity_weighted(target_neutral, source_neutral)
-    aligned = pose.to_camera(target_neutral)
-    n, f = len(aligned), len(faces)
-    inv = np.linalg.inv(frames(aligned, faces))                        # (f, 3, 3)
+def gradient_operator(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """A (3f, n + f): per triangle ``j`` and column ``c``, the row giving ``T_j[:, c]`` of the
+    gradient ``T_j = X_j C V_j^-1`` that takes ``vertices`` to the unknowns ``X`` (the n
+    vertices, then one fourth vertex per triangle); ``C`` maps the four corners to edges."""
+    n, f = len(vertices), len(faces)
+    inv = np.linalg.inv(frames(vertices, faces))                       # (f, 3, 3)
     c = np.array([[-1.0, -1.0, -1.0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])  # corners -> edges
     m = c @ inv                                                         # (f, 4, 3): T_j = X_j M_j
     corners = np.column_stack([faces, n + np.arange(f)])                # (f, 4) unknown ids
     rows = (3 * np.arange(f)[:, None, None] + np.arange(3)[None, None, :]).repeat(4, axis=1)
     cols = np.broadcast_to(corners[:, :, None], (f, 4, 3))
-    a = sp.csr_matrix((m.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * f, n + f))
+    return sp.csr_matrix((m.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * f, n + f))
+
+
+def source_gradients(source_neutral: np.ndarray, source_shapes: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(k, f, 3, 3) gradients of (k, n, 3) source shapes (absolute positions); the triangles a
+    shape leaves still keep the identity."""
+    inv = np.linalg.inv(frames(source_neutral, faces))
+    q = np.broadcast_to(np.eye(3), (len(source_shapes), len(faces), 3, 3)).copy()
+    for k, shape in enumerate(source_shapes):
+        moved = np.any(shape != source_neutral, axis=1)
+        tri = np.flatnonzero(moved[faces].any(axis=1))
+        if len(tri):
+            q[k, tri] = frames(shape, faces[tri]) @ inv[tri]
+    return q
+
+
+def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutral: np.ndarray) -> TransferSystem:
+    """Factor Eq. 16 for ``target_neutral`` (n, 3) after aligning it to ``source_neutral``."""
+    pose = estimate_similarity_weighted(target_neutral, source_neutral)
+    aligned = pose.to_camera(target_neutral)
+    n, f = len(aligned), len(faces)
+    a = gradient_operator(aligned, faces)
     normal = (a.T @ a + REGULARISATION * sp.identity(n + f)).tocsr()
     # each fourth vertex belongs to one triangle only, so N_44 is diagonal and can be eliminated
     # exactly (Schur complement): the factorised system is n x n instead of (n + f) x (n + f)
@@ -103,14 +124,7 @@ def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutr
     """Deformation transfer of (k, n, 3) source shapes (absolute positions) onto
     ``target_neutral``; returns (k, n, 3) target displacements from ``target_neutral``."""
     system = system or transfer_system(target_neutral, faces, source_neutral)
-    inv = np.linalg.inv(frames(source_neutral, faces))
-    q = np.broadcast_to(np.eye(3), (len(source_shapes), len(faces), 3, 3)).copy()
-    for k, shape in enumerate(source_shapes):
-        # triangles the shape does not move keep the identity gradient
-        moved = np.any(shape != source_neutral, axis=1)
-        tri = np.flatnonzero(moved[faces].any(axis=1))
-        if len(tri):
-            q[k, tri] = frames(shape, faces[tri]) @ inv[tri]
+    q = source_gradients(source_neutral, source_shapes, faces)
     solved = system.solve(q)                                            # aligned frame
     rot, scale, trans = system.align
     back = ((solved - trans) @ rot) / scale                             # to the target's frame
@@ -125,3 +139,57 @@ def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutr
         else:
             disp[k] += (src_disp[k].mean(axis=0) @ rot) / scale - disp[k].mean(axis=0)
     return disp
+
+
+def transfer_with_handles(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutral: np.ndarray,
+                          faces: np.ndarray, fixed: np.ndarray, fixed_disp: np.ndarray,
+                          equal: sp.spmatrix | None = None, offsets: np.ndarray | None = None,
+                          axes: tuple[int, ...] = (0, 1, 2), align=None) -> np.ndarray:
+    """Eq. 16 with equality constraints: deformation transfer of (k, n, 3) source shapes
+    (absolute positions) onto ``target_neutral`` (n, 3), the least-squares fit to the source
+    gradients subject to
+
+    * the ``fixed`` vertices (m,) taking the displacements ``fixed_disp`` (k, m, 3), and
+    * the rows ``equal`` (r, n), each summing to zero (a difference of vertex positions, e.g.
+      a vertex minus a point interpolated on an edge), holding ``equal @ X[:, a] = offsets[..., a]``
+      ((k, r) each) on the shape's vertex positions ``X`` for each coordinate ``a`` in ``axes``.
+
+    The rows are exact (Lagrange multipliers, by the capacitance matrix ``C N^-1 C^T`` on the one
+    factorisation of the normal equations ``N``).  The coordinates are those of the target's
+    frame, so the similarity ``align`` (rotation, scale, translation) taking the target to the
+    source frame (a ``TransferSystem.align``; default: estimated from the two neutrals) turns the
+    source gradients into it (``R^T Q R``) instead of turning the target.  Every connected part of
+    the mesh needs a fixed vertex.  One factorisation for all k shapes.  Returns (k, n, 3)
+    displacements from ``target_neutral``."""
+    if align is None:
+        pose = estimate_similarity_weighted(target_neutral, source_neutral)
+        align = (pose.rotation, pose.scale, pose.translation)
+    rot = align[0]
+    n, f, k = len(target_neutral), len(faces), len(source_shapes)
+    a = gradient_operator(target_neutral, faces).tocsc()
+    is_fixed = np.zeros(n + f, bool)
+    is_fixed[fixed] = True
+    free = np.flatnonzero(~is_fixed)
+    a_free, a_fixed = a[:, free], a[:, fixed]
+    q = rot.T @ source_gradients(source_neutral, source_shapes, faces) @ rot    # target frame
+    b = q.transpose(1, 3, 0, 2).reshape(3 * f, k * 3)                # [(j, c), (shape, d)]
+    pinned = (target_neutral[fixed][None] + fixed_disp).transpose(1, 0, 2).reshape(len(fixed), k * 3)
+    b = b - a_fixed @ pinned
+    rest = np.vstack([target_neutral, fourth_vertices(target_neutral, faces)])[free]
+    normal = (a_free.T @ a_free + REGULARISATION * sp.identity(len(free))).tocsc()
+    rhs = np.asarray(a_free.T @ b) + REGULARISATION * np.tile(rest, (1, k))
+    lu = spla.splu(normal, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    sol = lu.solve(rhs)
+    if equal is not None and equal.shape[0]:
+        c = sp.hstack([sp.csr_matrix(equal), sp.csr_matrix((equal.shape[0], f))]).tocsc()
+        c_free = c[:, free]
+        y = lu.solve(c_free.T.toarray())                                 # N^-1 C^T
+        cap = np.asarray(c_free @ y)                                     # C N^-1 C^T
+        cols = [3 * s + ax for s in range(k) for ax in axes]
+        d = np.asarray(offsets)[..., list(axes)].transpose(1, 0, 2).reshape(equal.shape[0], -1)
+        d = d - c[:, fixed] @ pinned[:, cols]
+        sol[:, cols] -= y @ np.linalg.solve(cap, c_free @ sol[:, cols] - d)
+    x = np.empty((n + f, k * 3))
+    x[free] = sol
+    x[fixed] = pinned
+    return x[:n].reshape(n, k, 3).transpose(1, 0, 2) - target_neutral[None]

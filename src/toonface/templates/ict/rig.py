@@ -43,10 +43,11 @@ from types import SimpleNamespace
 from typing import Mapping
 
 import numpy as np
+import scipy.sparse as sp
 
 from toonface.fit.fine_head import head_system
 from toonface.geom.align import estimate_similarity_weighted
-from toonface.geom.deformation_transfer import transfer, transfer_system
+from toonface.geom.deformation_transfer import transfer, transfer_system, transfer_with_handles
 from toonface.geom.laplacian import adjacency, uniform_laplacian
 from toonface.landmarks import topology as mpt
 from toonface.templates.builtin.rig import LOCAL_RINGS, NEUTRALISED, RigResult, gaze_shapes
@@ -235,6 +236,130 @@ def close_lids(model: FaceModel, sysm: "_IctRigSystem", rest: np.ndarray, shape:
     return out
 
 
+LID_STRIP_RINGS = 3       # hm08's lid margin is a flat strip three vertex rows deep (rim + 2 rings)
+LID_AXES = (1, 2)
+LID_GAP_M = 3e-4          # the shut upper strip rests this far above the lower one
+
+
+def lid_margins(model: FaceModel, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Welded ``(upper, lower, corners)`` vertex ids of one eye's lid margins (``side`` "Left" or
+    "Right"): the rim loop ``parts["left_eye_opening"]`` (ordered around the eye) split at its
+    inner and outer corner (its extreme vertices in x) into the upper and the lower arc, each
+    without the corners; None where the model has no such rim (ICT)."""
+    rim = model.parts.get(f"{side.lower()}_eye_opening")
+    if rim is None or len(rim) < 6:
+        return None
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    rim = weld[np.asarray(rim)]
+    x = model.vertices[rim, 0]
+    i, j = sorted((int(np.argmin(x)), int(np.argmax(x))))
+    arc_a, arc_b = rim[i + 1:j], np.concatenate([rim[j + 1:], rim[:i]])
+    y = model.vertices[:, 1]
+    upper, lower = (arc_a, arc_b) if y[arc_a].mean() > y[arc_b].mean() else (arc_b, arc_a)
+    return upper, lower, rim[[i, j]]
+
+
+def _ring_distance(adj, seed: np.ndarray, allowed: np.ndarray, depth: int) -> np.ndarray:
+    """(n,) edge-ring distance from ``seed`` through ``allowed`` vertices (depth + 1 past ``depth``)."""
+    dist = np.full(adj.shape[0], depth + 1)
+    reached = np.zeros(adj.shape[0], bool)
+    reached[seed] = True
+    dist[seed] = 0
+    for ring in range(1, depth + 1):
+        grown = (reached | (adj @ reached.astype(float) > 0)) & allowed
+        dist[grown & ~reached] = ring
+        reached |= grown
+    return dist
+
+
+class _LidSystem:
+    """One eye's blink solve, topology only: the welded skin the template's blink moves
+    (its locality support, :func:`_locality`), with the ring outside it (held still), its
+    triangles, and the lid margin strips (local ids): ``strips[r]`` = (upper, lower) skin
+    vertices ``r`` rings from the upper / lower margin arc and further from the other arc."""
+
+    def __init__(self, model: FaceModel, sysm: _IctRigSystem, side: str, margins):
+        n = len(model.vertices)
+        weight = _locality(sysm, model.expressions[f"eyeBlink{side}"])
+        in_skin = np.zeros(n, bool)
+        in_skin[sysm.head.skin] = True
+        region = (weight > 0) & in_skin
+        ring = (sysm.adj @ region.astype(float) > 0) & in_skin & ~region
+        used = region | ring
+        tri = sysm.skin_faces[np.all(used[sysm.skin_faces], axis=1) & region[sysm.skin_faces].any(axis=1)]
+        v = model.vertices
+        area = np.linalg.norm(np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]]), axis=1)
+        tri = tri[area > 1e-14]
+        self.ids = np.unique(tri)
+        local = np.full(n, -1, np.int64)
+        local[self.ids] = np.arange(len(self.ids))
+        self.faces = local[tri]
+        self.still = local[self.ids[ring[self.ids]]]
+        weld = model.weld if model.weld is not None else np.arange(n)
+        outer = in_skin.copy()     # the lid's outer skin: not the eye socket behind the margin
+        outer[weld[np.asarray(model.parts.get(f"eye_cavity_{side.lower()}", []), np.int64)]] = False
+        upper, lower, corners = margins
+        outer[corners] = False
+        du = _ring_distance(sysm.adj, upper, outer & region, LID_STRIP_RINGS)
+        dl = _ring_distance(sysm.adj, lower, outer & region, LID_STRIP_RINGS)
+        self.strips = []
+        for r in range(LID_STRIP_RINGS):
+            up = np.flatnonzero((du == r) & (dl > r))
+            lo = np.flatnonzero((dl == r) & (du > r))
+            self.strips.append((local[up], local[lo]))
+        self.ok = all(np.all(u >= 0) and np.all(lo >= 0) and len(u) and len(lo) >= 2 for u, lo in self.strips)
+
+
+def lid_system(model: FaceModel, side: str) -> _LidSystem | None:
+    """The cached :class:`_LidSystem` of ``side``'s eye (None without lid margins)."""
+    sysm = rig_system(model)
+    key = f"lids{side}"
+    if key not in sysm.__dict__:
+        margins = lid_margins(model, side)
+        lids = _LidSystem(model, sysm, side, margins) if margins is not None else None
+        sysm.__dict__[key] = lids if lids is not None and lids.ok else None
+    return sysm.__dict__[key]
+
+
+def contact_rows(upper: np.ndarray, lower: np.ndarray, x_upper: np.ndarray, x_lower: np.ndarray,
+                 n: int) -> sp.csr_matrix:
+    """(len(upper), n) rows ``X[u] - ((1 - t) X[a] + t X[b])``: each upper vertex minus the point
+    at its own x on the lower polyline (its vertices ``lower`` ordered by ``x_lower``; an x past
+    the polyline's ends takes its end vertex)."""
+    order = np.argsort(x_lower)
+    lo, xl = lower[order], x_lower[order]
+    k = np.clip(np.searchsorted(xl, x_upper) - 1, 0, len(xl) - 2)
+    t = np.clip((x_upper - xl[k]) / np.maximum(xl[k + 1] - xl[k], 1e-12), 0.0, 1.0)
+    m = len(upper)
+    rows = np.repeat(np.arange(m), 3)
+    cols = np.column_stack([upper, lo[k], lo[k + 1]]).ravel()
+    vals = np.column_stack([np.ones(m), t - 1.0, -t]).ravel()
+    return sp.csr_matrix((vals, (rows, cols)), shape=(m, n))
+
+
+def blink_with_contact(model: FaceModel, lids: _LidSystem, rest: np.ndarray, transferred: np.ndarray,
+                       source: np.ndarray, align) -> np.ndarray:
+    """The blink transferred with the lids' contact as equality rows of the solve (Eq. 16 with
+    constraints, :func:`toonface.geom.deformation_transfer.transfer_with_handles`): each row
+    ``r`` of the upper margin strip lies on row ``r`` of the lower one, :data:`LID_GAP_M` above
+    it (:func:`contact_rows`, paired at x as the plain transfer ``transferred`` (n, 3) puts
+    them), the ring round the blink's support is still, and everything else (the lower lid
+    included) is the least-squares fit to the template blink's gradients (``source``: the
+    template's blinked positions, (n, 3))."""
+    ids = lids.ids
+    r = rest[ids]
+    x = r[:, 0] + transferred[ids, 0]
+    rows = sp.vstack([contact_rows(up, lo, x[up], x[lo], len(ids)) for up, lo in lids.strips]).tocsr()
+    offsets = np.zeros((1, rows.shape[0], 3))
+    offsets[..., 1] = LID_GAP_M
+    offsets[..., 2] = rows @ r[:, 2]      # each pair keeps its depth apart at rest: the lid comes down
+    axes = LID_AXES
+    out = np.zeros_like(transferred)
+    out[ids] = transfer_with_handles(model.vertices[ids], source[ids][None], r, lids.faces, lids.still,
+                                     np.zeros((1, len(lids.still), 3)), rows, offsets, axes, align=align)[0]
+    return out
+
+
 def _locality(sysm: _IctRigSystem, template_shape: np.ndarray) -> np.ndarray:
     """rig.locality_mask on the welded skin, with a magnitude threshold for the support."""
     support = np.einsum("ij,ij->i", template_shape, template_shape) > (0.1 * SUPPORT_M) ** 2
@@ -253,7 +378,8 @@ def _locality(sysm: _IctRigSystem, template_shape: np.ndarray) -> np.ndarray:
 
 def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, float],
             keep_expression: bool = False,
-            expression_coefficients: Mapping[str, float] | None = None) -> RigResult:
+            expression_coefficients: Mapping[str, float] | None = None,
+            lid_contact: bool = False) -> RigResult:
     """ICT's shapes on the user's head: the 52 ARKit shapes (ARKit order) and the rest head.
 
     model : the ICT FaceModel; fitted_vertices (n, 3): the fine stage's head (model frame).
@@ -261,6 +387,9 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
         as the weights to remove).
     keep_expression : keep the photographed expression in the rest head.
     expression_coefficients : the morphable coarse fit's ``beta`` (ARKit name -> weight).
+    lid_contact : transfer the blinks with the lids' contact as constraints
+        (:func:`blink_with_contact`, for a model with lid margins, :func:`lid_margins`) instead
+        of closing them after the transfer (:func:`close_lids`).
     """
     sysm = rig_system(model)
     weld = sysm.weld
@@ -294,7 +423,14 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
     # -- blinks: the lids meet on this face ------------------------------------------------
     for side in ("Left", "Right"):
         name = f"eyeBlink{side}"
-        if name in names:
+        if name not in names:
+            continue
+        lids = lid_system(model, side) if lid_contact else None
+        if lids is not None:
+            source = model.vertices.copy()
+            source[reg] = source[reg] + shapes[names.index(name)]
+            out[name] = blink_with_contact(model, lids, rest, out[name], source, system.align)
+        else:
             out[name] = close_lids(model, sysm, rest, out[name], side)
 
     # -- parts on the skin: nearest skin vertices ----------------------------------------

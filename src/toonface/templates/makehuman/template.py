@@ -109,7 +109,7 @@ class MakeHumanTemplate:
         rest = rest[weld]
         if untangled:
             corrections.append(untangled)
-        rigged = rig_ict(model, rest, obs.blendshapes, keep_expression=True)
+        rigged = rig_ict(model, rest, obs.blendshapes, keep_expression=True, lid_contact=True)
         expressions = dict(rigged.expressions)
         expressions.update(viseme_shapes(expressions))
         return RigOutput(rigged.neutral, expressions, removed, tuple(corrections))
