@@ -189,9 +189,10 @@ def test_blink_closes_the_lids(built, side, upper, lower):
     lv = model.landmark_vertices
     rest = avatar.vertices
     posed = rest + avatar.expressions[f"eyeBlink{side}"]
-    gap_rest = np.linalg.norm(rest[lv[upper]] - rest[lv[lower]])
-    gap_shut = np.linalg.norm(posed[lv[upper]] - posed[lv[lower]])
-    assert gap_rest > 0.004 and gap_shut < 0.25 * gap_rest, (gap_rest, gap_shut)
+    # the lids' height apart (the two landmarks' vertices sit ~3 mm apart in x on hm08's rims)
+    gap_rest = rest[lv[upper], 1] - rest[lv[lower], 1]
+    gap_shut = posed[lv[upper], 1] - posed[lv[lower], 1]
+    assert gap_rest > 0.004 and abs(gap_shut) < 0.25 * gap_rest, (gap_rest, gap_shut)
 
 
 def test_eyeballs_turn(built):
@@ -228,3 +229,59 @@ def test_make_uses_the_makehuman_bust_by_default():
     args = build_parser().parse_args(["make", "portrait.jpg", "-o", "out"])
     assert args.template == Options().template == "makehuman" and args.body is None
     assert MakeHumanTemplate.load("").kind == "bust"
+
+
+# -- the blinks' lid contact (templates/ict/rig.py blink_with_contact) -------------------------
+
+def margin_gap(vertices: np.ndarray, upper: np.ndarray, lower: np.ndarray) -> np.ndarray:
+    """Height of each upper margin vertex above the lower margin at its x (metres; < 0: through it)."""
+    order = np.argsort(vertices[lower, 0])
+    return vertices[upper, 1] - np.interp(vertices[upper, 0], vertices[lower[order], 0], vertices[lower[order], 1])
+
+
+def eye_crossings(model, vertices: np.ndarray, side: str) -> int:
+    """Outer-surface crossings among the triangles within 15 mm of the eye's rim."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.ict.rig import lid_margins
+    from toonface.templates.makehuman.lips import visible_faces
+
+    faces = visible_faces(model)
+    centre = vertices[np.concatenate(lid_margins(model, side))].mean(axis=0)
+    near = np.linalg.norm(vertices - centre, axis=1) < 0.015
+    return len(self_intersections(vertices, faces[near[faces].any(axis=1)]))
+
+
+@pytest.mark.parametrize("side", ("Left", "Right"))
+def test_fitted_blink_meets_the_lower_lid(built, side):
+    """Shut (weight 1) the upper margin rests on the lower one (LID_GAP_M above it at every x,
+    where main's transfer left it up to 3.7 mm through), half shut it is half way, and the lids
+    cross barely more than at rest (main's: 62-76 crossings more)."""
+    from toonface.templates.ict.rig import LID_GAP_M, lid_margins
+
+    avatar, _, model = built
+    upper, lower, _ = lid_margins(model, side)
+    rest = avatar.vertices
+    blink = avatar.expressions[f"eyeBlink{side}"]
+    gap_rest = margin_gap(rest, upper, lower)
+    gap_shut = margin_gap(rest + blink, upper, lower)
+    gap_half = margin_gap(rest + 0.5 * blink, upper, lower)
+    assert np.median(gap_rest) > 0.003, gap_rest
+    assert gap_shut.min() > 0 and gap_shut.max() < 2 * LID_GAP_M, gap_shut
+    assert 0.35 < np.median(gap_half) / np.median(gap_rest) < 0.65, (gap_half, gap_rest)
+    assert eye_crossings(model, rest + blink, side) <= eye_crossings(model, rest, side) + 20
+
+
+def test_mean_head_blinks_shut_without_crossing(built):
+    """On MakeHuman's own mean head the sculpted blinks pass the upper lid through the lower
+    (70 crossings each); transferred with the contact rows, none."""
+    from toonface.templates.ict.rig import LID_GAP_M, lid_margins, rig_ict
+
+    model = built[2]
+    rig = rig_ict(model, model.vertices, {}, keep_expression=True, lid_contact=True)
+    for side in ("Left", "Right"):
+        upper, lower, _ = lid_margins(model, side)
+        shut = rig.neutral + rig.expressions[f"eyeBlink{side}"]
+        assert np.allclose(margin_gap(shut, upper, lower), LID_GAP_M, atol=1e-4), side
+        assert eye_crossings(model, shut, side) == 0, side
+        raw = model.vertices + model.expressions[f"eyeBlink{side}"]
+        assert eye_crossings(model, raw, side) > 20, side      # what the constraint removes

@@ -167,29 +167,35 @@ def transfer_with_handles(source_neutral: np.ndarray, source_shapes: np.ndarray,
     rot = align[0]
     n, f, k = len(target_neutral), len(faces), len(source_shapes)
     a = gradient_operator(target_neutral, faces).tocsc()
-    is_fixed = np.zeros(n + f, bool)
+    is_fixed = np.zeros(n, bool)
     is_fixed[fixed] = True
     free = np.flatnonzero(~is_fixed)
-    a_free, a_fixed = a[:, free], a[:, fixed]
+    m = len(free)
     q = rot.T @ source_gradients(source_neutral, source_shapes, faces) @ rot    # target frame
     b = q.transpose(1, 3, 0, 2).reshape(3 * f, k * 3)                # [(j, c), (shape, d)]
     pinned = (target_neutral[fixed][None] + fixed_disp).transpose(1, 0, 2).reshape(len(fixed), k * 3)
-    b = b - a_fixed @ pinned
-    rest = np.vstack([target_neutral, fourth_vertices(target_neutral, faces)])[free]
-    normal = (a_free.T @ a_free + REGULARISATION * sp.identity(len(free))).tocsc()
+    b = b - a[:, fixed] @ pinned
+    a_free = a[:, np.concatenate([free, n + np.arange(f)])]          # free vertices, then fourth vertices
+    rest = np.vstack([target_neutral[free], fourth_vertices(target_neutral, faces)])
+    normal = (a_free.T @ a_free + REGULARISATION * sp.identity(m + f)).tocsr()
     rhs = np.asarray(a_free.T @ b) + REGULARISATION * np.tile(rest, (1, k))
-    lu = spla.splu(normal, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-    sol = lu.solve(rhs)
+    # each fourth vertex belongs to one triangle: eliminate them exactly (as transfer_system)
+    n_v4 = normal[:m, m:]
+    inv4 = 1.0 / normal[m:, m:].diagonal()
+    schur = (normal[:m, :m] - n_v4 @ sp.diags(inv4) @ n_v4.T).tocsc()
+    reduced = rhs[:m] - n_v4 @ (inv4[:, None] * rhs[m:])
+    lu = spla.splu(schur, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    sol = lu.solve(np.asarray(reduced))
     if equal is not None and equal.shape[0]:
-        c = sp.hstack([sp.csr_matrix(equal), sp.csr_matrix((equal.shape[0], f))]).tocsc()
+        c = sp.csc_matrix(equal)
         c_free = c[:, free]
-        y = lu.solve(c_free.T.toarray())                                 # N^-1 C^T
-        cap = np.asarray(c_free @ y)                                     # C N^-1 C^T
+        y = lu.solve(c_free.T.toarray())                                 # S^-1 C^T
+        cap = np.asarray(c_free @ y)                                     # C S^-1 C^T
         cols = [3 * s + ax for s in range(k) for ax in axes]
         d = np.asarray(offsets)[..., list(axes)].transpose(1, 0, 2).reshape(equal.shape[0], -1)
         d = d - c[:, fixed] @ pinned[:, cols]
         sol[:, cols] -= y @ np.linalg.solve(cap, c_free @ sol[:, cols] - d)
-    x = np.empty((n + f, k * 3))
+    x = np.empty((n, k * 3))
     x[free] = sol
     x[fixed] = pinned
     return x[:n].reshape(n, k, 3).transpose(1, 0, 2) - target_neutral[None]

@@ -12,6 +12,11 @@ can never open; every seam copy takes its representative's displacement, ``D[wel
   keep zero displacement.  Each transferred shape is then faded to zero outside its own support
   grown by :data:`toonface.templates.builtin.rig.LOCAL_RINGS` rings, as the built-in rig does (the least-squares
   solve spreads sub-millimetre drift otherwise).
+* **blinks with lid contact** (``lid_contact=True``, the MakeHuman template, whose hm08 lids have
+  margin rims, :func:`lid_margins`): each eyeBlink is transferred again on its own support with
+  the lids' contact as equality rows of the solve (:func:`blink_with_contact`: the upper margin
+  strip comes down onto the lower one, the support's outer ring still), instead of
+  :func:`close_lids` after the transfer.
 * **parts lying on the skin** (lashes, lacrimal fluid, eye blend and occlusion meshes): the
   displacement of their nearest skin vertices (the same inverse-distance mix of 4 the fine stage
   carries them with), so they follow the user's lids.
@@ -237,7 +242,6 @@ def close_lids(model: FaceModel, sysm: "_IctRigSystem", rest: np.ndarray, shape:
 
 
 LID_STRIP_RINGS = 3       # hm08's lid margin is a flat strip three vertex rows deep (rim + 2 rings)
-LID_AXES = (1, 2)
 LID_GAP_M = 3e-4          # the shut upper strip rests this far above the lower one
 
 
@@ -337,26 +341,36 @@ def contact_rows(upper: np.ndarray, lower: np.ndarray, x_upper: np.ndarray, x_lo
     return sp.csr_matrix((vals, (rows, cols)), shape=(m, n))
 
 
-def blink_with_contact(model: FaceModel, lids: _LidSystem, rest: np.ndarray, transferred: np.ndarray,
-                       source: np.ndarray, align) -> np.ndarray:
+def blink_with_contact(model: FaceModel, lids: _LidSystem, rest: np.ndarray, source: np.ndarray,
+                       align) -> np.ndarray:
     """The blink transferred with the lids' contact as equality rows of the solve (Eq. 16 with
-    constraints, :func:`toonface.geom.deformation_transfer.transfer_with_handles`): each row
-    ``r`` of the upper margin strip lies on row ``r`` of the lower one, :data:`LID_GAP_M` above
-    it (:func:`contact_rows`, paired at x as the plain transfer ``transferred`` (n, 3) puts
-    them), the ring round the blink's support is still, and everything else (the lower lid
-    included) is the least-squares fit to the template blink's gradients (``source``: the
-    template's blinked positions, (n, 3))."""
+    constraints, :func:`toonface.geom.deformation_transfer.transfer_with_handles`): row ``r`` of
+    the upper margin strip comes straight down onto row ``r`` of the lower one (each pair, at
+    the upper vertex's rest x, keeps its rest offset in x and depth; in height it ends
+    :data:`LID_GAP_M` apart, plus what the upper row stood above the upper rim less what the
+    lower row stands above the lower rim, so a strip the fit turned upright stays upright);
+    the ring round the blink's support is still, and everything else (the lower lid included)
+    is the least-squares fit to the template blink's gradients (``source``: the template's
+    blinked positions, (n, 3)); ``align``: the transfer's similarity.  Returns (n, 3)."""
     ids = lids.ids
     r = rest[ids]
-    x = r[:, 0] + transferred[ids, 0]
-    rows = sp.vstack([contact_rows(up, lo, x[up], x[lo], len(ids)) for up, lo in lids.strips]).tocsr()
+    x = r[:, 0]
+    upper0, lower0 = lids.strips[0]
+    rows, rise = [], []
+    for up, lo in lids.strips:
+        rows.append(contact_rows(up, lo, x[up], x[lo], len(ids)))
+        # at rest: how far the upper row stands above the upper rim, less how far the lower row
+        # stands above the lower rim (both at the upper vertex's x)
+        above_u = contact_rows(up, upper0, x[up], x[upper0], len(ids)) @ r[:, 1]
+        at_lo = (contact_rows(up, lo, x[up], x[lo], len(ids)) - contact_rows(up, lower0, x[up], x[lower0], len(ids))) @ r[:, 1]
+        rise.append(above_u + at_lo)
+    rows = sp.vstack(rows).tocsr()
     offsets = np.zeros((1, rows.shape[0], 3))
-    offsets[..., 1] = LID_GAP_M
+    offsets[..., 1] = LID_GAP_M + np.maximum(np.concatenate(rise), 0.0)
     offsets[..., 2] = rows @ r[:, 2]      # each pair keeps its depth apart at rest: the lid comes down
-    axes = LID_AXES
-    out = np.zeros_like(transferred)
+    out = np.zeros_like(rest)
     out[ids] = transfer_with_handles(model.vertices[ids], source[ids][None], r, lids.faces, lids.still,
-                                     np.zeros((1, len(lids.still), 3)), rows, offsets, axes, align=align)[0]
+                                     np.zeros((1, len(lids.still), 3)), rows, offsets, align=align)[0]
     return out
 
 
@@ -429,7 +443,7 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
         if lids is not None:
             source = model.vertices.copy()
             source[reg] = source[reg] + shapes[names.index(name)]
-            out[name] = blink_with_contact(model, lids, rest, out[name], source, system.align)
+            out[name] = blink_with_contact(model, lids, rest, source, system.align)
         else:
             out[name] = close_lids(model, sysm, rest, out[name], side)
 
