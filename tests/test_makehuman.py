@@ -271,13 +271,23 @@ def test_fitted_blink_meets_the_lower_lid(built, side):
     assert eye_crossings(model, rest + blink, side) <= eye_crossings(model, rest, side) + 20
 
 
-def test_mean_head_blinks_shut_without_crossing(built):
-    """On MakeHuman's own mean head the sculpted blinks pass the upper lid through the lower
-    (70 crossings each); transferred with the contact rows, none."""
-    from toonface.templates.ict.rig import LID_GAP_M, lid_margins, rig_ict
+@pytest.fixture(scope="module")
+def mean_rig(built):
+    """rig_ict on the template's own mean head, with the MakeHuman template's constraints."""
+    from toonface.templates.ict.rig import rig_ict
+    from toonface.templates.makehuman.lips import lip_arcs
 
     model = built[2]
-    rig = rig_ict(model, model.vertices, {}, keep_expression=True, lid_contact=True)
+    return model, rig_ict(model, model.vertices, {}, keep_expression=True, lid_contact=True,
+                          lip_pairs=lip_arcs(model)[:2])
+
+
+def test_mean_head_blinks_shut_without_crossing(mean_rig):
+    """On MakeHuman's own mean head the sculpted blinks pass the upper lid through the lower
+    (70 crossings each); transferred with the contact rows, none."""
+    from toonface.templates.ict.rig import LID_GAP_M, lid_margins
+
+    model, rig = mean_rig
     for side in ("Left", "Right"):
         upper, lower, _ = lid_margins(model, side)
         shut = rig.neutral + rig.expressions[f"eyeBlink{side}"]
@@ -285,3 +295,30 @@ def test_mean_head_blinks_shut_without_crossing(built):
         assert eye_crossings(model, shut, side) == 0, side
         raw = model.vertices + model.expressions[f"eyeBlink{side}"]
         assert eye_crossings(model, raw, side) > 20, side      # what the constraint removes
+
+
+def test_mean_head_mouths_keep_the_lips_from_passing_through(mean_rig):
+    """hm08's lips touch at rest, so MakeHuman's smile and pucker push one lip's roll through
+    the other (21-34 crossings by the mouth); with the lips' rows none, no pair is squeezed past
+    contact (nor an open one nearer than LIP_MIN_GAP_M),
+    and jawOpen + mouthClose (exempt: it closes what jawOpen parts) still shuts the mouth."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.ict.rig import LIP_MIN_GAP_M, LIP_SQUEEZE_EXEMPT, LIP_SQUEEZE_M
+    from toonface.templates.makehuman.lips import lip_arcs, lip_gap, visible_faces
+
+    model, rig = mean_rig
+    upper, lower, corners = lip_arcs(model)
+    faces = visible_faces(model)
+    centre = model.vertices[np.concatenate([upper, lower, corners])].mean(axis=0)
+    near = faces[(np.linalg.norm(model.vertices[faces] - centre, axis=2) < 0.04).any(axis=1)]
+    gap0 = lip_gap(rig.neutral, upper, lower)
+    for name in ("mouthSmileLeft", "mouthPucker"):
+        raw = model.vertices + model.expressions[name]
+        assert len(self_intersections(raw, near)) > 15, name        # what the rows remove
+        assert len(self_intersections(rig.neutral + rig.expressions[name], near)) == 0, name
+    for name, d in rig.expressions.items():
+        if name not in LIP_SQUEEZE_EXEMPT and name in model.expressions:
+            floor = np.minimum(gap0, LIP_MIN_GAP_M) - 2 * LIP_SQUEEZE_M
+            assert (lip_gap(rig.neutral + d, upper, lower) >= floor).all(), name
+    shut = rig.neutral + rig.expressions["jawOpen"] + rig.expressions["mouthClose"]
+    assert np.abs(lip_gap(shut, upper, lower) - gap0).max() < 0.002

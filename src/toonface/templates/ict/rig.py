@@ -49,6 +49,7 @@ from typing import Mapping
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from toonface.fit.fine_head import head_system
 from toonface.geom.align import estimate_similarity_weighted
@@ -374,6 +375,44 @@ def blink_with_contact(model: FaceModel, lids: _LidSystem, rest: np.ndarray, sou
     return out
 
 
+LIP_SQUEEZE_M = 1e-4      # a lip pair a shape brings closer in height than this is held apart
+LIP_MIN_GAP_M = 1e-3      # ... when that leaves them nearer than this (lips apart by more cannot cross)
+LIP_HOLD_M = 0.03         # the lips' correction at full weight within this of the inner lip contours,
+LIP_FADE_M = 0.05         # fading to none at this distance
+LIP_SQUEEZE_EXEMPT = ("mouthClose", "jawOpen")   # mouthClose closes the lips jawOpen parts (by design)
+
+
+def keep_lips_apart(system, rest: np.ndarray, disp: np.ndarray, upper: np.ndarray, lower: np.ndarray) -> tuple[np.ndarray, int]:
+    """The lips' contact as equality rows on the transfer's own factorisation: hm08's lips touch at
+    rest, so a shape that brings a facing pair of inner lip vertices (``upper[k]``, ``lower[k]``,
+    ids of the transferred region) closer in height pushes one lip's roll through the other.
+    For each such pair of each shape (k, n, 3) ``disp`` gets the row "this pair's height apart is
+    as at rest" (the active set of the inequality); the correction is the least-squares
+    (Eq. 16) one, by the capacitance matrix ``C S^-1 C^T`` on ``system.lu`` (difference rows
+    ignore the solve's free translation; the system is the same for every coordinate and turns
+    with the similarity, so the rows act on the heights directly).  Returns the shapes and the
+    number of rows used."""
+    m, n = len(upper), disp.shape[1]
+    c = sp.csr_matrix((np.r_[np.ones(m), -np.ones(m)], (np.r_[np.arange(m), np.arange(m)], np.r_[upper, lower])),
+                      shape=(m, n))
+    y = system.lu.solve(c.T.toarray())                                   # S^-1 C^T
+    cap = np.asarray(c @ y)
+    used = 0
+    gap = c @ rest[:, 1]
+    # the least-squares correction spreads far (the upper face up, the lower down); it is faded
+    # out between LIP_HOLD_M and LIP_FADE_M from the lips (weight 1 on the lips: the rows hold)
+    dist = cKDTree(rest[np.r_[upper, lower]]).query(rest)[0]
+    fade = np.clip((LIP_FADE_M - dist) / (LIP_FADE_M - LIP_HOLD_M), 0.0, 1.0)
+    for k in range(len(disp)):
+        squeeze = c @ disp[k][:, 1]
+        act = (squeeze < -LIP_SQUEEZE_M) & (gap + squeeze < LIP_MIN_GAP_M)
+        if act.any():
+            want = np.minimum(0.0, LIP_MIN_GAP_M - gap[act])
+            disp[k][:, 1] -= fade * (y[:, act] @ np.linalg.solve(cap[np.ix_(act, act)], squeeze[act] - want))
+            used += int(act.sum())
+    return disp, used
+
+
 def _locality(sysm: _IctRigSystem, template_shape: np.ndarray) -> np.ndarray:
     """rig.locality_mask on the welded skin, with a magnitude threshold for the support."""
     support = np.einsum("ij,ij->i", template_shape, template_shape) > (0.1 * SUPPORT_M) ** 2
@@ -393,7 +432,7 @@ def _locality(sysm: _IctRigSystem, template_shape: np.ndarray) -> np.ndarray:
 def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, float],
             keep_expression: bool = False,
             expression_coefficients: Mapping[str, float] | None = None,
-            lid_contact: bool = False) -> RigResult:
+            lid_contact: bool = False, lip_pairs: tuple[np.ndarray, np.ndarray] | None = None) -> RigResult:
     """ICT's shapes on the user's head: the 52 ARKit shapes (ARKit order) and the rest head.
 
     model : the ICT FaceModel; fitted_vertices (n, 3): the fine stage's head (model frame).
@@ -404,6 +443,8 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
     lid_contact : transfer the blinks with the lids' contact as constraints
         (:func:`blink_with_contact`, for a model with lid margins, :func:`lid_margins`) instead
         of closing them after the transfer (:func:`close_lids`).
+    lip_pairs : welded (upper, lower) inner lip vertices facing each other, for a model whose lips
+        touch at rest: no shape may squeeze them together (:func:`keep_lips_apart`).
     """
     sysm = rig_system(model)
     weld = sysm.weld
@@ -433,6 +474,17 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
         full = np.zeros((n, 3))
         full[reg] = d
         out[nm] = full * _locality(sysm, model.expressions[nm])[:, None]
+
+    # -- lips: no shape squeezes them through each other (rows on the same factorisation) -----
+    if lip_pairs is not None:
+        local = np.full(n, -1, np.int64)
+        local[reg] = np.arange(len(reg))
+        up, lo = local[lip_pairs[0]], local[lip_pairs[1]]
+        keep = (up >= 0) & (lo >= 0)
+        held = [nm for nm in names if nm not in LIP_SQUEEZE_EXEMPT]
+        fixed, _ = keep_lips_apart(system, rest[reg], np.stack([out[nm][reg] for nm in held]), up[keep], lo[keep])
+        for nm, d in zip(held, fixed):
+            out[nm][reg] = d
 
     # -- blinks: the lids meet on this face ------------------------------------------------
     for side in ("Left", "Right"):

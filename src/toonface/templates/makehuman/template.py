@@ -25,7 +25,7 @@ from toonface.templates.ict.rig import neutralise, rig_ict, rig_system
 from toonface.templates.makehuman.body import build_body, hm08_to_metres
 from toonface.templates.makehuman.data import CREDIT, base_mesh
 from toonface.templates.makehuman.hair import makehuman_hair
-from toonface.templates.makehuman.lips import close_lips, untangle_mouth
+from toonface.templates.makehuman.lips import close_lips, lip_arcs, untangle_mouth
 from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.neutral import CREDITS
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
@@ -109,7 +109,9 @@ class MakeHumanTemplate:
         rest = rest[weld]
         if untangled:
             corrections.append(untangled)
-        rigged = rig_ict(model, rest, obs.blendshapes, keep_expression=True, lid_contact=True)
+        arcs = lip_arcs(model)
+        rigged = rig_ict(model, rest, obs.blendshapes, keep_expression=True, lid_contact=True,
+                         lip_pairs=None if arcs is None else arcs[:2])
         expressions = dict(rigged.expressions)
         expressions.update(viseme_shapes(expressions))
         return RigOutput(rigged.neutral, expressions, removed, tuple(corrections))
