@@ -1,5 +1,5 @@
 """A neutral MakeHuman avatar (no photo): MakeHuman's mean body in a plain outfit (the fitted
-avatars' base colours), the 52 ARKit face units and the 15 visemes as morph targets, eyeballs, and the Mixamo
+avatars' base colours), the 52 ARKit face units (as the fitted avatars get them, units.py) and the 15 visemes as morph targets, eyeballs, and the Mixamo
 skeleton with its skin, as the :class:`~toonface.templates.base.AvatarParts` a template's
 ``finish`` returns.  For tests (``toonface.pipeline.neutral_avatar`` wraps it in an Avatar; the
 layers keep templates below avatar.py) and as pieces the photo fit reuses (it swaps in its own
@@ -13,14 +13,14 @@ import numpy as np
 
 from toonface.fit.eyes import latlong_directions, paint_eye
 from toonface.fit.visemes import viseme_shapes
-from toonface.landmarks.topology import ARKIT_NAMES
 from toonface.templates.base import AvatarParts
 from toonface.templates.builtin.rig import gaze_shapes
 from toonface.templates.makehuman.body import BodyMesh, build_body, hm08_to_metres, submesh
-from toonface.templates.makehuman.data import CREDIT, DECIMETRES_TO_METRES, base_mesh, face_unit
+from toonface.templates.makehuman.data import CREDIT, base_mesh
 from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
 from toonface.templates.makehuman.texture import base_atlas
+from toonface.templates.makehuman.units import transfer_units
 from toonface.types import Eyeball, Skin, Texture
 
 RIG_CREDIT = ("Bone placement and rest frames: TalkingHead's hm08 rig (talkinghead.mpfbskel, MIT, "
@@ -49,9 +49,12 @@ def eye_texture(width: int = 256, height: int = 128) -> np.ndarray:
     return paint_eye(latlong_directions((width, height)), IRIS, IRIS_ANGLE)
 
 
-def body_expressions(body: BodyMesh) -> dict[str, np.ndarray]:
-    """ARKit name -> (n, 3) metres: MakeHuman's 52 sculpted face units on ``body``, ARKit order."""
-    return {name: body.offsets(face_unit(name) * DECIMETRES_TO_METRES) for name in ARKIT_NAMES}
+def mean_expressions(kind: str) -> dict[str, np.ndarray]:
+    """ARKit name -> (n, 3) metres: the face units on the template's mean head of ``kind`` as the
+    fitted avatars get them (units.py: the lids and lips meet rather than pass through each
+    other; MakeHuman's own blinks put the upper lid through the lower)."""
+    model = makehuman_template(kind)
+    return dict(transfer_units(model, model.vertices).expressions)
 
 
 def eyeballs_of(body: BodyMesh) -> tuple[Eyeball, ...]:
@@ -78,7 +81,7 @@ def neutral_parts(kind: str = "bust") -> AvatarParts:
     skeleton = build_skeleton(hm08_to_metres(base_mesh().vertices))
     skin_all = build_skin(full, skeleton)
     body, kept = submesh(full, ("eye_left", "eye_right", "eyes"))
-    expressions = body_expressions(body)
+    expressions = mean_expressions(kind)     # the template's mesh is this body (mesh.py)
     expressions.update(viseme_shapes(expressions))
     return AvatarParts(vertices=body.vertices, faces=body.faces,
                        texture=Texture(uv=body.uv, image=outfit_texture(kind)), expressions=expressions,

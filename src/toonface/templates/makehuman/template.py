@@ -21,15 +21,16 @@ from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks import topology as mpt
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
 from toonface.templates.builtin.rig import rig_eyeballs
-from toonface.templates.ict.rig import neutralise, rig_ict, rig_system
+from toonface.templates.ict.rig import neutralise, rig_system
 from toonface.templates.makehuman.body import build_body, hm08_to_metres
 from toonface.templates.makehuman.data import CREDIT, base_mesh
 from toonface.templates.makehuman.hair import makehuman_hair
-from toonface.templates.makehuman.lips import close_lips, lip_arcs, untangle_mouth
+from toonface.templates.makehuman.lips import close_lips, untangle_mouth
 from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.neutral import CREDITS
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
 from toonface.templates.makehuman.texture import build_texture_makehuman, drawn_faces
+from toonface.templates.makehuman.units import transfer_units
 from toonface.templates.response import measured_response
 from toonface.types import CoarseFit, Eyeball, FaceModel, FaceObservation, FineFit, Hair, Pose, Skin
 
@@ -92,7 +93,8 @@ class MakeHumanTemplate:
             keep_expression: bool) -> RigOutput:
         """The rest head (the coarse fit's expression removed, then the ``close_lips`` step of
         lips.py unless ``keep_expression``; then its ``untangle_mouth`` step), the face units
-        transferred onto it (ICT's rig) and the visemes."""
+        transferred onto it with the lids' and lips' contact in the solve (units.py) and the
+        visemes."""
         model = self._model
         removed: dict[str, float] = {}
         corrections: list[dict] = []
@@ -109,9 +111,7 @@ class MakeHumanTemplate:
         rest = rest[weld]
         if untangled:
             corrections.append(untangled)
-        arcs = lip_arcs(model)
-        rigged = rig_ict(model, rest, obs.blendshapes, keep_expression=True, lid_contact=True,
-                         lip_pairs=None if arcs is None else arcs[:2])
+        rigged = transfer_units(model, rest)
         expressions = dict(rigged.expressions)
         expressions.update(viseme_shapes(expressions))
         return RigOutput(rigged.neutral, expressions, removed, tuple(corrections))
