@@ -8,7 +8,7 @@ Counts (edge, triangle) crossings found by ``toonface.geom.intersections.self_in
 the sample portrait's avatar and on ../shared/evaldata faces when present, split into the
 visible surface and the interior behind the lips and lids (builtin: the mouth cavity and the
 tongue; makehuman: the mouth and eye cavities, teeth, gums, tongue and the lashes rooted in the lids).  ``--template
-makehuman`` also prints the rest pose of MakeHuman's own mean bust (no photo) for reference.  With ``--all`` it prints one
+makehuman`` also prints MakeHuman's own mean bust (no photo, ``pipeline.neutral_avatar``) for reference.  With ``--all`` it prints one
 line per portrait and a summary per pose: how many avatars are free of crossings, the median
 and the worst count.  Not a timed benchmark: a record of where the surface passes through itself.
 """
@@ -95,8 +95,8 @@ def main() -> None:
     print(f"{'input':<58} " + " ".join(f"{n:>20}" for n in COMBOS))
     if args.template == "makehuman":
         n = neutral_avatar("bust")
-        s, k, f = count(n, interior(args.template, model, len(n.vertices)), {"rest": {}})["rest"]
-        print(f"{'MakeHuman mean bust, no photo (rest only)':<58} {f'{s} / {k} / {f}':>20}")
+        c = count(n, interior(args.template, model, len(n.vertices)), COMBOS)
+        print(f"{'MakeHuman mean bust, no photo':<58} " + " ".join(f"{f'{s} / {k} / {f}':>20}" for s, k, f in c.values()))
     for label, src, style in portraits(args.all):
         try:
             a = toonface.make_avatar(src, style=style, template=args.template)

@@ -17,6 +17,9 @@ can never open; every seam copy takes its representative's displacement, ``D[wel
   the lids' contact as equality rows of the solve (:func:`blink_with_contact`: the upper margin
   strip comes down onto the lower one, the support's outer ring still), instead of
   :func:`close_lids` after the transfer.
+* **lips held in contact** (``lip_pairs``, the MakeHuman template, whose hm08 lips touch at
+  rest): rows on the transfer's own factorisation keep every shape but jawOpen and mouthClose
+  from squeezing a facing inner lip pair through contact (:func:`keep_lips_apart`).
 * **parts lying on the skin** (lashes, lacrimal fluid, eye blend and occlusion meshes): the
   displacement of their nearest skin vertices (the same inverse-distance mix of 4 the fine stage
   carries them with), so they follow the user's lids.
