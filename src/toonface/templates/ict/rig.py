@@ -124,6 +124,7 @@ class _IctRigSystem:
                 sc = np.unique(weld[model.parts.get(sclera, model.parts[ball])])
                 self.eyes.append((side, members, sc))
         self.tongue = _tongue_vertices(model, weld)
+        self.lids: dict = {}    # side -> _LidSystem or None, built on first use (lid_system)
 
 
 _SYSTEMS: dict[int, tuple[FaceModel, _IctRigSystem]] = {}
@@ -321,12 +322,11 @@ class _LidSystem:
 def lid_system(model: FaceModel, side: str) -> _LidSystem | None:
     """The cached :class:`_LidSystem` of ``side``'s eye (None without lid margins)."""
     sysm = rig_system(model)
-    key = f"lids{side}"
-    if key not in sysm.__dict__:
+    if side not in sysm.lids:
         margins = lid_margins(model, side)
         lids = _LidSystem(model, sysm, side, margins) if margins is not None else None
-        sysm.__dict__[key] = lids if lids is not None and lids.ok else None
-    return sysm.__dict__[key]
+        sysm.lids[side] = lids if lids is not None and lids.ok else None
+    return sysm.lids[side]
 
 
 def contact_rows(upper: np.ndarray, lower: np.ndarray, x_upper: np.ndarray, x_lower: np.ndarray,
