@@ -322,3 +322,17 @@ def test_mean_head_mouths_keep_the_lips_from_passing_through(mean_rig):
             assert (lip_gap(rig.neutral + d, upper, lower) >= floor).all(), name
     shut = rig.neutral + rig.expressions["jawOpen"] + rig.expressions["mouthClose"]
     assert np.abs(lip_gap(shut, upper, lower) - gap0).max() < 0.002
+
+
+def test_fitted_bust_cap_stays_flat_and_uncrossed(built):
+    """The bust's ear-clipped cap is held at its coarse place in the fine fit (Dirichlet), so it
+    stays in its cut plane (main's weak pull let it drift 14-40 um, and 18-34 of its slivers
+    crossed each other at rest)."""
+    from toonface.geom.intersections import self_intersections
+
+    avatar, _, model = built
+    cap = model.parts["cap"]
+    v = avatar.vertices
+    assert np.ptp(v[cap, 1]) < 1e-9
+    on_cap = np.isin(avatar.faces, cap).all(axis=1)
+    assert len(self_intersections(v, avatar.faces[on_cap])) == 0

@@ -10,6 +10,8 @@ skin, with the inner parts carried along.
 
       min ||L (X' - X)||^2 + w^2 sum_a ||x'_a - c_a||^2 + eps^2 sum_{h in head} ||x'_h - x_h||^2
 
+* A body template's cut cap (``parts["cap"]``, MakeHuman's bust and head) is held at its coarse
+  place exactly (Dirichlet vertices), so the flat cap stays flat.
 * Parts lying on the skin (lacrimal fluid, eye blend and occlusion meshes, eyelashes) take the
   displacement of their nearest skin vertices (inverse-distance mix of 4).
 * Rigid parts (eyeballs; teeth, gums and tongue) move by the similarity that best maps their
@@ -71,7 +73,18 @@ class _HeadSystem:
         self.weight = weight
         self.head_w = np.where(head, HEAD_WEIGHT ** 2, 0.0)
         self.lap = lap
-        self.solve = spla.factorized(sp.csc_matrix(lap.T @ lap + sp.diags(diag)))
+        normal = sp.csr_matrix(lap.T @ lap + sp.diags(diag))
+        # a body template's cut cap keeps its coarse place exactly (Dirichlet): the cap is a flat
+        # ear-clipped polygon, and the weak pull let its rim drift by hundredths of a millimetre
+        # out of the plane, which flipped its slivers through each other
+        held = np.zeros(len(self.skin), bool)
+        cap = local[weld[np.asarray(model.parts.get("cap", []), np.int64)]]
+        held[cap[cap >= 0]] = True
+        held[self.anchors] = False
+        self.held = np.flatnonzero(held)
+        self.free = np.flatnonzero(~held)
+        self.coupling = normal[self.free][:, self.held]
+        self.solve = spla.factorized(sp.csc_matrix(normal[self.free][:, self.free]))
         # attached parts: nearest skin vertices
         reps = np.unique(weld)
         skin_tree = cKDTree(model.vertices[self.skin])
@@ -120,7 +133,9 @@ def fit_fine_head(model: FaceModel, coarse: CoarseFit, targets2d: np.ndarray,
     targets = lift_targets(targets2d[sysm.landmark_ids], skin_cam[sysm.anchors])
     rhs = sysm.lap.T @ (sysm.lap @ skin_cam) + sysm.head_w[:, None] * skin_cam
     np.add.at(rhs, sysm.anchors, sysm.weight ** 2 * targets)
-    new_skin = np.column_stack([sysm.solve(rhs[:, c]) for c in range(3)])
+    new_skin = skin_cam.copy()                   # the held vertices (a cut cap) stay
+    rhs = rhs[sysm.free] - sysm.coupling @ skin_cam[sysm.held]
+    new_skin[sysm.free] = np.column_stack([sysm.solve(rhs[:, c]) for c in range(3)])
     out[sysm.skin] = new_skin
     disp = new_skin - skin_cam
     out[sysm.attached] = cam[sysm.attached] + np.einsum("kj,kjd->kd", sysm.att_w, disp[sysm.att_nn])
