@@ -150,12 +150,12 @@ def transfer_with_handles(source_neutral: np.ndarray, source_shapes: np.ndarray,
     gradients subject to
 
     * the ``fixed`` vertices (m,) taking the displacements ``fixed_disp`` (k, m, 3), and
-    * the rows ``equal`` (r, n), each summing to zero (a difference of vertex positions, e.g.
-      a vertex minus a point interpolated on an edge), holding ``equal @ X[:, a] = offsets[..., a]``
-      ((k, r) each) on the shape's vertex positions ``X`` for each coordinate ``a`` in ``axes``.
+    * the rows ``equal`` (r, n) of vertex positions (e.g. a vertex minus a point interpolated on
+      an edge), holding ``equal @ X[:, a] = offsets[..., a]`` ((k, r) each) on the shape's vertex
+      positions ``X`` for each coordinate ``a`` in ``axes``.
 
-    The rows are exact (Lagrange multipliers, by the capacitance matrix ``C N^-1 C^T`` on the one
-    factorisation of the normal equations ``N``).  The coordinates are those of the target's
+    The rows are exact (Lagrange multipliers, by the capacitance matrix ``C S^-1 C^T`` on the one
+    factorisation of the normal equations ``S``, their fourth vertices eliminated).  The coordinates are those of the target's
     frame, so the similarity ``align`` (rotation, scale, translation) taking the target to the
     source frame (a ``TransferSystem.align``; default: estimated from the two neutrals) turns the
     source gradients into it (``R^T Q R``) instead of turning the target.  Every connected part of
@@ -191,7 +191,7 @@ def transfer_with_handles(source_neutral: np.ndarray, source_shapes: np.ndarray,
         c_free = c[:, free]
         y = lu.solve(c_free.T.toarray())                                 # S^-1 C^T
         cap = np.asarray(c_free @ y)                                     # C S^-1 C^T
-        cols = [3 * s + ax for s in range(k) for ax in axes]
+        cols = [3 * shape + ax for shape in range(k) for ax in axes]
         d = np.asarray(offsets)[..., list(axes)].transpose(1, 0, 2).reshape(equal.shape[0], -1)
         d = d - c[:, fixed] @ pinned[:, cols]
         sol[:, cols] -= y @ np.linalg.solve(cap, c_free @ sol[:, cols] - d)
