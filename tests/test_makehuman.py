@@ -189,9 +189,10 @@ def test_blink_closes_the_lids(built, side, upper, lower):
     lv = model.landmark_vertices
     rest = avatar.vertices
     posed = rest + avatar.expressions[f"eyeBlink{side}"]
-    gap_rest = np.linalg.norm(rest[lv[upper]] - rest[lv[lower]])
-    gap_shut = np.linalg.norm(posed[lv[upper]] - posed[lv[lower]])
-    assert gap_rest > 0.004 and gap_shut < 0.25 * gap_rest, (gap_rest, gap_shut)
+    # the lids' height apart (the two landmarks' vertices sit ~3 mm apart in x on hm08's rims)
+    gap_rest = rest[lv[upper], 1] - rest[lv[lower], 1]
+    gap_shut = posed[lv[upper], 1] - posed[lv[lower], 1]
+    assert gap_rest > 0.004 and abs(gap_shut) < 0.25 * gap_rest, (gap_rest, gap_shut)
 
 
 def test_eyeballs_turn(built):
@@ -228,3 +229,110 @@ def test_make_uses_the_makehuman_bust_by_default():
     args = build_parser().parse_args(["make", "portrait.jpg", "-o", "out"])
     assert args.template == Options().template == "makehuman" and args.body is None
     assert MakeHumanTemplate.load("").kind == "bust"
+
+
+# -- the blinks' lid contact (templates/ict/rig.py blink_with_contact) -------------------------
+
+def margin_gap(vertices: np.ndarray, upper: np.ndarray, lower: np.ndarray) -> np.ndarray:
+    """Height of each upper margin vertex above the lower margin at its x (metres; < 0: through it)."""
+    order = np.argsort(vertices[lower, 0])
+    return vertices[upper, 1] - np.interp(vertices[upper, 0], vertices[lower[order], 0], vertices[lower[order], 1])
+
+
+def eye_crossings(model, vertices: np.ndarray, side: str) -> int:
+    """Outer-surface crossings among the triangles within 15 mm of the eye's rim."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.ict.rig import lid_margins
+    from toonface.templates.makehuman.lips import visible_faces
+
+    faces = visible_faces(model)
+    centre = vertices[np.concatenate(lid_margins(model, side))].mean(axis=0)
+    near = np.linalg.norm(vertices - centre, axis=1) < 0.015
+    return len(self_intersections(vertices, faces[near[faces].any(axis=1)]))
+
+
+@pytest.mark.parametrize("side", ("Left", "Right"))
+def test_fitted_blink_meets_the_lower_lid(built, side):
+    """Shut (weight 1) the upper margin rests on the lower one (LID_GAP_M above it at every x,
+    where main's transfer left it up to 3.7 mm through), half shut it is half way, and the lids
+    cross barely more than at rest (main's: 62-76 crossings more)."""
+    from toonface.templates.ict.rig import LID_GAP_M, lid_margins
+
+    avatar, _, model = built
+    upper, lower, _ = lid_margins(model, side)
+    rest = avatar.vertices
+    blink = avatar.expressions[f"eyeBlink{side}"]
+    gap_rest = margin_gap(rest, upper, lower)
+    gap_shut = margin_gap(rest + blink, upper, lower)
+    gap_half = margin_gap(rest + 0.5 * blink, upper, lower)
+    assert np.median(gap_rest) > 0.003, gap_rest
+    assert gap_shut.min() > 0 and gap_shut.max() < 2 * LID_GAP_M, gap_shut
+    assert 0.35 < np.median(gap_half) / np.median(gap_rest) < 0.65, (gap_half, gap_rest)
+    assert eye_crossings(model, rest + blink, side) <= eye_crossings(model, rest, side) + 20
+
+
+@pytest.fixture(scope="module")
+def mean_rig(built):
+    """rig_ict on the template's own mean head, with the MakeHuman template's constraints."""
+    from toonface.templates.ict.rig import rig_ict
+    from toonface.templates.makehuman.lips import lip_arcs
+
+    model = built[2]
+    return model, rig_ict(model, model.vertices, {}, keep_expression=True, lid_contact=True,
+                          lip_pairs=lip_arcs(model)[:2])
+
+
+def test_mean_head_blinks_shut_without_crossing(mean_rig):
+    """On MakeHuman's own mean head the sculpted blinks pass the upper lid through the lower
+    (70 crossings each); transferred with the contact rows, none."""
+    from toonface.templates.ict.rig import LID_GAP_M, lid_margins
+
+    model, rig = mean_rig
+    for side in ("Left", "Right"):
+        upper, lower, _ = lid_margins(model, side)
+        shut = rig.neutral + rig.expressions[f"eyeBlink{side}"]
+        assert np.allclose(margin_gap(shut, upper, lower), LID_GAP_M, atol=1e-4), side
+        assert eye_crossings(model, shut, side) == 0, side
+        raw = model.vertices + model.expressions[f"eyeBlink{side}"]
+        assert eye_crossings(model, raw, side) > 20, side      # what the constraint removes
+
+
+def test_mean_head_mouths_keep_the_lips_from_passing_through(mean_rig):
+    """hm08's lips touch at rest, so MakeHuman's smile and pucker push one lip's roll through
+    the other (21-34 crossings by the mouth); with the lips' rows none, no pair is squeezed past
+    contact (nor an open one nearer than LIP_MIN_GAP_M),
+    and jawOpen + mouthClose (exempt: it closes what jawOpen parts) still shuts the mouth."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.ict.rig import LIP_MIN_GAP_M, LIP_SQUEEZE_EXEMPT, LIP_SQUEEZE_M
+    from toonface.templates.makehuman.lips import lip_arcs, lip_gap, visible_faces
+
+    model, rig = mean_rig
+    upper, lower, corners = lip_arcs(model)
+    faces = visible_faces(model)
+    centre = model.vertices[np.concatenate([upper, lower, corners])].mean(axis=0)
+    near = faces[(np.linalg.norm(model.vertices[faces] - centre, axis=2) < 0.04).any(axis=1)]
+    gap0 = lip_gap(rig.neutral, upper, lower)
+    for name in ("mouthSmileLeft", "mouthPucker"):
+        raw = model.vertices + model.expressions[name]
+        assert len(self_intersections(raw, near)) > 15, name        # what the rows remove
+        assert len(self_intersections(rig.neutral + rig.expressions[name], near)) == 0, name
+    for name, d in rig.expressions.items():
+        if name not in LIP_SQUEEZE_EXEMPT and name in model.expressions:
+            floor = np.minimum(gap0, LIP_MIN_GAP_M) - 2 * LIP_SQUEEZE_M
+            assert (lip_gap(rig.neutral + d, upper, lower) >= floor).all(), name
+    shut = rig.neutral + rig.expressions["jawOpen"] + rig.expressions["mouthClose"]
+    assert np.abs(lip_gap(shut, upper, lower) - gap0).max() < 0.002
+
+
+def test_fitted_bust_cap_stays_flat_and_uncrossed(built):
+    """The bust's ear-clipped cap is held at its coarse place in the fine fit (Dirichlet), so it
+    stays in its cut plane (main's weak pull let it drift 14-40 um, and 18-34 of its slivers
+    crossed each other at rest)."""
+    from toonface.geom.intersections import self_intersections
+
+    avatar, _, model = built
+    cap = model.parts["cap"]
+    v = avatar.vertices
+    assert np.ptp(v[cap, 1]) < 1e-9
+    on_cap = np.isin(avatar.faces, cap).all(axis=1)
+    assert len(self_intersections(v, avatar.faces[on_cap])) == 0

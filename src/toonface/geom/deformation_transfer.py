@@ -99,18 +99,26 @@ class TransferSystem:
         return out
 
 
-def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutral: np.ndarray) -> TransferSystem:
-    """Factor Eq. 16 for ``target_neutral`` (n, 3) after aligning it to ``source_neutral``."""
-    pose = estimate_similarity_weighted(target_neutral, source_neutral)
-    aligned = pose.to_camera(target_neutral)
-    n, f = len(aligned), len(faces)
-    inv = np.linalg.inv(frames(aligned, faces))                        # (f, 3, 3)
+def gradient_operator(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """A (3f, n + f): per triangle ``j`` and column ``c``, the row giving ``T_j[:, c]`` of the
+    gradient ``T_j = X_j C V_j^-1`` that takes ``vertices`` to the unknowns ``X`` (the n
+    vertices, then one fourth vertex per triangle); ``C`` maps the four corners to edges."""
+    n, f = len(vertices), len(faces)
+    inv = np.linalg.inv(frames(vertices, faces))                       # (f, 3, 3)
     c = np.array([[-1.0, -1.0, -1.0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])  # corners -> edges
     m = c @ inv                                                         # (f, 4, 3): T_j = X_j M_j
     corners = np.column_stack([faces, n + np.arange(f)])                # (f, 4) unknown ids
     rows = (3 * np.arange(f)[:, None, None] + np.arange(3)[None, None, :]).repeat(4, axis=1)
     cols = np.broadcast_to(corners[:, :, None], (f, 4, 3))
-    a = sp.csr_matrix((m.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * f, n + f))
+    return sp.csr_matrix((m.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * f, n + f))
+
+
+def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutral: np.ndarray) -> TransferSystem:
+    """Factor Eq. 16 for ``target_neutral`` (n, 3) after aligning it to ``source_neutral``."""
+    pose = estimate_similarity_weighted(target_neutral, source_neutral)
+    aligned = pose.to_camera(target_neutral)
+    n, f = len(aligned), len(faces)
+    a = gradient_operator(aligned, faces)
     normal = (a.T @ a + REGULARISATION * sp.identity(n + f)).tocsr()
     # each fourth vertex belongs to one triangle only, so N_44 is diagonal and can be eliminated
     # exactly (Schur complement): the factorised system is n x n instead of (n + f) x (n + f)
@@ -197,3 +205,65 @@ def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutr
         else:
             disp[k] += (src_disp[k].mean(axis=0) @ rot) / scale - disp[k].mean(axis=0)
     return disp
+
+
+def transfer_with_handles(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutral: np.ndarray,
+                          faces: np.ndarray, fixed: np.ndarray, fixed_disp: np.ndarray,
+                          equal: sp.spmatrix | None = None, offsets: np.ndarray | None = None,
+                          axes: tuple[int, ...] = (0, 1, 2), align=None) -> np.ndarray:
+    """Eq. 16 with equality constraints: deformation transfer of (k, n, 3) source shapes
+    (absolute positions) onto ``target_neutral`` (n, 3), the least-squares fit to the source
+    gradients subject to
+
+    * the ``fixed`` vertices (m,) taking the displacements ``fixed_disp`` (k, m, 3), and
+    * the rows ``equal`` (r, n) of vertex positions (e.g. a vertex minus a point interpolated on
+      an edge), holding ``equal @ X[:, a] = offsets[..., a]`` ((k, r) each) on the shape's vertex
+      positions ``X`` for each coordinate ``a`` in ``axes``.
+
+    The rows are exact (Lagrange multipliers, by the capacitance matrix ``C S^-1 C^T`` on the one
+    factorisation of the normal equations ``S``, their fourth vertices eliminated).  The coordinates are those of the target's
+    frame, so the similarity ``align`` (rotation, scale, translation) taking the target to the
+    source frame (a ``TransferSystem.align``; default: estimated from the two neutrals) turns the
+    source gradients into it (``R^T Q R``) instead of turning the target.  Every connected part of
+    the mesh needs a fixed vertex.  One factorisation for all k shapes.  Returns (k, n, 3)
+    displacements from ``target_neutral``."""
+    if align is None:
+        pose = estimate_similarity_weighted(target_neutral, source_neutral)
+        align = (pose.rotation, pose.scale, pose.translation)
+    rot = align[0]
+    n, f, k = len(target_neutral), len(faces), len(source_shapes)
+    a = gradient_operator(target_neutral, faces).tocsc()
+    is_fixed = np.zeros(n, bool)
+    is_fixed[fixed] = True
+    free = np.flatnonzero(~is_fixed)
+    m = len(free)
+    q = rot.T @ source_gradients(source_neutral, source_shapes, faces).dense() @ rot    # target frame
+    b = q.transpose(1, 3, 0, 2).reshape(3 * f, k * 3)                # [(j, c), (shape, d)]
+    pinned = (target_neutral[fixed][None] + fixed_disp).transpose(1, 0, 2).reshape(len(fixed), k * 3)
+    b = b - a[:, fixed] @ pinned
+    a_free = a[:, np.concatenate([free, n + np.arange(f)])]          # free vertices, then fourth vertices
+    rest = np.vstack([target_neutral[free], fourth_vertices(target_neutral, faces)])
+    normal = (a_free.T @ a_free + REGULARISATION * sp.identity(m + f)).tocsr()
+    rhs = np.asarray(a_free.T @ b) + REGULARISATION * np.tile(rest, (1, k))
+    # each fourth vertex belongs to one triangle: eliminate them exactly (as transfer_system)
+    n_v4 = normal[:m, m:]
+    inv4 = 1.0 / normal[m:, m:].diagonal()
+    schur = (normal[:m, :m] - n_v4 @ sp.diags(inv4) @ n_v4.T).tocsc()
+    reduced = rhs[:m] - n_v4 @ (inv4[:, None] * rhs[m:])
+    lu = spla.splu(schur, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    with threadpool_limits(1, user_api="blas"):
+        sol = lu.solve(np.asarray(reduced))
+    if equal is not None and equal.shape[0]:
+        c = sp.csc_matrix(equal)
+        c_free = c[:, free]
+        with threadpool_limits(1, user_api="blas"):
+            y = lu.solve(c_free.T.toarray())                             # S^-1 C^T
+        cap = np.asarray(c_free @ y)                                     # C S^-1 C^T
+        cols = [3 * shape + ax for shape in range(k) for ax in axes]
+        d = np.asarray(offsets)[..., list(axes)].transpose(1, 0, 2).reshape(equal.shape[0], -1)
+        d = d - c[:, fixed] @ pinned[:, cols]
+        sol[:, cols] -= y @ np.linalg.solve(cap, c_free @ sol[:, cols] - d)
+    x = np.empty((n, k * 3))
+    x[free] = sol
+    x[fixed] = pinned
+    return x[:n].reshape(n, k, 3).transpose(1, 0, 2) - target_neutral[None]

@@ -12,6 +12,14 @@ can never open; every seam copy takes its representative's displacement, ``D[wel
   keep zero displacement.  Each transferred shape is then faded to zero outside its own support
   grown by :data:`toonface.templates.builtin.rig.LOCAL_RINGS` rings, as the built-in rig does (the least-squares
   solve spreads sub-millimetre drift otherwise).
+* **blinks with lid contact** (``lid_contact=True``, the MakeHuman template, whose hm08 lids have
+  margin rims, :func:`lid_margins`): each eyeBlink is transferred again on its own support with
+  the lids' contact as equality rows of the solve (:func:`blink_with_contact`: the upper margin
+  strip comes down onto the lower one, the support's outer ring still), instead of
+  :func:`close_lids` after the transfer.
+* **lips held in contact** (``lip_pairs``, the MakeHuman template, whose hm08 lips touch at
+  rest): rows on the transfer's own factorisation keep every shape but jawOpen and mouthClose
+  from squeezing a facing inner lip pair through contact (:func:`keep_lips_apart`).
 * **parts lying on the skin** (lashes, lacrimal fluid, eye blend and occlusion meshes): the
   displacement of their nearest skin vertices (the same inverse-distance mix of 4 the fine stage
   carries them with), so they follow the user's lids.
@@ -43,10 +51,12 @@ from types import SimpleNamespace
 from typing import Mapping
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from toonface.fit.fine_head import head_system
 from toonface.geom.align import estimate_similarity_weighted
-from toonface.geom.deformation_transfer import transfer, transfer_system
+from toonface.geom.deformation_transfer import transfer, transfer_system, transfer_with_handles
 from toonface.geom.laplacian import adjacency, uniform_laplacian
 from toonface.landmarks import topology as mpt
 from toonface.templates.builtin.rig import LOCAL_RINGS, NEUTRALISED, RigResult, gaze_shapes
@@ -114,6 +124,7 @@ class _IctRigSystem:
                 sc = np.unique(weld[model.parts.get(sclera, model.parts[ball])])
                 self.eyes.append((side, members, sc))
         self.tongue = _tongue_vertices(model, weld)
+        self.lids: dict = {}    # side -> _LidSystem or None, built on first use (lid_system)
 
 
 _SYSTEMS: dict[int, tuple[FaceModel, _IctRigSystem]] = {}
@@ -235,6 +246,176 @@ def close_lids(model: FaceModel, sysm: "_IctRigSystem", rest: np.ndarray, shape:
     return out
 
 
+LID_STRIP_RINGS = 3       # hm08's lid margin is a flat strip three vertex rows deep (rim + 2 rings)
+LID_GAP_M = 3e-4          # the shut upper strip rests this far above the lower one
+
+
+def lid_margins(model: FaceModel, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Welded ``(upper, lower, corners)`` vertex ids of one eye's lid margins (``side`` "Left" or
+    "Right"): the rim loop ``parts["left_eye_opening"]`` (ordered around the eye) split at its
+    inner and outer corner (its extreme vertices in x) into the upper and the lower arc, each
+    without the corners; None where the model has no such rim (ICT)."""
+    rim = model.parts.get(f"{side.lower()}_eye_opening")
+    if rim is None or len(rim) < 6:
+        return None
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    rim = weld[np.asarray(rim)]
+    x = model.vertices[rim, 0]
+    i, j = sorted((int(np.argmin(x)), int(np.argmax(x))))
+    arc_a, arc_b = rim[i + 1:j], np.concatenate([rim[j + 1:], rim[:i]])
+    y = model.vertices[:, 1]
+    upper, lower = (arc_a, arc_b) if y[arc_a].mean() > y[arc_b].mean() else (arc_b, arc_a)
+    return upper, lower, rim[[i, j]]
+
+
+def _ring_distance(adj, seed: np.ndarray, allowed: np.ndarray, depth: int) -> np.ndarray:
+    """(n,) edge-ring distance from ``seed`` through ``allowed`` vertices (depth + 1 past ``depth``)."""
+    dist = np.full(adj.shape[0], depth + 1)
+    reached = np.zeros(adj.shape[0], bool)
+    reached[seed] = True
+    dist[seed] = 0
+    for ring in range(1, depth + 1):
+        grown = (reached | (adj @ reached.astype(float) > 0)) & allowed
+        dist[grown & ~reached] = ring
+        reached |= grown
+    return dist
+
+
+class _LidSystem:
+    """One eye's blink solve, topology only: the welded skin the template's blink moves
+    (its locality support, :func:`_locality`), with the ring outside it (held still), its
+    triangles, and the lid margin strips (local ids): ``strips[r]`` = (upper, lower) skin
+    vertices ``r`` rings from the upper / lower margin arc and further from the other arc."""
+
+    def __init__(self, model: FaceModel, sysm: _IctRigSystem, side: str, margins):
+        n = len(model.vertices)
+        weight = _locality(sysm, model.expressions[f"eyeBlink{side}"])
+        in_skin = np.zeros(n, bool)
+        in_skin[sysm.head.skin] = True
+        region = (weight > 0) & in_skin
+        ring = (sysm.adj @ region.astype(float) > 0) & in_skin & ~region
+        used = region | ring
+        tri = sysm.skin_faces[np.all(used[sysm.skin_faces], axis=1) & region[sysm.skin_faces].any(axis=1)]
+        v = model.vertices
+        area = np.linalg.norm(np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]]), axis=1)
+        tri = tri[area > 1e-14]
+        self.ids = np.unique(tri)
+        local = np.full(n, -1, np.int64)
+        local[self.ids] = np.arange(len(self.ids))
+        self.faces = local[tri]
+        self.still = local[self.ids[ring[self.ids]]]
+        weld = model.weld if model.weld is not None else np.arange(n)
+        outer = in_skin.copy()     # the lid's outer skin: not the eye socket behind the margin
+        outer[weld[np.asarray(model.parts.get(f"eye_cavity_{side.lower()}", []), np.int64)]] = False
+        upper, lower, corners = margins
+        outer[corners] = False
+        du = _ring_distance(sysm.adj, upper, outer & region, LID_STRIP_RINGS)
+        dl = _ring_distance(sysm.adj, lower, outer & region, LID_STRIP_RINGS)
+        self.strips = []
+        for r in range(LID_STRIP_RINGS):
+            up = np.flatnonzero((du == r) & (dl > r))
+            lo = np.flatnonzero((dl == r) & (du > r))
+            self.strips.append((local[up], local[lo]))
+        self.ok = all(np.all(u >= 0) and np.all(lo >= 0) and len(u) and len(lo) >= 2 for u, lo in self.strips)
+
+
+def lid_system(model: FaceModel, side: str) -> _LidSystem | None:
+    """The cached :class:`_LidSystem` of ``side``'s eye (None without lid margins)."""
+    sysm = rig_system(model)
+    if side not in sysm.lids:
+        margins = lid_margins(model, side)
+        lids = _LidSystem(model, sysm, side, margins) if margins is not None else None
+        sysm.lids[side] = lids if lids is not None and lids.ok else None
+    return sysm.lids[side]
+
+
+def contact_rows(upper: np.ndarray, lower: np.ndarray, x_upper: np.ndarray, x_lower: np.ndarray,
+                 n: int) -> sp.csr_matrix:
+    """(len(upper), n) rows ``X[u] - ((1 - t) X[a] + t X[b])``: each upper vertex minus the point
+    at its own x on the lower polyline (its vertices ``lower`` ordered by ``x_lower``; an x past
+    the polyline's ends takes its end vertex)."""
+    order = np.argsort(x_lower)
+    lo, xl = lower[order], x_lower[order]
+    k = np.clip(np.searchsorted(xl, x_upper) - 1, 0, len(xl) - 2)
+    t = np.clip((x_upper - xl[k]) / np.maximum(xl[k + 1] - xl[k], 1e-12), 0.0, 1.0)
+    m = len(upper)
+    rows = np.repeat(np.arange(m), 3)
+    cols = np.column_stack([upper, lo[k], lo[k + 1]]).ravel()
+    vals = np.column_stack([np.ones(m), t - 1.0, -t]).ravel()
+    return sp.csr_matrix((vals, (rows, cols)), shape=(m, n))
+
+
+def blink_with_contact(model: FaceModel, lids: _LidSystem, rest: np.ndarray, source: np.ndarray,
+                       align) -> np.ndarray:
+    """The blink transferred with the lids' contact as equality rows of the solve (Eq. 16 with
+    constraints, :func:`toonface.geom.deformation_transfer.transfer_with_handles`): row ``r`` of
+    the upper margin strip comes straight down onto row ``r`` of the lower one (each pair, at
+    the upper vertex's rest x, keeps its rest offset in x and depth; in height it ends
+    :data:`LID_GAP_M` apart, plus what the upper row stood above the upper rim less what the
+    lower row stands above the lower rim, so a strip the fit turned upright stays upright);
+    the ring round the blink's support is still, and everything else (the lower lid included)
+    is the least-squares fit to the template blink's gradients (``source``: the template's
+    blinked positions, (n, 3)); ``align``: the transfer's similarity.  Returns (n, 3)."""
+    ids = lids.ids
+    r = rest[ids]
+    x = r[:, 0]
+    upper0, lower0 = lids.strips[0]
+    rows, rise = [], []
+    for up, lo in lids.strips:
+        rows.append(contact_rows(up, lo, x[up], x[lo], len(ids)))
+        # at rest: how far the upper row stands above the upper rim, less how far the lower row
+        # stands above the lower rim (both at the upper vertex's x)
+        above_u = contact_rows(up, upper0, x[up], x[upper0], len(ids)) @ r[:, 1]
+        at_lo = (contact_rows(up, lo, x[up], x[lo], len(ids)) - contact_rows(up, lower0, x[up], x[lower0], len(ids))) @ r[:, 1]
+        rise.append(above_u + at_lo)
+    rows = sp.vstack(rows).tocsr()
+    offsets = np.zeros((1, rows.shape[0], 3))
+    offsets[..., 1] = LID_GAP_M + np.maximum(np.concatenate(rise), 0.0)
+    offsets[..., 2] = rows @ r[:, 2]      # each pair keeps its depth apart at rest: the lid comes down
+    out = np.zeros_like(rest)
+    out[ids] = transfer_with_handles(model.vertices[ids], source[ids][None], r, lids.faces, lids.still,
+                                     np.zeros((1, len(lids.still), 3)), rows, offsets, align=align)[0]
+    return out
+
+
+LIP_SQUEEZE_M = 1e-4      # a lip pair a shape brings closer in height than this is held apart
+LIP_MIN_GAP_M = 1e-3      # ... when that leaves them nearer than this (lips apart by more cannot cross)
+LIP_HOLD_M = 0.03         # the lips' correction at full weight within this of the inner lip contours,
+LIP_FADE_M = 0.05         # fading to none at this distance
+LIP_SQUEEZE_EXEMPT = ("mouthClose", "jawOpen")   # mouthClose closes the lips jawOpen parts (by design)
+
+
+def keep_lips_apart(system, rest: np.ndarray, disp: np.ndarray, upper: np.ndarray, lower: np.ndarray) -> tuple[np.ndarray, int]:
+    """The lips' contact as equality rows on the transfer's own factorisation: hm08's lips touch at
+    rest, so a shape that brings a facing pair of inner lip vertices (``upper[k]``, ``lower[k]``,
+    ids of the transferred region) closer in height pushes one lip's roll through the other.
+    For each such pair of each shape (k, n, 3) ``disp`` gets the row "this pair's height apart is
+    as at rest" (the active set of the inequality); the correction is the least-squares
+    (Eq. 16) one, by the capacitance matrix ``C S^-1 C^T`` on ``system.lu`` (difference rows
+    ignore the solve's free translation; the system is the same for every coordinate and turns
+    with the similarity, so the rows act on the heights directly).  Returns the shapes and the
+    number of rows used."""
+    m, n = len(upper), disp.shape[1]
+    c = sp.csr_matrix((np.r_[np.ones(m), -np.ones(m)], (np.r_[np.arange(m), np.arange(m)], np.r_[upper, lower])),
+                      shape=(m, n))
+    y = system.lu.solve(c.T.toarray())                                   # S^-1 C^T
+    cap = np.asarray(c @ y)
+    used = 0
+    gap = c @ rest[:, 1]
+    # the least-squares correction spreads far (the upper face up, the lower down); it is faded
+    # out between LIP_HOLD_M and LIP_FADE_M from the lips (weight 1 on the lips: the rows hold)
+    dist = cKDTree(rest[np.r_[upper, lower]]).query(rest)[0]
+    fade = np.clip((LIP_FADE_M - dist) / (LIP_FADE_M - LIP_HOLD_M), 0.0, 1.0)
+    for k in range(len(disp)):
+        squeeze = c @ disp[k][:, 1]
+        act = (squeeze < -LIP_SQUEEZE_M) & (gap + squeeze < LIP_MIN_GAP_M)
+        if act.any():
+            want = np.minimum(0.0, LIP_MIN_GAP_M - gap[act])
+            disp[k][:, 1] -= fade * (y[:, act] @ np.linalg.solve(cap[np.ix_(act, act)], squeeze[act] - want))
+            used += int(act.sum())
+    return disp, used
+
+
 def _locality(sysm: _IctRigSystem, template_shape: np.ndarray) -> np.ndarray:
     """rig.locality_mask on the welded skin, with a magnitude threshold for the support."""
     support = np.einsum("ij,ij->i", template_shape, template_shape) > (0.1 * SUPPORT_M) ** 2
@@ -253,7 +434,8 @@ def _locality(sysm: _IctRigSystem, template_shape: np.ndarray) -> np.ndarray:
 
 def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, float],
             keep_expression: bool = False,
-            expression_coefficients: Mapping[str, float] | None = None) -> RigResult:
+            expression_coefficients: Mapping[str, float] | None = None,
+            lid_contact: bool = False, lip_pairs: tuple[np.ndarray, np.ndarray] | None = None) -> RigResult:
     """ICT's shapes on the user's head: the 52 ARKit shapes (ARKit order) and the rest head.
 
     model : the ICT FaceModel; fitted_vertices (n, 3): the fine stage's head (model frame).
@@ -261,6 +443,11 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
         as the weights to remove).
     keep_expression : keep the photographed expression in the rest head.
     expression_coefficients : the morphable coarse fit's ``beta`` (ARKit name -> weight).
+    lid_contact : transfer the blinks with the lids' contact as constraints
+        (:func:`blink_with_contact`, for a model with lid margins, :func:`lid_margins`) instead
+        of closing them after the transfer (:func:`close_lids`).
+    lip_pairs : welded (upper, lower) inner lip vertices facing each other, for a model whose lips
+        touch at rest: no shape may squeeze them together (:func:`keep_lips_apart`).
     """
     sysm = rig_system(model)
     weld = sysm.weld
@@ -291,10 +478,28 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
         full[reg] = d
         out[nm] = full * _locality(sysm, model.expressions[nm])[:, None]
 
+    # -- lips: no shape squeezes them through each other (rows on the same factorisation) -----
+    if lip_pairs is not None:
+        local = np.full(n, -1, np.int64)
+        local[reg] = np.arange(len(reg))
+        up, lo = local[lip_pairs[0]], local[lip_pairs[1]]
+        keep = (up >= 0) & (lo >= 0)
+        held = [nm for nm in names if nm not in LIP_SQUEEZE_EXEMPT]
+        fixed, _ = keep_lips_apart(system, rest[reg], np.stack([out[nm][reg] for nm in held]), up[keep], lo[keep])
+        for nm, d in zip(held, fixed):
+            out[nm][reg] = d
+
     # -- blinks: the lids meet on this face ------------------------------------------------
     for side in ("Left", "Right"):
         name = f"eyeBlink{side}"
-        if name in names:
+        if name not in names:
+            continue
+        lids = lid_system(model, side) if lid_contact else None
+        if lids is not None:
+            source = model.vertices.copy()
+            source[reg] = source[reg] + shapes[names.index(name)]
+            out[name] = blink_with_contact(model, lids, rest, source, system.align)
+        else:
             out[name] = close_lids(model, sysm, rest, out[name], side)
 
     # -- parts on the skin: nearest skin vertices ----------------------------------------
