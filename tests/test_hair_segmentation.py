@@ -115,3 +115,24 @@ def test_the_3d_hair_is_as_long_as_the_photos(rel, long, tmp_path):
     back = load_glb(glb).hair
     assert back.joint == "Head" and back.skin is not None
     np.testing.assert_allclose(back.skin.weights, hair.skin.weights, atol=1e-6)
+
+
+def test_a_strand_across_the_forehead_is_dropped_and_a_fringe_kept():
+    """fit/hair.drop_forehead_strands: inside the face oval, hair thinner than the given width
+    goes (the 3D fringe could not carry it: it would be a smudge on the textured forehead);
+    a thick fringe joining the hair outside stays."""
+    import cv2
+
+    from toonface.fit.hair import drop_forehead_strands
+
+    oval = np.zeros((200, 200), np.uint8)
+    cv2.ellipse(oval, (100, 120), (60, 80), 0, 0, 360, 1, -1)
+    oval = oval.astype(bool)
+    mask = np.zeros((200, 200), bool)
+    mask[:45] = True                                  # hair over the head, outside the oval
+    mask[40:90, 60:66] = True                         # a 6 px strand down the forehead
+    mask[40:75, 110:150] = True                       # a 40 px wide fringe
+    out = drop_forehead_strands(mask & ~(oval & ~mask), oval, width=12)
+    assert not out[60:90, 60:66].any()
+    assert out[50:70, 115:145].all()
+    assert np.array_equal(out & ~oval, mask & ~oval)  # nothing outside the face changes

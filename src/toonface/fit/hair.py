@@ -51,6 +51,7 @@ FOREHEAD_DARKER = 8.0        # CIELAB L: a forehead sample darker than the cheek
 FOREHEAD_CHROMA = 12.0       # CIELAB a/b: ... or one whose colour differs by more (a lit forehead is only lighter)
 HANG_FROM = 2                # MediaPipe point under the nose: below its row hair must hang from the head's
 HANG_COVER = 0.6             # of the rows from the eyes down to the split: hair there for hair to hang below
+STRAND_WIDTH = 0.1           # of the face width: hair inside the face oval thinner than this is a strand, not a fringe
 LOCK_WIDTH = 0.15           # of the face width: hanging hair narrower than this is an edge, not a lock
 NECK_HALF_WIDTH = 0.25       # of the face width: no hair hangs in front of the neck's middle
 
@@ -216,6 +217,22 @@ def fill_holes(mask: np.ndarray) -> np.ndarray:
     return mask | ~outside[labels]
 
 
+def drop_forehead_strands(mask: np.ndarray, oval: np.ndarray, width: int) -> np.ndarray:
+    """``mask`` without the thin hair inside the face ``oval``: what an opening ``width`` pixels
+    wide removes there, and what no longer joins the hair outside it.  A strand lying across the
+    forehead is kept by the colours, but the 3D hair cannot carry it (its fringe is a smooth
+    mass over the grid), so the cartoon would paint it on the textured forehead as a smudge."""
+    inside = mask & oval
+    if not inside.any():
+        return mask
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (max(3, width | 1),) * 2)
+    thick = cv2.morphologyEx(inside.astype(np.uint8), cv2.MORPH_OPEN, kernel).astype(bool)
+    labels, n = ndimage.label(thick)
+    outside = cv2.dilate((mask & ~oval).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    joined = np.unique(labels[outside & thick])
+    return (mask & ~oval) | np.isin(labels, joined[joined > 0])
+
+
 def hanging_hair(head_hair: np.ndarray, cand: np.ndarray, split: int, eye_row: int, neck: tuple[float, float],
                  gap: int, min_width: int) -> np.ndarray:
     """(h, w) bool: hair below row ``split`` (the nose's base), which must hang from the head's
@@ -309,6 +326,7 @@ def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarr
     eye_row = int(round(float(lm[np.concatenate([mpt.RIGHT_EYE, mpt.LEFT_EYE]), 1].mean())))
     mask |= hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=max(3, int(round(LOCK_WIDTH * fw))))
     mask = fill_holes(mask) & person & ~face
+    mask = drop_forehead_strands(mask, oval, int(round(STRAND_WIDTH * fw)))
     oval_area = float(oval.sum())
     if mask.sum() < MIN_AREA_FRACTION * oval_area:
         return None
