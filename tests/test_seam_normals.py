@@ -43,3 +43,27 @@ def test_copies_that_move_apart_are_not_joined():
     moves[4:] = [0, 0, 0.01]
     assert seam_weld(v, f, [moves]) is None
     assert seam_weld(v, f, [np.zeros_like(v)]) is not None
+
+
+def test_posed_normals_equal_a_fresh_computation():
+    """geom/mesh.PosedNormals (each pose recomputed only where it moves, what the glb writer's
+    morph targets use) gives vertex_normals' result, with and without a seam weld."""
+    from toonface.geom.mesh import PosedNormals
+
+    rng = np.random.default_rng(5)
+    u, w = np.meshgrid(np.linspace(0, np.pi, 14), np.linspace(0, 2 * np.pi, 21), indexing="ij")
+    v = np.stack([np.sin(u) * np.cos(w), np.sin(u) * np.sin(w), np.cos(u)], axis=-1).reshape(-1, 3)
+    ids = np.arange(len(v)).reshape(u.shape)
+    quads = np.stack([ids[:-1, :-1], ids[1:, :-1], ids[1:, 1:], ids[:-1, 1:]], -1).reshape(-1, 4)
+    f = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    weld = seam_weld(v, f)
+    assert weld is not None                      # the sphere's seam column and poles coincide
+    for wd in (None, weld):
+        posed = PosedNormals(v, f, wd)
+        np.testing.assert_allclose(posed.normals, vertex_normals(v, f, wd), atol=1e-12)
+        for _ in range(4):
+            disp = np.zeros_like(v)
+            moved = rng.choice(len(v), 12, replace=False)
+            disp[moved] = rng.normal(scale=0.05, size=(12, 3))
+            np.testing.assert_allclose(posed.posed(disp), vertex_normals(v + disp, f, wd), atol=1e-9)
+        np.testing.assert_array_equal(posed.posed(np.zeros_like(v)), posed.normals)

@@ -30,6 +30,67 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | N
     return out
 
 
+def _unit_or_up(acc: np.ndarray) -> np.ndarray:
+    """Rows of ``acc`` normalised; rows of (near) zero length become (0, 0, 1)."""
+    length = np.linalg.norm(acc, axis=1)
+    bad = length < 1e-20
+    out = np.where(bad[:, None], 0.0, acc / np.where(bad, 1.0, length)[:, None])
+    out[bad] = (0.0, 0.0, 1.0)
+    return out
+
+
+DENSE_POSE_SHARE = 0.3       # PosedNormals: a pose moving more of the triangles is recomputed whole
+
+
+class PosedNormals:
+    """:func:`vertex_normals` of one mesh in many poses, each recomputed only where the pose moves
+    it: the rest's area-weighted sums are kept, a pose's moved triangles change them, and only the
+    vertices (or weld groups) on those triangles are normalised again.  ``posed(disp)`` equals
+    ``vertex_normals(vertices + disp, faces, weld)`` (to float rounding) for (n, 3) ``disp``."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None):
+        self.vertices = np.asarray(vertices, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        self.weld = None if weld is None else np.asarray(weld, dtype=np.int64)
+        self.slot = self.faces if self.weld is None else self.weld[self.faces]     # (f, 3) sum slots
+        v, f = self.vertices, self.faces
+        self.cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        self.acc = self._sums(self.slot.reshape(-1), self.cross)
+        self.normals = self._spread(_unit_or_up(self.acc))
+
+    def _sums(self, slots: np.ndarray, cross: np.ndarray) -> np.ndarray:
+        n = len(self.vertices)
+        return np.stack([np.bincount(slots, weights=np.repeat(cross[:, k], 3), minlength=n) for k in range(3)], axis=1)
+
+    def _spread(self, unit: np.ndarray) -> np.ndarray:
+        return unit if self.weld is None else unit[self.weld]
+
+    def posed(self, disp: np.ndarray) -> np.ndarray:
+        """(n, 3) unit normals of ``vertices + disp``."""
+        disp = np.asarray(disp, dtype=np.float64)
+        moved = np.any(disp != 0, axis=1)
+        tri = np.flatnonzero(moved[self.faces].any(axis=1))
+        if not len(tri):
+            return self.normals.copy()
+        if len(tri) > DENSE_POSE_SHARE * len(self.faces):     # most of the mesh moves: all at once is cheaper
+            return vertex_normals(self.vertices + disp, self.faces, self.weld)
+        v, f = self.vertices + disp, self.faces[tri]
+        cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        slots = self.slot[tri].reshape(-1)
+        acc = self.acc + self._sums(slots, cross - self.cross[tri])
+        touched = np.unique(slots)
+        out = self.normals.copy()
+        unit = _unit_or_up(acc[touched])
+        if self.weld is None:
+            out[touched] = unit
+        else:
+            where = np.zeros(len(self.vertices), np.int64) - 1
+            where[touched] = np.arange(len(touched))
+            hit = where[self.weld] >= 0
+            out[hit] = unit[where[self.weld[hit]]]
+        return out
+
+
 SEAM_POSITION_M = 1e-7      # vertices this close count as one position
 SEAM_MAX_ANGLE_DEG = 70.0   # seam copies whose one-sided normals differ more keep them (a crease: a cap, a socket)
 

@@ -48,7 +48,7 @@ import numpy as np
 import pygltflib as gl
 from scipy.spatial.transform import Rotation
 
-from toonface.geom.mesh import seam_weld, vertex_normals  # noqa: F401  (export_obj and tests use vertex_normals from here)
+from toonface.geom.mesh import PosedNormals, seam_weld, vertex_normals  # noqa: F401  (tests use vertex_normals from here)
 from toonface.io.files import atomic_write_bytes
 from toonface.version import __version__
 
@@ -278,12 +278,13 @@ def _add_morph_targets(
     weld as for :func:`_add_primitive`.  Returns the target names.
     """
     base = np.asarray(vertices, dtype=np.float64)
+    posed = PosedNormals(base, faces, weld)          # each shape's normals recomputed where it moves
     for name, disp in expressions.items():
         disp = np.asarray(disp, dtype=np.float64)
         if disp.shape != base.shape:
             raise ValueError(f"expression {name!r}: displacement shape {disp.shape} != vertices {base.shape}")
         dpos = disp.astype(np.float32)
-        dnrm = (vertex_normals(base + disp, faces, weld) - normals).astype(np.float32)
+        dnrm = (posed.posed(disp) - normals).astype(np.float32)
         dnrm[np.abs(dnrm) < _NORMAL_DELTA_EPS] = 0.0
         prim.targets.append(
             gl.Attributes(

@@ -21,8 +21,9 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from toonface.geom.mesh import seam_weld, vertex_normals
 from toonface.io.files import atomic_write_bytes
-from toonface.io.gltf_write import png_bytes, toonface_version, vertex_normals
+from toonface.io.gltf_write import png_bytes, toonface_version
 
 
 def _rows(prefix: str, array: np.ndarray, fmt: str) -> str:
@@ -30,8 +31,8 @@ def _rows(prefix: str, array: np.ndarray, fmt: str) -> str:
     arr = np.asarray(array, dtype=np.float64)
     if arr.shape[0] == 0:
         return ""
-    line = prefix + " " + " ".join([fmt] * arr.shape[1])
-    return "\n".join(line % tuple(r) for r in arr.tolist()) + "\n"
+    line = prefix + " " + " ".join([fmt] * arr.shape[1]) + "\n"
+    return (line * arr.shape[0]) % tuple(arr.ravel().tolist())      # one formatting pass, in C
 
 
 def _face_rows(faces: np.ndarray, offset: int) -> str:
@@ -39,11 +40,13 @@ def _face_rows(faces: np.ndarray, offset: int) -> str:
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3) + (offset + 1)
     if f.shape[0] == 0:
         return ""
-    return "\n".join("f %d/%d/%d %d/%d/%d %d/%d/%d" % (a, a, a, b, b, b, c, c, c) for a, b, c in f.tolist()) + "\n"
+    return ("f %d/%d/%d %d/%d/%d %d/%d/%d\n" * f.shape[0]) % tuple(np.repeat(f, 3, axis=1).ravel().tolist())
 
 
-def _object_block(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, offset: int) -> str:
-    """One ``o`` group: vertices (m, 3), faces (g, 3) local indices, uv (m, 2) top-left origin."""
+def _object_block(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, offset: int,
+                  weld: np.ndarray | None = None) -> str:
+    """One ``o`` group: vertices (m, 3), faces (g, 3) local indices, uv (m, 2) top-left origin;
+    weld: geom.mesh.seam_weld's representatives (UV-seam copies share a normal) or None."""
     uv = np.asarray(uv, dtype=np.float64)
     flipped = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
     return "".join(
@@ -51,7 +54,7 @@ def _object_block(name: str, vertices: np.ndarray, faces: np.ndarray, uv: np.nda
             f"o {name}\n",
             _rows("v", vertices, "%.7g"),
             _rows("vt", flipped, "%.7g"),
-            _rows("vn", vertex_normals(vertices, faces), "%.6f"),
+            _rows("vn", vertex_normals(vertices, faces, weld), "%.6f"),
             f"usemtl {name}\ns 1\n",
             _face_rows(faces, offset),
         ]
@@ -91,7 +94,8 @@ def write_obj(avatar: Any, path: str | os.PathLike) -> Path:
         png_name = png_name or f"{path.stem}_texture.png"
         atomic_write_bytes(directory / png_name, png_bytes(image))
         mtl.append(_mtl_block(name, png_name))
-        obj.append(_object_block(name, vertices, faces, uv, offset))
+        weld = seam_weld(vertices, faces, avatar.expressions.values()) if name == "face" else None
+        obj.append(_object_block(name, vertices, faces, uv, offset, weld))
         offset += int(np.asarray(vertices).shape[0])
     atomic_write_bytes(directory / mtl_name, "".join(mtl).encode("utf-8"))
     return atomic_write_bytes(path, "".join(obj).encode("utf-8"))
