@@ -220,9 +220,12 @@ def coverage(head: HeadFrame, pose: Pose, region: HairRegion, points: np.ndarray
     # the lowest hair beside the face on each side of the image, as a model height
     bottoms = [_model_y_of_row(pose, head.centre, b) for b in region.bottom_px]
     bottoms = [min(b, head.ear_bottom_y) for b in bottoms]
-    # the image's left is the subject's right (-x) for a face towards the camera
+    # the image's left is the subject's right (-x) for a face towards the camera; the two sides'
+    # hems blend across the back (a hard switch left a step, and a flap, where they meet)
     image_x_of_dir = (dirs @ pose.rotation.T)[..., 0]
-    bottom = np.where(image_x_of_dir < 0, bottoms[0], bottoms[1])
+    across = np.clip(0.5 + 0.5 * image_x_of_dir / np.maximum(np.linalg.norm(dirs[..., [0, 2]], axis=-1), 1e-9), 0.0, 1.0)
+    across = across * across * (3.0 - 2.0 * across)
+    bottom = (1.0 - across) * bottoms[0] + across * bottoms[1]
     back = points[..., 1] >= np.maximum(bottom, head.floor_y)
     cover = np.where(facing > FACING_IMAGE, seen, back)
     cover &= points[..., 1] >= head.floor_y
