@@ -215,3 +215,31 @@ def test_uv_seams_shade_smooth_and_creases_stay_sharp(bust_glb):
     assert smooth.sum() > 0.4 * len(copy), f"{smooth.sum()} of {len(copy)} seam copies share a normal"
     assert crease.sum() > 20                      # the cap's rim and the sockets' rims stay sharp
     assert np.all(smooth | crease)                # nothing half-way: copies are joined or kept
+
+
+def test_outfit_takes_the_garment_the_photo_shows_most_of():
+    """templates/makehuman/texture.clothing_colour: a dark suit over a white shirt and tie gives a
+    dark outfit (the shoulders are mostly suit; the median of the face's width under the chin,
+    which the old code took, is the shirt); a plain jumper gives its own colour; no person below
+    the chin gives the default."""
+    from toonface.templates.makehuman.texture import DEFAULT_CLOTH_RGB, clothing_colour
+    from toonface.types import FaceObservation
+
+    h, w = 400, 400
+    lm = np.zeros((478, 3))
+    lm[:, 0] = np.linspace(160, 240, 478)          # a face 80 px wide, 100 px tall
+    lm[:, 1] = np.linspace(60, 160, 478)
+    obs = FaceObservation(landmarks=lm, blendshapes={}, transform=np.eye(4), image_size=(w, h),
+                          person_mask=np.ones((h, w), np.float32))
+    img = np.full((h, w, 3), 230, np.uint8)
+    img[210:, :] = (25, 25, 30)                    # the suit over the shoulders
+    img[210:, 170:230] = (245, 245, 245)           # the shirt, three quarters of the face's width
+    img[210:, 195:205] = (120, 20, 30)             # the tie
+    got = clothing_colour(img, obs)
+    assert np.abs(got - (25, 25, 30)).max() < 8, got
+    jumper = img.copy()
+    jumper[210:] = (40, 120, 60)
+    assert np.abs(clothing_colour(jumper, obs) - (40, 120, 60)).max() < 8
+    bare = FaceObservation(landmarks=lm, blendshapes={}, transform=np.eye(4), image_size=(w, h),
+                           person_mask=np.where(np.arange(h)[:, None] < 200, 1.0, 0.0).repeat(w, 1).astype(np.float32))
+    np.testing.assert_allclose(clothing_colour(img, bare), DEFAULT_CLOTH_RGB)

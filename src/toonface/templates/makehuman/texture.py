@@ -5,9 +5,10 @@ Layers, rasterised in UV space (:func:`toonface.templates.ict.texture.raster_uv`
 1. **base colours per vertex**: skin (the photo's cheeks, as for ICT) on the head, ears, neck,
    forearms and hands; the scalp in the hair colour (above a line from the forehead top at the
    front down to the brows' height at the back, faded over 1.5 cm); a plain outfit so the body
-   is never bare: a shirt in the photo's clothing colour (sampled below the chin) from the
-   neckline to the hips and down the upper arms, trousers in a darker shade of it, dark shoes;
-   dark red mouth cavity, a redder tongue, off-white teeth, a dark eye socket, dark lashes.
+   is never bare: a shirt in the colour of the garment the photo shows most of over the
+   shoulders, from the neckline to the hips and down the upper arms, trousers in a darker shade
+   of it, dark shoes; dark red mouth cavity, a redder tongue, off-white teeth, a dark eye
+   socket, dark lashes.
    Colours are per vertex, and every UV-seam copy of a vertex has its colour, so the head
    island meets the body island without a seam.
 2. **the photo where the face is seen**: skin triangles of the head that face the camera, are
@@ -42,6 +43,8 @@ EYE_SOCKET_RGB = (70, 40, 40)
 LASH_RGB = (34, 26, 22)
 SHOE_RGB = (48, 44, 44)
 DEFAULT_CLOTH_RGB = (72, 92, 128)
+CLOTH_SIDE = 0.4            # face widths beyond the face on each side: the shoulders' garment
+CLOTH_TONES = 3             # k-means colours of the shoulders (suit, shirt, tie)
 TROUSER_SHADE = 0.55            # trousers: the shirt colour darkened and desaturated
 NECKLINE_BELOW_CHIN_M = 0.04
 NECKLINE_DIP_M = 0.06
@@ -52,13 +55,16 @@ SKIN_PARTS_EXCLUDED = ("eye_cavity_left", "eye_cavity_right", "mouth_cavity")
 
 
 def clothing_colour(image: np.ndarray, obs: FaceObservation) -> np.ndarray:
-    """The median colour of the person below the chin (0.5 to 1.1 face heights down, the face's
-    width), or :data:`DEFAULT_CLOTH_RGB` where the photo does not show it."""
+    """The colour of the garment the photo shows most of: the person's pixels over the shoulders
+    (0.5 to 1.1 face heights under the chin, ``CLOTH_SIDE`` face widths beyond the face on each
+    side) split into ``CLOTH_TONES`` k-means colours, the largest one's median (a dark suit over
+    a white shirt is the suit; the median of the face's width took the shirt and tie); or
+    :data:`DEFAULT_CLOTH_RGB` where the photo does not show them."""
     x0, y0, x1, y1 = obs.bbox
-    fh = y1 - y0
+    fw, fh = x1 - x0, y1 - y0
     h, w = image.shape[:2]
     top, bottom = int(y1 + 0.5 * fh), int(min(h, y1 + 1.1 * fh))
-    left, right = int(max(0, x0)), int(min(w, x1))
+    left, right = int(max(0, x0 - CLOTH_SIDE * fw)), int(min(w, x1 + CLOTH_SIDE * fw))
     if bottom - top < 8 or right - left < 8:
         return np.array(DEFAULT_CLOTH_RGB, float)
     block = image[top:bottom, left:right].reshape(-1, 3)
@@ -67,7 +73,13 @@ def clothing_colour(image: np.ndarray, obs: FaceObservation) -> np.ndarray:
         if on.sum() < 64:
             return np.array(DEFAULT_CLOTH_RGB, float)
         block = block[on]
-    return np.median(block, axis=0).astype(float)
+    sample = np.ascontiguousarray(block[:: max(1, len(block) // 4000)], np.float32)
+    cv2.setRNGSeed(0)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 1.0)
+    _, labels, _ = cv2.kmeans(sample, min(CLOTH_TONES, len(sample)), None, criteria, 2, cv2.KMEANS_PP_CENTERS)
+    labels = labels.ravel()
+    largest = np.bincount(labels).argmax()
+    return np.median(sample[labels == largest], axis=0).astype(float)
 
 
 def _mask(n: int, *ids: np.ndarray) -> np.ndarray:
