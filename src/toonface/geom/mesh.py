@@ -4,6 +4,28 @@ from __future__ import annotations
 import numpy as np
 
 
+def _cross(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(f, 3) each triangle's edge cross product: its normal, twice its area long."""
+    v, f = vertices, faces
+    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+
+
+def _slot_sums(slots: np.ndarray, cross: np.ndarray, n: int) -> np.ndarray:
+    """(n, 3) per slot the sum of the cross products of the triangles whose (f, 3) corner
+    ``slots`` name it (summing the cross products weights the normals by area)."""
+    idx = slots.reshape(-1)
+    return np.stack([np.bincount(idx, weights=np.repeat(cross[:, k], 3), minlength=n) for k in range(3)], axis=1)
+
+
+def _unit_or_up(acc: np.ndarray) -> np.ndarray:
+    """Rows of ``acc`` normalised; rows of (near) zero length become (0, 0, 1)."""
+    length = np.linalg.norm(acc, axis=1)
+    bad = length < 1e-20
+    out = np.where(bad[:, None], 0.0, acc / np.where(bad, 1.0, length)[:, None])
+    out[bad] = (0.0, 0.0, 1.0)
+    return out
+
+
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None) -> np.ndarray:
     """Smooth, area-weighted unit vertex normals.
 
@@ -14,29 +36,10 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray, weld: np.ndarray | N
     """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    n = v.shape[0]
-    # the cross product's length is twice the triangle area: summing it weights by area
-    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # (f, 3)
-    idx = f.reshape(-1) if weld is None else np.asarray(weld, dtype=np.int64)[f.reshape(-1)]  # (3f,)
-    acc = np.stack(
-        [np.bincount(idx, weights=np.repeat(cross[:, k], 3), minlength=n) for k in range(3)], axis=1
-    )  # (n, 3)
-    if weld is not None:
-        acc = acc[np.asarray(weld, dtype=np.int64)]
-    length = np.linalg.norm(acc, axis=1)
-    bad = length < 1e-20
-    out = np.where(bad[:, None], 0.0, acc / np.where(bad, 1.0, length)[:, None])
-    out[bad] = (0.0, 0.0, 1.0)
-    return out
-
-
-def _unit_or_up(acc: np.ndarray) -> np.ndarray:
-    """Rows of ``acc`` normalised; rows of (near) zero length become (0, 0, 1)."""
-    length = np.linalg.norm(acc, axis=1)
-    bad = length < 1e-20
-    out = np.where(bad[:, None], 0.0, acc / np.where(bad, 1.0, length)[:, None])
-    out[bad] = (0.0, 0.0, 1.0)
-    return out
+    if weld is None:
+        return _unit_or_up(_slot_sums(f, _cross(v, f), len(v)))
+    weld = np.asarray(weld, dtype=np.int64)
+    return _unit_or_up(_slot_sums(weld[f], _cross(v, f), len(v)))[weld]
 
 
 DENSE_POSE_SHARE = 0.3       # PosedNormals: a pose moving more of the triangles is recomputed whole
@@ -53,17 +56,10 @@ class PosedNormals:
         self.faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         self.weld = None if weld is None else np.asarray(weld, dtype=np.int64)
         self.slot = self.faces if self.weld is None else self.weld[self.faces]     # (f, 3) sum slots
-        v, f = self.vertices, self.faces
-        self.cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-        self.acc = self._sums(self.slot.reshape(-1), self.cross)
-        self.normals = self._spread(_unit_or_up(self.acc))
-
-    def _sums(self, slots: np.ndarray, cross: np.ndarray) -> np.ndarray:
-        n = len(self.vertices)
-        return np.stack([np.bincount(slots, weights=np.repeat(cross[:, k], 3), minlength=n) for k in range(3)], axis=1)
-
-    def _spread(self, unit: np.ndarray) -> np.ndarray:
-        return unit if self.weld is None else unit[self.weld]
+        self.cross = _cross(self.vertices, self.faces)
+        self.acc = _slot_sums(self.slot, self.cross, len(self.vertices))
+        unit = _unit_or_up(self.acc)
+        self.normals = unit if self.weld is None else unit[self.weld]
 
     def posed(self, disp: np.ndarray) -> np.ndarray:
         """(n, 3) unit normals of ``vertices + disp``."""
@@ -74,10 +70,9 @@ class PosedNormals:
             return self.normals.copy()
         if len(tri) > DENSE_POSE_SHARE * len(self.faces):     # most of the mesh moves: all at once is cheaper
             return vertex_normals(self.vertices + disp, self.faces, self.weld)
-        v, f = self.vertices + disp, self.faces[tri]
-        cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-        slots = self.slot[tri].reshape(-1)
-        acc = self.acc + self._sums(slots, cross - self.cross[tri])
+        slots = self.slot[tri]
+        acc = self.acc + _slot_sums(slots, _cross(self.vertices + disp, self.faces[tri]) - self.cross[tri],
+                                    len(self.vertices))
         touched = np.unique(slots)
         out = self.normals.copy()
         unit = _unit_or_up(acc[touched])
