@@ -33,6 +33,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from toonface.geom.ramps import smoothstep
 from toonface.landmarks import topology as mpt
 from toonface.types import CoarseFit, FaceModel
 
@@ -51,8 +52,7 @@ def _landmark_points(model: FaceModel, vertices: np.ndarray, ids: np.ndarray) ->
 
 def _fade(t: np.ndarray) -> np.ndarray:
     """1 at t <= 0, 0 at t >= 1, smooth (C1) in between."""
-    t = np.clip(t, 0.0, 1.0)
-    return 1.0 - t * t * (3 - 2 * t)
+    return 1.0 - smoothstep(t)
 
 
 def amplify_deviation(model: FaceModel, coarse: CoarseFit, amount: float) -> tuple[np.ndarray, np.ndarray | None]:

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from toonface.geom.ramps import smoothstep
 from toonface.landmarks import topology as mpt
 from toonface.types import Eyeball, FaceModel, FaceObservation, Pose
 
@@ -228,8 +229,7 @@ def measure_iris(image: np.ndarray, centre_px: np.ndarray, ring_px: np.ndarray) 
 
 def _smoothstep(edge: float, x: np.ndarray, width: float) -> np.ndarray:
     """0 below ``edge - width / 2``, 1 above ``edge + width / 2``, smooth in between."""
-    t = np.clip((x - edge) / max(width, 1e-9) + 0.5, 0.0, 1.0)
-    return t * t * (3 - 2 * t)
+    return smoothstep((x - edge) / max(width, 1e-9) + 0.5)
 
 
 def paint_eye(directions: np.ndarray, iris_rgb, iris_angle: float,

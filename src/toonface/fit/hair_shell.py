@@ -34,6 +34,7 @@ from scipy import ndimage
 
 from toonface.fit.coarse import project_orthographic
 from toonface.fit.hair import HairRegion
+from toonface.geom.ramps import smoothstep
 from toonface.types import Hair, Pose
 
 N_THETA, N_PHI = 144, 96
@@ -223,8 +224,7 @@ def coverage(head: HeadFrame, pose: Pose, region: HairRegion, points: np.ndarray
     # the image's left is the subject's right (-x) for a face towards the camera; the two sides'
     # hems blend across the back (a hard switch left a step, and a flap, where they meet)
     image_x_of_dir = (dirs @ pose.rotation.T)[..., 0]
-    across = np.clip(0.5 + 0.5 * image_x_of_dir / np.maximum(np.linalg.norm(dirs[..., [0, 2]], axis=-1), 1e-9), 0.0, 1.0)
-    across = across * across * (3.0 - 2.0 * across)
+    across = smoothstep(0.5 + 0.5 * image_x_of_dir / np.maximum(np.linalg.norm(dirs[..., [0, 2]], axis=-1), 1e-9))
     bottom = (1.0 - across) * bottoms[0] + across * bottoms[1]
     back = points[..., 1] >= np.maximum(bottom, head.floor_y)
     cover = np.where(facing > FACING_IMAGE, seen, back)
@@ -295,8 +295,7 @@ def hair_radii(head: HeadFrame, pose: Pose, region: HairRegion) -> tuple[np.ndar
     cover = coverage(head, pose, region, head.centre + dirs * floor[..., None], dirs)
     inside = ndimage.distance_transform_edt(np.pad(cover, ((0, 0), (N_THETA, N_THETA)), mode="wrap"))
     inside = inside[:, N_THETA:2 * N_THETA]
-    taper = np.clip(inside / TAPER_CELLS, 0.0, 1.0)
-    taper = taper * taper * (3 - 2 * taper)
+    taper = smoothstep(inside / TAPER_CELLS)
     radius = floor + t * taper
     lowest = min(_model_y_of_row(pose, head.centre, b) for b in region.bottom_px)
     if lowest < head.chin_y:

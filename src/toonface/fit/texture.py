@@ -8,6 +8,7 @@ import numpy as np
 from scipy import ndimage
 
 from toonface.fit.coarse import project_orthographic
+from toonface.geom.ramps import smoothstep
 from toonface.landmarks import topology as mpt
 from toonface.types import FaceModel, FaceObservation, Pose, Texture
 
@@ -151,8 +152,7 @@ def build_texture(model: FaceModel, pose: Pose, vertices: np.ndarray, image: np.
     else:
         face_w = float(np.ptp(obs.landmarks[model.parts["lm_face_oval"], 0])) * scale
         dist = cv2.distanceTransform(known_small.astype(np.uint8), cv2.DIST_L2, 5)
-        t = np.clip((dist - CARTOON_EDGE_INSET * face_w) / max(CARTOON_FEATHER * face_w, 1.0), 0.0, 1.0)
-        a = (t * t * (3.0 - 2.0 * t))[..., None]
+        a = smoothstep((dist - CARTOON_EDGE_INSET * face_w) / max(CARTOON_FEATHER * face_w, 1.0))[..., None]
         filled = small.astype(np.float32) * a + flat.astype(np.float32) * (1.0 - a)
     tex = np.clip(np.rint(filled), 0, 255).astype(np.uint8)
     uv = project_uv(pose, vertices, crop)

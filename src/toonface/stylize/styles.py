@@ -44,6 +44,7 @@ import cv2
 import numpy as np
 
 from toonface.errors import ModelFileError, ToonfaceError
+from toonface.geom.ramps import smoothstep
 from toonface.landmarks import topology as mpt
 from toonface.landmarks.detect import person_mask as detect_person_mask
 from toonface.stylize.cartoon import REGION_NAMES, cartoon
@@ -224,8 +225,7 @@ def stylize(pixels, landmarks: np.ndarray | None = None, spec: str | StyleSpec =
 
 
 def _smoothstep(x, e0, e1):
-    t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
-    return t * t * (3.0 - 2.0 * t)
+    return smoothstep((x - e0) / (e1 - e0))
 
 
 @dataclass(frozen=True)

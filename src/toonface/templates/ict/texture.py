@@ -33,6 +33,7 @@ from scipy import ndimage
 from toonface.fit.coarse import project_orthographic
 from toonface.fit.eyes import iris_angle_on_ball, iris_colour, measure_iris, paint_eye
 from toonface.fit.texture import check_look, face_region_mask, skin_colour
+from toonface.geom.ramps import smoothstep
 from toonface.landmarks import topology as mpt
 from toonface.render.gl import get_context, gl_lock, image_view
 from toonface.templates.ict.mesh import ATLAS_COLUMNS, ATLAS_ROWS
@@ -467,8 +468,7 @@ def inset_outer(inside: np.ndarray, fraction: float = CARTOON_INSET) -> np.ndarr
 
 def _fade(d: np.ndarray, length: float) -> np.ndarray:
     """1 at distance 0, 0 from ``length`` on, smooth (1 - smoothstep)."""
-    t = np.clip(d / length, 0.0, 1.0)
-    return 1.0 - t * t * (3.0 - 2.0 * t)
+    return 1.0 - smoothstep(d / length)
 
 
 # ICT's helper meshes that only make sense with translucent / alpha-tested shading (Unreal's eye

@@ -18,6 +18,7 @@ import numpy as np
 
 from toonface.fit.hair import hair_region
 from toonface.fit.hair_shell import HeadFrame, build_hair_shell
+from toonface.geom.ramps import smoothstep
 from toonface.landmarks import topology as mpt
 from toonface.templates.base import AvatarParts
 from toonface.types import FaceModel, FaceObservation, Hair, Pose, Skeleton, Skin
@@ -63,8 +64,7 @@ def hanging_skin(vertices: np.ndarray, skeleton: Skeleton, chin_y: float) -> Ski
         return None
     names = list(skeleton.names)
     neck_y = float(skeleton.positions[names.index("Neck"), 1])
-    t = np.clip((y - neck_y) / max(chin_y - neck_y, 1e-6), 0.0, 1.0)
-    head = t * t * (3.0 - 2.0 * t)
+    head = smoothstep((y - neck_y) / max(chin_y - neck_y, 1e-6))
     joints = np.tile([names.index(HAIR_JOINT), names.index("Neck"), names.index("Spine2"), 0], (len(y), 1))
     weights = np.column_stack([head, 0.5 * (1.0 - head), 0.5 * (1.0 - head), np.zeros_like(head)])
     return Skin(joints=joints.astype(np.int64), weights=weights)

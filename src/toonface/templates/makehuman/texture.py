@@ -23,6 +23,7 @@ import numpy as np
 
 from toonface.fit.coarse import project_orthographic
 from toonface.fit.texture import check_look, skin_colour
+from toonface.geom.ramps import smoothstep
 from toonface.templates.ict.texture import (
     MIN_FACING,
     face_texels,
@@ -91,8 +92,7 @@ def _mask(n: int, *ids: np.ndarray) -> np.ndarray:
 
 def _ramp(d: np.ndarray, width: float) -> np.ndarray:
     """0 for d <= 0 rising smoothly to 1 at d >= width."""
-    t = np.clip(d / width, 0.0, 1.0)
-    return t * t * (3.0 - 2.0 * t)
+    return smoothstep(d / width)
 
 
 def shirt_weight(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
