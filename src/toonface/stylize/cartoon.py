@@ -190,8 +190,8 @@ def label_regions(small: np.ndarray, lm: np.ndarray, person: np.ndarray | None, 
     else:
         labels[rest] = SKIN
     labels[on & hair] = HAIR
-    # skin-coloured patches off the face that do not touch it (highlights in the hair, a
-    # beige shirt) are not skin: they go to the nearer of hair and clothes
+    # skin-coloured patches off the face that do not touch it below the chin (a beige shirt)
+    # are clothes (highlights in the hair are already the hair region's)
     near_face = cv2.dilate(feats["face"], cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
     n, comp = cv2.connectedComponents(((labels == SKIN) & ~face).astype(np.uint8), connectivity=8)
     if n > 1:
