@@ -49,6 +49,12 @@ class LoadedImage:
         return int(self.pixels.shape[1]), int(self.pixels.shape[0])
 
 
+def landmarks_bbox(landmarks: np.ndarray) -> tuple[float, float, float, float]:
+    """(x0, y0, x1, y1) of (k, 2|3) image landmarks, in pixels."""
+    p = np.asarray(landmarks)[:, :2]
+    return (float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max()))
+
+
 @dataclass(frozen=True)
 class FaceObservation:
     """What the detector saw of one face.
@@ -77,8 +83,7 @@ class FaceObservation:
     @property
     def bbox(self) -> tuple[float, float, float, float]:
         """(x0, y0, x1, y1) of the landmarks, in pixels."""
-        p = self.landmarks[:, :2]
-        return (float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max()))
+        return landmarks_bbox(self.landmarks)
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ import numpy as np
 from scipy import ndimage
 
 from toonface.landmarks import topology as mpt
-from toonface.types import FaceObservation
+from toonface.types import FaceObservation, landmarks_bbox
 
 MIN_SEED_FRACTION = 0.3      # of the band's person pixels that must be non-skin for any hair
 MIN_SKIN_DISTANCE = 14.0     # CIELAB: a seed pixel differs from skin by at least this
@@ -87,16 +87,11 @@ def _polygon_mask(shape: tuple[int, int], polygon: np.ndarray) -> np.ndarray:
     return out.astype(bool)
 
 
-def _bbox(landmarks: np.ndarray) -> tuple[float, float, float, float]:
-    p = landmarks[:, :2]
-    return float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max())
-
-
 def person_region(landmarks: np.ndarray, person_mask: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
     """(h, w) bool: the segmenter's person mask, or an ellipse about the face when it is absent."""
     if person_mask is not None and person_mask.shape == shape:
         return person_mask > 0.5
-    x0, y0, x1, y1 = _bbox(landmarks)
+    x0, y0, x1, y1 = landmarks_bbox(landmarks)
     out = np.zeros(shape, np.uint8)
     centre = (int(round(0.5 * (x0 + x1))), int(round(0.5 * (y0 + y1))))
     axes = (int(round(1.5 * (x1 - x0))), int(round(1.4 * (y1 - y0))))
@@ -277,7 +272,7 @@ def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarr
     pixels) are ``landmarks``, inside ``person_mask`` (h, w float, or None: an ellipse about the
     face) (module docstring), or None when the portrait shows no hair (bald, shaved, or hidden)."""
     full_h, full_w = image.shape[:2]
-    x0, y0, x1, y1 = _bbox(landmarks)
+    x0, y0, x1, y1 = landmarks_bbox(landmarks)
     fw, fh = x1 - x0, y1 - y0
     # everything happens in the search box about the face (a quarter of a 1024 px portrait)
     bx0, bx1 = int(max(0, x0 - BOX_SIDE * fw)), int(min(full_w, x1 + BOX_SIDE * fw))
@@ -340,7 +335,7 @@ def region_from_mask(mask: np.ndarray, image: np.ndarray, landmarks: np.ndarray)
     ``landmarks``: its colour, top row and lowest rows beside the face; None when it is empty."""
     if not mask.any():
         return None
-    x0, _, x1, _ = _bbox(landmarks)
+    x0, _, x1, _ = landmarks_bbox(landmarks)
     fw = x1 - x0
     cx = 0.5 * (x0 + x1)
     top = float(landmarks[mpt.FACE_OVAL, 1].min())
