@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import http.server
 import json
+import re
 import shutil
 import subprocess
 import threading
@@ -155,11 +156,100 @@ def _assert_pose_follows_bones(r: dict, kind: str, view: str) -> None:
         twist = _twist_degrees(rel, axes[f"{side}Arm"]["y"])
         assert abs(twist) < 25, f"{side}ForeArm twists {twist:.0f} deg about the upper arm"
     if view == "head":
-        # the face (between the eyes) near the centre of the head view, NDC (-1..1)
-        eyes = (np.asarray(r["screen"]["LeftEye"]) + np.asarray(r["screen"]["RightEye"])) / 2
-        # (TalkingHead's idle pose sways the hips and spine and its hip-feet balance centres the
-        # feet, not the head: 0.25-0.46 right and 0.1-0.3 down across runs here)
-        assert abs(eyes[0]) < 0.5 and abs(eyes[1]) < 0.5, f"the face sits at {eyes.round(2)} (NDC) in the head view"
+        # both eyes inside the head view (NDC -1..1).  Not centred: TalkingHead's standing poses
+        # put the weight on one leg and its hip-feet balance centres the feet, so a Ready Player
+        # Me skeleton's face sits 8 cm (0.45 NDC) to one side in its first pose, 'side', and the
+        # speaking sway adds +-2 cm (0.25-0.59 NDC measured here).  That our skeleton lands where
+        # Ready Player Me's does is test_standing_poses_place_the_face_as_ready_player_me.
+        for eye in ("LeftEye", "RightEye"):
+            xy = np.asarray(r["screen"][eye])
+            assert np.abs(xy).max() < 0.85, f"{eye} sits at {xy.round(2)} (NDC), at the edge of the head view"
+
+
+# The legs, spine, head and eyes of a Ready Player Me-style T-pose skeleton (metres): each joint's
+# offset from its parent in the parent's frame and its rest rotation (quaternion x, y, z, w), the
+# figures of the RPM-compatible default rig of the XREngine / ir-engine avatar system
+# (packages/engine/src/avatar/DefaultSkeletonBones.ts).  TalkingHead's pose templates were tuned
+# on such skeletons.
+RPM_SKELETON = (  # name, parent, offset, rest rotation
+    ("Hips", None, (0.0, 1.0495, 0.0251), (0, 0, 0, 1)),
+    ("Spine", "Hips", (0.0, 0.1018, 0.0013), (0, 0, 0, 1)),
+    ("Spine1", "Spine", (0.0, 0.1008, -0.0100), (0, 0, 0, 1)),
+    ("Spine2", "Spine1", (0.0, 0.0910, -0.0137), (0, 0, 0, 1)),
+    ("Neck", "Spine2", (0.0, 0.1667, -0.0252), (0, 0, 0, 1)),
+    ("Head", "Neck", (0.0, 0.0962, 0.0169), (0, 0, 0, 1)),
+    ("LeftEye", "Head", (0.0307, 0.0641, 0.0928), (0, 0, 0, 1)),
+    ("RightEye", "Head", (-0.0307, 0.0641, 0.0928), (0, 0, 0, 1)),
+    ("LeftUpLeg", "Hips", (0.0821, -0.0675, -0.0160), (-1, 0, 0, 0)),
+    ("LeftLeg", "LeftUpLeg", (0.0, 0.4437, -0.0028), (0, 0, 0, 1)),
+    ("LeftFoot", "LeftLeg", (0.0, 0.4443, 0.0298), (-0.7071068, 0, 0, 0.7071068)),
+    ("LeftToeBase", "LeftFoot", (0.0, 0.1071, 0.0873), (0, 0, 0, 1)),
+    ("RightUpLeg", "Hips", (-0.0821, -0.0675, -0.0160), (1, 0, 0, 0)),
+    ("RightLeg", "RightUpLeg", (0.0, 0.4437, -0.0029), (0, 0, 0, 1)),
+    ("RightFoot", "RightLeg", (0.0, 0.4443, 0.0298), (-0.7071068, 0, 0, 0.7071068)),
+    ("RightToeBase", "RightFoot", (0.0, 0.1071, 0.0873), (0, 0, 0, 1)),
+)
+STANDING_POSES = ("side", "hip", "straight", "wide")
+
+
+def _pose_templates(names: tuple[str, ...]) -> dict[str, dict[str, np.ndarray]]:
+    """TalkingHead's pose templates (``'Bone.rotation'`` Euler XYZ, ``'Hips.position'``), read
+    from the installed talkinghead.mjs."""
+    module = TOOLS / "node_modules" / "@met4citizen" / "talkinghead" / "modules" / "talkinghead.mjs"
+    if not module.is_file():
+        missing_tool(f"{module} is missing (run `npm ci` in {TOOLS})")
+    source = module.read_text()
+    number = r"\s*(-?[\d.]+)\s*"
+    out = {}
+    for name in names:
+        found = re.search(r"'%s'\s*:\s*\{[^{]*?props:\s*\{(.*?)\}\s*\}" % name, source, re.S)
+        assert found, f"no pose template {name!r} in {module}"
+        pattern = r"'([\w.]+)'\s*:\s*\{\s*x:%s,\s*y:%s,\s*z:%s\}" % (number, number, number)
+        out[name] = {k: np.array([float(x), float(y), float(z)]) for k, x, y, z in re.findall(pattern, found.group(1))}
+    return out
+
+
+def _posed_eyes(bones: dict, pose: dict) -> np.ndarray:
+    """Where TalkingHead puts the midpoint between the eyes in a pose: each bone's local rotation
+    set to the template's (bones it leaves out keep their rest rotation), Hips at the template's
+    position, then its hip-feet balance (Hips moved by minus a quarter of the two toes' x).
+    ``bones``: name -> (parent, offset in the parent's frame, rest rotation)."""
+    world, at = {}, {}
+    for name, (parent, offset, rest) in bones.items():   # parents first
+        key = name + ".rotation"
+        local = Rotation.from_euler("xyz", pose[key]) if key in pose else rest
+        if parent is None:
+            world[name], at[name] = local, np.asarray(pose["Hips.position"], float)
+        else:
+            world[name] = world[parent] * local
+            at[name] = at[parent] + world[parent].apply(offset)
+    balance = -(at["LeftToeBase"][0] + at["RightToeBase"][0]) / 4
+    return (at["LeftEye"] + at["RightEye"]) / 2 + np.array([balance, 0.0, 0.0])
+
+
+def test_standing_poses_place_the_face_as_ready_player_me():
+    """TalkingHead's head view looks at x = 0; in its standing poses the face of a Ready Player Me
+    skeleton sits up to 8.5 cm to one side.  Ours must sit where that one's does (within 2 cm):
+    the same sway, nothing more.  Joint offsets decide it (pose rotations are absolute), so this
+    checks our spine, neck, head, eye and leg joints against Ready Player Me's proportions."""
+    poses = _pose_templates(STANDING_POSES)
+    rpm = {n: (p, np.asarray(o, float), Rotation.from_quat(q)) for n, p, o, q in RPM_SKELETON}
+    skeleton = neutral_avatar("bust").skeleton
+    names = list(skeleton.names)
+    ours = {}
+    for i, name in enumerate(names):
+        j = int(skeleton.parents[i])
+        if j < 0:
+            ours[name] = (None, skeleton.positions[i], Rotation.from_matrix(skeleton.rotations[i]))
+        else:
+            frame = skeleton.rotations[j]
+            ours[name] = (names[j], frame.T @ (skeleton.positions[i] - skeleton.positions[j]),
+                          Rotation.from_matrix(frame.T @ skeleton.rotations[i]))
+    for name, pose in poses.items():
+        theirs, mine = _posed_eyes(rpm, pose), _posed_eyes(ours, pose)
+        assert abs(mine[0] - theirs[0]) < 0.02, (
+            f"pose {name!r}: our face sits at x = {mine[0]:.3f} m, Ready Player Me's at {theirs[0]:.3f}")
+        assert abs(mine[1] - theirs[1]) < 0.05, f"pose {name!r}: eyes at {mine[1]:.3f} m, RPM's {theirs[1]:.3f}"
 
 
 def test_threejs_import(site):
