@@ -132,55 +132,64 @@ def test_jaw_open_moves_the_lower_teeth_down(built):
     assert np.median(tongue[:, 1]) < -0.002
 
 
-LIPS_CLOSED = 0.03     # of the mouth width: the widest inner-lip gap at rest
 JAW_OPENS = 0.15       # of the mouth width: the gap jawOpen = 1 opens at least
 
 
 def test_rest_lips_closed_and_jaw_open_opens_them(built):
-    """The sample portrait smiles with parted lips (9.5 mm apart at the inner-lip landmarks once the expression is removed):
-    the rig's close_lips step brings the inner contours together; jawOpen still parts them."""
+    """The sample portrait smiles with parted lips (9.6 mm apart at the inner-lip landmarks once
+    the expression is removed): the rig's settle_contacts step closes them as MakeHuman's own
+    mouth is closed (hm08's inner-lip landmark vertices sit up to 2 mm apart on its lip rolls);
+    jawOpen still parts them."""
     from toonface.templates.makehuman.lips import lip_arcs, lip_gap, mouth_width
 
     avatar, _, model = built
     upper, lower, corners = lip_arcs(model)
     rest = avatar.vertices
     width = mouth_width(rest, corners)
+    own = float(lip_gap(model.vertices, upper, lower).max())
     gap_rest = float(lip_gap(rest, upper, lower).max())
     opened = rest + avatar.expressions["jawOpen"]
     gap_open = float(lip_gap(opened, upper, lower).max())
-    assert gap_rest < LIPS_CLOSED * width, (gap_rest, width)
+    assert gap_rest < own + 0.0005, (gap_rest, own)
     assert gap_open > JAW_OPENS * width, (gap_open, width)
-    steps = [c["step"] for c in avatar.report["rig"]["corrections"]]
-    assert "close_lips" in steps
+    step = next(c for c in avatar.report["rig"]["corrections"] if c["step"] == "settle_contacts")
+    assert "mouth" in step["regions"] and step["lip_gap_mm"] > 5 > step["lip_gap_after_mm"], step
 
 
-def test_keep_expression_skips_close_lips(built):
-    _, fit, _ = built
-    rig = fit.template.rig(fit.fine.vertices, fit.observation, fit.coarse, keep_expression=True)
-    assert not [c for c in rig.corrections if c["step"] == "close_lips"]
-    # the fitted rest is kept: only untangle_mouth may move the skin, and only about the mouth
+def test_keep_expression_keeps_the_fitted_mouth(built):
+    """With the expression kept, settle_contacts leaves the mouth as fitted (only the eyes'
+    corners settle) and untangle_mouth may move the skin only about the mouth."""
+    from toonface.templates.makehuman.contacts import EYE_CORNER
     from toonface.templates.makehuman.lips import UNTANGLE_REGION_M, lip_arcs
 
-    moved = np.linalg.norm(rig.neutral - fit.fine.vertices, axis=1) > 1e-9
-    mouth = fit.fine.vertices[np.concatenate(lip_arcs(fit.template.model))].mean(axis=0)
-    assert (np.linalg.norm(fit.fine.vertices[moved] - mouth, axis=1) < UNTANGLE_REGION_M).all()
+    _, fit, _ = built
+    model = fit.template.model
+    rig = fit.template.rig(fit.fine.vertices, fit.observation, fit.coarse, keep_expression=True)
+    step = next(c for c in rig.corrections if c["step"] == "settle_contacts")
+    assert "mouth" not in step["regions"] and len(step["regions"]) == 4
+    v = fit.fine.vertices
+    moved = np.linalg.norm(rig.neutral - v, axis=1) > 1e-9
+    mouth = v[np.concatenate(lip_arcs(model))].mean(axis=0)
+    base = fit.coarse.vertices     # the regions are balls on the coarse head
+    corners = base[model.landmark_vertices[[mpt.LEFT_EYE_UPPER[0], mpt.LEFT_EYE_UPPER[-1],
+                                            mpt.RIGHT_EYE_UPPER[0], mpt.RIGHT_EYE_UPPER[-1]]]]
+    near_corner = (np.linalg.norm(base[moved][:, None] - corners[None], axis=2) < EYE_CORNER["rim"]).any(axis=1)
+    near_mouth = np.linalg.norm(v[moved] - mouth, axis=1) < UNTANGLE_REGION_M
+    assert (near_corner | near_mouth).all()
 
 
-def test_rest_mouth_does_not_pass_through_itself(built):
-    """Fitting the smiling sample's lips, removing the smile and closing them folds hm08's lip
-    rolls through each other (188 crossings); the rig's untangle_mouth step undoes nearly all,
-    and says so in the report."""
+def test_rest_head_does_not_pass_through_itself(built):
+    """Fitting the smiling sample, removing the smile and closing the lips used to fold hm08's
+    lip rolls through each other (188 crossings, 14 left after smoothing) and the fit crossed
+    the lids at the eyes' outer corners (10): the rest head's whole outer surface is now free
+    of crossings, as the mean head is."""
     from toonface.geom.intersections import self_intersections
-    from toonface.templates.makehuman.lips import UNTANGLE_REGION_M, lip_arcs, visible_faces
+    from toonface.templates.makehuman.lips import visible_faces
 
     avatar, _, model = built
-    step = next(c for c in avatar.report["rig"]["corrections"] if c["step"] == "untangle_mouth")
-    assert step["crossings_before"] > 50 and step["crossings_after"] <= 0.15 * step["crossings_before"], step
-    v = avatar.vertices
     faces = visible_faces(model)
-    mouth = v[np.concatenate(lip_arcs(model))].mean(axis=0)
-    near = faces[(np.linalg.norm(v[faces] - mouth, axis=2) < UNTANGLE_REGION_M).any(axis=1)]
-    assert len(self_intersections(v, near)) == step["crossings_after"]
+    assert len(self_intersections(model.vertices, faces)) == 0      # the template itself
+    assert len(self_intersections(avatar.vertices, faces)) == 0
 
 
 @pytest.mark.parametrize("side, upper, lower", [("Left", 386, 374), ("Right", 159, 145)])

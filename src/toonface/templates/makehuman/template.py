@@ -21,11 +21,12 @@ from toonface.fit.visemes import viseme_shapes
 from toonface.landmarks import topology as mpt
 from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput, TextureResult
 from toonface.templates.builtin.rig import rig_eyeballs
-from toonface.templates.ict.rig import neutralise, rig_system
+from toonface.templates.ict.rig import neutralise
 from toonface.templates.makehuman.body import build_body, hm08_to_metres
+from toonface.templates.makehuman.contacts import settle_contacts
 from toonface.templates.makehuman.data import CREDIT, base_mesh
 from toonface.templates.makehuman.hair import makehuman_hair
-from toonface.templates.makehuman.lips import close_lips, untangle_mouth
+from toonface.templates.makehuman.lips import untangle_mouth
 from toonface.templates.makehuman.mesh import makehuman_template
 from toonface.templates.makehuman.neutral import CREDITS
 from toonface.templates.makehuman.skeleton import build_skeleton, build_skin
@@ -91,26 +92,31 @@ class MakeHumanTemplate:
 
     def rig(self, vertices: np.ndarray, obs: FaceObservation, coarse: CoarseFit,
             keep_expression: bool) -> RigOutput:
-        """The rest head (the coarse fit's expression removed, then the ``close_lips`` step of
-        lips.py unless ``keep_expression``; then its ``untangle_mouth`` step), the face units
-        transferred onto it with the lids' and lips' contact in the solve (units.py) and the
-        visemes."""
+        """The rest head: the coarse fit's expression removed (unless ``keep_expression``) from the
+        fitted head and from the coarse one, then contacts.py's ``settle_contacts`` step (the
+        fine residual made smooth in space where the lips and the lids' corners touch; with a kept
+        expression only the corners, then lips.py's ``untangle_mouth`` step on the fitted mouth);
+        the face units transferred onto it with the lids' and lips' contact in the solve
+        (units.py) and the visemes."""
         model = self._model
         removed: dict[str, float] = {}
         corrections: list[dict] = []
         rest = np.asarray(vertices, dtype=np.float64)
-        weld = model.weld if model.weld is not None else np.arange(len(rest))
+        base = np.asarray(coarse.vertices, dtype=np.float64)
         if not keep_expression:
             coeffs = coarse.expression_coefficients
-            rest, removed = neutralise(model, rest, coeffs if coeffs is not None else obs.blendshapes)
-            system = rig_system(model)
-            rest, closed = close_lips(model, rest[weld], system.head.skin, system.skin_faces)
-            if closed:
-                corrections.append(closed)
-        rest, untangled = untangle_mouth(model, rest[weld])
-        rest = rest[weld]
-        if untangled:
-            corrections.append(untangled)
+            coeffs = coeffs if coeffs is not None else obs.blendshapes
+            rest, removed = neutralise(model, rest, coeffs)
+            base, _ = neutralise(model, base, coeffs)
+        rest, settled = settle_contacts(model, base, rest, mouth=not keep_expression)
+        if settled:
+            corrections.append(settled)
+        if keep_expression:
+            weld = model.weld if model.weld is not None else np.arange(len(rest))
+            rest, untangled = untangle_mouth(model, rest[weld])
+            rest = rest[weld]
+            if untangled:
+                corrections.append(untangled)
         rigged = transfer_units(model, rest)
         expressions = dict(rigged.expressions)
         expressions.update(viseme_shapes(expressions))

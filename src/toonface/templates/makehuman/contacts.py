@@ -1,0 +1,115 @@
+"""The MakeHuman rig's ``settle_contacts`` step: where hm08's surfaces touch (the closed lips, the
+lids at each eye's corners), the fine fit's residual is made a smooth function of space, so the
+rest head keeps the template's contacts instead of passing through itself.
+
+Why it is needed.  The rest head is the coarse morphable fit without its expression (``base``:
+hm08 plus identity targets, whose lips meet and lids join as MakeHuman modelled them, free of
+crossings) plus the fine fit's residual (``fitted - expression - base``).  That residual is a
+mesh deformation (fit/fine_head.py's Laplacian fit to the photo's landmarks), and it carries what
+the expression fit did not explain: on a smiling, parted mouth it lifts the upper lip and lowers
+the lower lip by up to 10 mm (the sample portrait), and at an eye's corner it pulls the upper lid
+over the lower.  Taking the expression off then leaves the lips apart with their inner rolls
+folded through each other, and the lids crossed at the corners.
+
+What it does.  In each contact region (a ball about the mouth's centre, and about each eye's two
+corners) the residual is replaced by its fit by a smooth field of space
+(:func:`toonface.geom.spatial_field.smooth_field`), blended back into the residual towards the
+ball's rim.  Coincident points then move alike: the lips stay closed as hm08 closed them, with
+their rolls, the lids join as hm08 joins them, and the broad shape the photo gave (the mouth's
+width and height, the eye's slant) is kept, as the field keeps what is coarser than its spacing.
+The mouth's region replaces what the ``close_lips`` and ``untangle_mouth`` steps of lips.py did
+after the fact (the sample: 616 vertices moved up to 7.6 mm, then 129 crossings smoothed down to
+14); with a kept expression (``--keep-expression``) the mouth stays as fitted and only the eyes'
+corners are settled.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from toonface.geom.ramps import smoothstep
+from toonface.geom.spatial_field import smooth_field
+from toonface.landmarks import topology as mpt
+from toonface.templates.makehuman.lips import lip_arcs, lip_gap
+from toonface.types import FaceModel
+
+MOVED_M = 1e-4          # a vertex moved by more than 0.1 mm counts as moved in the report
+
+
+@dataclass(frozen=True)
+class ContactRegion:
+    """A ball where the template's surfaces touch: the residual is settled within ``core`` of
+    ``centre`` and blended back to the fitted one by ``rim`` (metres); ``spacing`` is the
+    field's grid spacing (detail finer than it is smoothed away)."""
+
+    name: str
+    centre: np.ndarray
+    core: float
+    rim: float
+    spacing: float
+
+
+MOUTH = dict(core=0.030, rim=0.045, spacing=0.008)      # the lips' contact reaches ~25 mm to each side
+EYE_CORNER = dict(core=0.004, rim=0.010, spacing=0.003)  # the lids meet within a few mm of a corner
+
+
+def contact_regions(model: FaceModel, base: np.ndarray, mouth: bool = True) -> list[ContactRegion]:
+    """The contact regions on ``base`` (the model's vertices without expression): the mouth (unless
+    ``mouth`` is False) and the four eye corners (MediaPipe's corner landmarks' vertices)."""
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    out = []
+    arcs = lip_arcs(model)
+    if mouth and arcs is not None:
+        out.append(ContactRegion("mouth", base[np.concatenate(arcs)].mean(axis=0), **MOUTH))
+    lv = model.landmark_vertices
+    for side, upper in (("left", mpt.LEFT_EYE_UPPER), ("right", mpt.RIGHT_EYE_UPPER)):
+        for which, k in (("inner", upper[0]), ("outer", upper[-1])):
+            if lv[k] >= 0:
+                out.append(ContactRegion(f"{side}_eye_{which}_corner", base[weld[lv[k]]], **EYE_CORNER))
+    return out
+
+
+def settle_residual(base: np.ndarray, residual: np.ndarray, region: ContactRegion) -> np.ndarray:
+    """(n, 3) ``residual`` with its values within ``region`` replaced by their smooth field of
+    space (fitted on the region's ``base`` positions), blended back towards the rim."""
+    d = np.linalg.norm(base - region.centre, axis=1)
+    inside = np.flatnonzero(d < region.rim)
+    out = np.array(residual, dtype=np.float64, copy=True)
+    if len(inside) == 0:
+        return out
+    field = smooth_field(base[inside], residual[inside], region.spacing)
+    s = smoothstep((region.rim - d[inside]) / (region.rim - region.core))[:, None]
+    out[inside] = (1.0 - s) * residual[inside] + s * field
+    return out
+
+
+def settle_contacts(model: FaceModel, base: np.ndarray, rest: np.ndarray, mouth: bool = True
+                    ) -> tuple[np.ndarray, dict | None]:
+    """The rig's ``settle_contacts`` step: ``rest`` (the fitted head, expression removed or kept)
+    with the residual over ``base`` settled in every contact region (see the module docstring).
+    Returns the vertices (UV-seam copies equal) and the correction record (regions, vertices
+    moved, the largest move, the inner lips' widest gap before and after), or None when no
+    region applies."""
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    reps = np.unique(weld)
+    regions = contact_regions(model, base, mouth)
+    if not regions:
+        return rest, None
+    b = np.asarray(base, np.float64)[reps]
+    residual = np.asarray(rest, np.float64)[reps] - b
+    for region in regions:
+        residual = settle_residual(b, residual, region)
+    out = np.array(rest, dtype=np.float64, copy=True)
+    out[reps] = b + residual
+    out = out[weld]
+    moved = np.linalg.norm(out - rest, axis=1)
+    record = {"step": "settle_contacts", "regions": [r.name for r in regions],
+              "vertices_moved": int((moved[reps] > MOVED_M).sum()),
+              "max_move_mm": round(float(moved.max()) * 1e3, 2)}
+    arcs = lip_arcs(model)
+    if arcs is not None:
+        upper, lower, _ = arcs
+        record["lip_gap_mm"] = round(float(lip_gap(rest, upper, lower).max()) * 1e3, 2)
+        record["lip_gap_after_mm"] = round(float(lip_gap(out, upper, lower).max()) * 1e3, 2)
+    return out, record

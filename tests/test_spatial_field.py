@@ -1,0 +1,60 @@
+"""geom/spatial_field.py and its use by the MakeHuman rig's settle_contacts step
+(templates/makehuman/contacts.py): a smooth field of space moves coincident points alike."""
+from __future__ import annotations
+
+import numpy as np
+
+from toonface.geom.spatial_field import grid_second_differences, smooth_field, trilinear_weights
+from toonface.templates.makehuman.contacts import ContactRegion, settle_residual
+
+
+def test_trilinear_weights_reproduce_positions():
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0.0, 0.03, (200, 3))
+    shape = (5, 5, 5)
+    w = trilinear_weights(p, np.zeros(3), 0.01, shape)
+    nodes = np.stack(np.meshgrid(*[np.arange(s) * 0.01 for s in shape], indexing="ij"), axis=-1).reshape(-1, 3)
+    assert np.allclose(w.sum(axis=1), 1.0)
+    assert np.allclose(w @ nodes, p)
+
+
+def test_second_differences_vanish_on_linear_fields():
+    shape = (4, 5, 6)
+    idx = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), axis=-1).reshape(-1, 3)
+    d = grid_second_differences(shape)
+    assert d.shape == (2 * 5 * 6 + 4 * 3 * 6 + 4 * 5 * 4, idx.shape[0])
+    assert np.allclose(d @ (idx @ np.array([0.3, -1.0, 2.0])), 0.0)
+    assert not np.allclose(d @ (idx[:, 1] ** 2.0), 0.0)
+
+
+def test_smooth_field_keeps_a_linear_field_and_smooths_fine_detail():
+    rng = np.random.default_rng(1)
+    p = rng.uniform(-0.02, 0.02, (3000, 3))
+    linear = p @ np.array([[0.1, 0.0, 0.0], [0.0, -0.2, 0.05], [0.0, 0.0, 0.1]])
+    assert np.abs(smooth_field(p, linear, 0.006) - linear).max() < 1e-8
+    # a jump at y = 0 (two sheets that meet there, moved apart by a mesh deformation) is
+    # averaged: points on either side of it, 0.2 mm apart, move alike
+    jump = np.where(p[:, 1:2] > 0, 1e-3, -1e-3) * np.array([[0.0, 1.0, 0.0]])
+    out = smooth_field(p, jump, 0.006)
+    near = np.abs(p[:, 1]) < 1e-4
+    assert near.sum() > 5
+    assert np.abs(out[near, 1]).max() < 0.35e-3
+
+
+def test_settle_residual_keeps_contacts_and_leaves_the_rest():
+    """Two sheets touching along y = 0 (lips), residual pulling them 2 mm apart: within the
+    region's core the sheets stay touching (coincident points move alike), beyond its rim the
+    residual is untouched."""
+    x, z = np.meshgrid(np.linspace(-0.06, 0.06, 61), np.linspace(-0.01, 0.01, 5))
+    sheet = np.column_stack([x.ravel(), np.zeros(x.size), z.ravel()])
+    base = np.vstack([sheet, sheet])                  # upper sheet, then lower sheet, coincident
+    n = len(sheet)
+    residual = np.zeros_like(base)
+    residual[:n, 1], residual[n:, 1] = 1e-3, -1e-3
+    region = ContactRegion("mouth", np.zeros(3), core=0.03, rim=0.045, spacing=0.008)
+    out = settle_residual(base, residual, region)
+    d = np.linalg.norm(base - region.centre, axis=1)
+    core = d[:n] < region.core
+    assert np.abs(out[:n][core] - out[n:][core]).max() < 1e-9
+    outside = d >= region.rim
+    assert np.array_equal(out[outside], residual[outside])
