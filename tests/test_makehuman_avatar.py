@@ -243,3 +243,30 @@ def test_outfit_takes_the_garment_the_photo_shows_most_of():
     bare = FaceObservation(landmarks=lm, blendshapes={}, transform=np.eye(4), image_size=(w, h),
                            person_mask=np.where(np.arange(h)[:, None] < 200, 1.0, 0.0).repeat(w, 1).astype(np.float32))
     np.testing.assert_allclose(clothing_colour(img, bare), DEFAULT_CLOTH_RGB)
+
+
+def test_the_photographed_mouth_opening_takes_the_lips_colour():
+    """templates/makehuman/texture.paint_mouth_opening: the teeth inside the inner-lip contour of
+    a smiling photo become the lips' colour before projection (the rest head's lips are closed,
+    and hm08's lip rolls, which face the opening, wore the teeth as a white band); the skin
+    around and a closed mouth are left alone."""
+    from toonface.landmarks import topology as mpt
+    from toonface.templates.makehuman.texture import paint_mouth_opening
+    from toonface.types import FaceObservation
+
+    h, w = 200, 200
+    t = np.linspace(0, 2 * np.pi, 20, endpoint=False)
+    lm = np.zeros((478, 3))
+    lm[mpt.OUTER_LIPS, 0], lm[mpt.OUTER_LIPS, 1] = 100 + 40 * np.cos(t), 100 + 20 * np.sin(t)
+    lm[mpt.INNER_LIPS, 0], lm[mpt.INNER_LIPS, 1] = 100 + 30 * np.cos(t), 100 + 8 * np.sin(t)
+    obs = FaceObservation(landmarks=lm, blendshapes={}, transform=np.eye(4), image_size=(w, h))
+    img = np.full((h, w, 3), (220, 180, 160), np.uint8)                 # skin
+    yy, xx = np.mgrid[:h, :w]
+    img[((xx - 100) / 40) ** 2 + ((yy - 100) / 20) ** 2 < 1] = (170, 60, 70)   # lips
+    img[((xx - 100) / 30) ** 2 + ((yy - 100) / 8) ** 2 < 1] = (240, 240, 235)  # teeth
+    out = paint_mouth_opening(img, obs)
+    assert np.abs(out[100, 90:111].astype(int) - (170, 60, 70)).max() < 6     # the teeth are gone
+    assert np.array_equal(out[:70], img[:70]) and np.array_equal(out[100, :50], img[100, :50])
+    closed = lm.copy()
+    closed[mpt.INNER_LIPS, 1] = 100.0
+    assert np.array_equal(paint_mouth_opening(img, FaceObservation(closed, {}, np.eye(4), (w, h))), img)

@@ -14,7 +14,9 @@ Layers, rasterised in UV space (:func:`toonface.templates.ict.texture.raster_uv`
 2. **the photo where the face is seen**: skin triangles of the head that face the camera, are
    unoccluded (id-buffer render) and lie inside the detected face oval, sampled through the
    fitted camera, matched to the base at its edge (ICT's :func:`blend_into_base`: no seam) and
-   feathered.
+   feathered.  The photographed mouth's opening (teeth, tongue, the dark inside) is first
+   painted in the lips' colour (:func:`paint_mouth_opening`): the rest head's lips are closed
+   (contacts.py), and hm08's lip rolls, which face that opening, would otherwise wear the teeth.
 """
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ import numpy as np
 from toonface.fit.coarse import project_orthographic
 from toonface.fit.texture import check_look, skin_colour
 from toonface.geom.ramps import smoothstep
+from toonface.landmarks import topology as mpt
 from toonface.templates.ict.texture import (
     MIN_FACING,
     face_texels,
@@ -81,6 +84,32 @@ def clothing_colour(image: np.ndarray, obs: FaceObservation) -> np.ndarray:
     labels = labels.ravel()
     largest = np.bincount(labels).argmax()
     return np.median(sample[labels == largest], axis=0).astype(float)
+
+
+MOUTH_FEATHER_PX = 2.0        # the painted opening's edge blends over about this many pixels
+
+
+def paint_mouth_opening(image: np.ndarray, obs: FaceObservation) -> np.ndarray:
+    """``image`` with the pixels inside MediaPipe's inner-lip contour (the mouth's opening)
+    painted in the lips' colour (the median of the ring between the outer and the inner lip
+    contours), its edge feathered; the image itself when the mouth is closed (the contour
+    encloses under 8 square pixels)."""
+    lm = obs.landmarks[:, :2]
+    h, w = image.shape[:2]
+    opening = lm[mpt.INNER_LIPS].astype(np.float32)
+    if cv2.contourArea(opening) < 8.0:
+        return image
+    inner = np.zeros((h, w), np.uint8)
+    cv2.fillPoly(inner, [np.round(opening).astype(np.int32)], 1)
+    lips = np.zeros((h, w), np.uint8)
+    cv2.fillPoly(lips, [np.round(lm[mpt.OUTER_LIPS]).astype(np.int32)], 1)
+    ring = lips.astype(bool) & ~cv2.dilate(inner, np.ones((3, 3), np.uint8)).astype(bool)
+    if ring.sum() < 8:
+        return image
+    colour = np.median(image[ring].reshape(-1, 3), axis=0)
+    alpha = cv2.GaussianBlur(cv2.dilate(inner, np.ones((3, 3), np.uint8)).astype(np.float32), (0, 0),
+                             MOUTH_FEATHER_PX)[..., None]
+    return np.clip(image * (1.0 - alpha) + colour * alpha, 0, 255).astype(np.uint8)
 
 
 def _mask(n: int, *ids: np.ndarray) -> np.ndarray:
@@ -194,6 +223,7 @@ def build_texture_makehuman(model: FaceModel, pose: Pose, vertices: np.ndarray, 
     and the image layer stops short of the face oval's outline (ICT's ``inset_outer``)."""
     check_look(look)
     h, w = image.shape[:2]
+    image = paint_mouth_opening(image, obs)
     colours = sample_colours(image, obs)
     colours["cloth"] = clothing_colour(image, obs)
     mapx, mapy, inside = image_layer(model, pose, vertices, obs, (w, h), size)
