@@ -263,21 +263,26 @@ def eye_crossings(model, vertices: np.ndarray, side: str) -> int:
 @pytest.mark.parametrize("side", ("Left", "Right"))
 def test_fitted_blink_meets_the_lower_lid(built, side):
     """Shut (weight 1) the upper margin rests on the lower one (LID_GAP_M above it at every x,
-    where main's transfer left it up to 3.7 mm through), half shut it is half way, and the lids
-    cross barely more than at rest (main's: 62-76 crossings more)."""
+    where the plain transfer left it up to 3.7 mm through), but within settle_shapes' corner
+    balls (SHAPE_CORNER, 5 mm), where both lids move alike and the gap stays under 1.5 mm; half
+    shut it is half way, and the lids do not cross (7 crossings per eye below the outer corner
+    before settle_shapes)."""
     from toonface.templates.ict.rig import LID_GAP_M, lid_margins
+    from toonface.templates.makehuman.contacts import SHAPE_CORNER
 
     avatar, _, model = built
-    upper, lower, _ = lid_margins(model, side)
+    upper, lower, corners = lid_margins(model, side)
     rest = avatar.vertices
     blink = avatar.expressions[f"eyeBlink{side}"]
     gap_rest = margin_gap(rest, upper, lower)
     gap_shut = margin_gap(rest + blink, upper, lower)
     gap_half = margin_gap(rest + 0.5 * blink, upper, lower)
+    near_corner = np.linalg.norm(rest[upper][:, None] - rest[corners][None], axis=2).min(axis=1) < SHAPE_CORNER["rim"] + 1e-3
     assert np.median(gap_rest) > 0.003, gap_rest
-    assert gap_shut.min() > 0 and gap_shut.max() < 2 * LID_GAP_M, gap_shut
+    assert gap_shut.min() > 0 and gap_shut[~near_corner].max() < 2 * LID_GAP_M, gap_shut
+    assert gap_shut[near_corner].max(initial=0.0) < 0.0015, gap_shut
     assert 0.35 < np.median(gap_half) / np.median(gap_rest) < 0.65, (gap_half, gap_rest)
-    assert eye_crossings(model, rest + blink, side) <= eye_crossings(model, rest, side) + 20
+    assert eye_crossings(model, rest + blink, side) == 0
 
 
 @pytest.fixture(scope="module")
@@ -331,6 +336,23 @@ def test_mean_head_mouths_keep_the_lips_from_passing_through(mean_rig):
             assert (lip_gap(rig.neutral + d, upper, lower) >= floor).all(), name
     shut = rig.neutral + rig.expressions["jawOpen"] + rig.expressions["mouthClose"]
     assert np.abs(lip_gap(shut, upper, lower) - gap0).max() < 0.002
+    # shapes an app drives in Left/Right pairs share the gap (ict.rig.lip_gap_shares): both at
+    # weight 1 squeeze no pair past contact either (each alone at contact, the smile's two
+    # halves crossed 10 times at the mouth's middle)
+    both = rig.neutral + rig.expressions["mouthSmileLeft"] + rig.expressions["mouthSmileRight"]
+    assert len(self_intersections(both, near)) == 0
+    for name in model.expressions:
+        if name.endswith("Left") and name[:-4] + "Right" in model.expressions and name not in LIP_SQUEEZE_EXEMPT:
+            pair = rig.neutral + rig.expressions[name] + rig.expressions[name[:-4] + "Right"]
+            floor = np.minimum(gap0, LIP_MIN_GAP_M) - 4 * LIP_SQUEEZE_M
+            assert (lip_gap(pair, upper, lower) >= floor).all(), name
+
+
+def test_lip_gap_shares_split_left_right_pairs():
+    from toonface.templates.ict.rig import lip_gap_shares
+
+    shares = lip_gap_shares(["mouthSmileLeft", "mouthSmileRight", "mouthPucker", "eyeBlinkLeft"])
+    assert shares.tolist() == [0.5, 0.5, 1.0, 1.0]
 
 
 def test_fitted_bust_cap_stays_flat_and_uncrossed(built):

@@ -49,24 +49,34 @@ def grid_second_differences(shape: tuple[int, int, int]) -> sp.csr_matrix:
                       sp.kron(sp.kron(eye[0], eye[1]), second(shape[2]))]).tocsr()
 
 
+class SpatialField:
+    """The smooth fields of space through fixed ``points`` (n, 3): a trilinear grid of node spacing
+    ``spacing`` over the points' box, whose nodes ``g`` minimise ``|W g - values|^2 +
+    smoothness |D g|^2`` (``W`` the trilinear weights, ``D`` the grid's second differences).
+    The system depends on the points only, so it is factored once and :meth:`fit` serves any
+    number of value columns.  A linear field is kept exactly, detail finer than about the
+    spacing is smoothed away, and points at one place get one value."""
+
+    def __init__(self, points: np.ndarray, spacing: float, smoothness: float = 1.0):
+        p = np.asarray(points, np.float64)
+        origin = p.min(axis=0) - spacing
+        shape = tuple(int(s) for s in np.ceil((p.max(axis=0) + spacing - origin) / spacing).astype(int) + 1)
+        self.weights = trilinear_weights(p, origin, spacing, shape)
+        bend = grid_second_differences(shape)
+        n = self.weights.shape[1]
+        system = self.weights.T @ self.weights + smoothness * (bend.T @ bend) + 1e-9 * sp.identity(n)
+        self._lu = spla.splu(system.tocsc())
+
+    def fit(self, values: np.ndarray) -> np.ndarray:
+        """(n, d) the field's values at the points, fitted to ``values`` (n, d)."""
+        v = np.asarray(values, np.float64)
+        nodes = self._lu.solve(np.asarray(self.weights.T @ v.reshape(len(v), -1)))
+        return np.asarray(self.weights @ nodes).reshape(v.shape)
+
+
 def smooth_field(points: np.ndarray, values: np.ndarray, spacing: float, smoothness: float = 1.0) -> np.ndarray:
     """(n, d) the values of a smooth field of space at ``points`` (n, 3), fitted to ``values``
-    (n, d): a trilinear grid of node spacing ``spacing`` over the points' box, its nodes ``g``
-    minimising ``|W g - values|^2 + smoothness |D g|^2`` (``W`` the trilinear weights, ``D``
-    the grid's second differences), one sparse factorisation for all ``d`` columns.  A linear
-    field is kept exactly, detail finer than about the spacing is smoothed away, and points at
-    one place get one value."""
-    p = np.asarray(points, np.float64)
-    v = np.asarray(values, np.float64)
-    if len(p) == 0:
-        return v.copy()
-    origin = p.min(axis=0) - spacing
-    shape = tuple(int(s) for s in np.ceil((p.max(axis=0) + spacing - origin) / spacing).astype(int) + 1)
-    w = trilinear_weights(p, origin, spacing, shape)
-    bend = grid_second_differences(shape)
-    n = w.shape[1]
-    system = (w.T @ w + smoothness * (bend.T @ bend) + 1e-9 * sp.identity(n)).tocsc()
-    solve = spla.factorized(system)
-    rhs = np.asarray(w.T @ v)
-    nodes = np.column_stack([solve(rhs[:, c]) for c in range(rhs.shape[1])])
-    return np.asarray(w @ nodes)
+    (n, d): :class:`SpatialField` for one set of values."""
+    if len(points) == 0:
+        return np.asarray(values, np.float64).copy()
+    return SpatialField(points, spacing, smoothness).fit(values)

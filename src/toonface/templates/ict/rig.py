@@ -385,7 +385,23 @@ LIP_FADE_M = 0.05         # fading to none at this distance
 LIP_SQUEEZE_EXEMPT = ("mouthClose", "jawOpen")   # mouthClose closes the lips jawOpen parts (by design)
 
 
-def keep_lips_apart(system, rest: np.ndarray, disp: np.ndarray, upper: np.ndarray, lower: np.ndarray) -> tuple[np.ndarray, int]:
+def lip_gap_shares(names: list[str]) -> np.ndarray:
+    """(k,) each shape's share of the lips' gap: 1 alone, 1/2 for each of a ``...Left`` /
+    ``...Right`` pair, which an app drives together (a smile is mouthSmileLeft + Right: each
+    kept the pair at contact alone, yet the two at weight 1 crossed at the mouth's middle, 10
+    crossings on the mean head)."""
+    have = set(names)
+    twin = {"Left": "Right", "Right": "Left"}
+    out = np.ones(len(names))
+    for i, nm in enumerate(names):
+        for side, other in twin.items():
+            if nm.endswith(side) and nm[: -len(side)] + other in have:
+                out[i] = 0.5
+    return out
+
+
+def keep_lips_apart(system, rest: np.ndarray, disp: np.ndarray, upper: np.ndarray, lower: np.ndarray,
+                    shares: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """The lips' contact as equality rows on the transfer's own factorisation: hm08's lips touch at
     rest, so a shape that brings a facing pair of inner lip vertices (``upper[k]``, ``lower[k]``,
     ids of the transferred region) closer in height pushes one lip's roll through the other.
@@ -393,8 +409,10 @@ def keep_lips_apart(system, rest: np.ndarray, disp: np.ndarray, upper: np.ndarra
     as at rest" (the active set of the inequality); the correction is the least-squares
     (Eq. 16) one, by the capacitance matrix ``C S^-1 C^T`` on ``system.lu`` (difference rows
     ignore the solve's free translation; the system is the same for every coordinate and turns
-    with the similarity, so the rows act on the heights directly).  Returns the shapes and the
-    number of rows used."""
+    with the similarity, so the rows act on the heights directly).  ``shares`` (k,): each
+    shape's share of the gap it may close (:func:`lip_gap_shares`; all 1 when None), so shapes
+    driven together close it at most all together.  Returns the shapes and the number of rows
+    used."""
     m, n = len(upper), disp.shape[1]
     c = sp.csr_matrix((np.r_[np.ones(m), -np.ones(m)], (np.r_[np.arange(m), np.arange(m)], np.r_[upper, lower])),
                       shape=(m, n))
@@ -406,11 +424,12 @@ def keep_lips_apart(system, rest: np.ndarray, disp: np.ndarray, upper: np.ndarra
     # out between LIP_HOLD_M and LIP_FADE_M from the lips (weight 1 on the lips: the rows hold)
     dist = cKDTree(rest[np.r_[upper, lower]]).query(rest)[0]
     fade = np.clip((LIP_FADE_M - dist) / (LIP_FADE_M - LIP_HOLD_M), 0.0, 1.0)
+    shares = np.ones(len(disp)) if shares is None else np.asarray(shares, np.float64)
     for k in range(len(disp)):
         squeeze = c @ disp[k][:, 1]
-        act = (squeeze < -LIP_SQUEEZE_M) & (gap + squeeze < LIP_MIN_GAP_M)
+        act = (squeeze < -LIP_SQUEEZE_M) & (gap + squeeze / shares[k] < LIP_MIN_GAP_M)
         if act.any():
-            want = np.minimum(0.0, LIP_MIN_GAP_M - gap[act])
+            want = shares[k] * np.minimum(0.0, LIP_MIN_GAP_M - gap[act])
             disp[k][:, 1] -= fade * (y[:, act] @ np.linalg.solve(cap[np.ix_(act, act)], squeeze[act] - want))
             used += int(act.sum())
     return disp, used
@@ -485,7 +504,8 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
         up, lo = local[lip_pairs[0]], local[lip_pairs[1]]
         keep = (up >= 0) & (lo >= 0)
         held = [nm for nm in names if nm not in LIP_SQUEEZE_EXEMPT]
-        fixed, _ = keep_lips_apart(system, rest[reg], np.stack([out[nm][reg] for nm in held]), up[keep], lo[keep])
+        fixed, _ = keep_lips_apart(system, rest[reg], np.stack([out[nm][reg] for nm in held]), up[keep], lo[keep],
+                                   lip_gap_shares(held))
         for nm, d in zip(held, fixed):
             out[nm][reg] = d
 

@@ -17,6 +17,11 @@ corners) the residual is replaced by its fit by a smooth field of space
 ball's rim.  Coincident points then move alike: the lips stay closed as hm08 closed them, with
 their rolls, the lids join as hm08 joins them, and the broad shape the photo gave (the mouth's
 width and height, the eye's slant) is kept, as the field keeps what is coarser than its spacing.
+The shapes get the same at the eyes' corners (``settle_shapes``): the lids meet at a point
+there, and a transferred blink moved the fitted upper lid through the lower one beside it
+(7 crossings per eye on the sample photo); each shape's displacement within the corner balls
+is made a smooth field of space, so both lids move alike where they meet.
+
 The mouth's region replaces what the ``close_lips`` and ``untangle_mouth`` steps of lips.py did
 after the fact (the sample: 616 vertices moved up to 7.6 mm, then 129 crossings smoothed down to
 14); with a kept expression (``--keep-expression``) the mouth stays as fitted and only the eyes'
@@ -29,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from toonface.geom.ramps import smoothstep
-from toonface.geom.spatial_field import smooth_field
+from toonface.geom.spatial_field import SpatialField, smooth_field
 from toonface.landmarks import topology as mpt
 from toonface.templates.makehuman.lips import lip_arcs, lip_gap
 from toonface.types import FaceModel
@@ -52,11 +57,14 @@ class ContactRegion:
 
 MOUTH = dict(core=0.030, rim=0.045, spacing=0.008)      # the lips' contact reaches ~25 mm to each side
 EYE_CORNER = dict(core=0.004, rim=0.010, spacing=0.003)  # the lids meet within a few mm of a corner
+SHAPE_CORNER = dict(core=0.002, rim=0.005, spacing=0.002)  # the shapes' corners: tighter, a blink must shut
 
 
-def contact_regions(model: FaceModel, base: np.ndarray, mouth: bool = True) -> list[ContactRegion]:
+def contact_regions(model: FaceModel, base: np.ndarray, mouth: bool = True,
+                    corner: dict = EYE_CORNER) -> list[ContactRegion]:
     """The contact regions on ``base`` (the model's vertices without expression): the mouth (unless
-    ``mouth`` is False) and the four eye corners (MediaPipe's corner landmarks' vertices)."""
+    ``mouth`` is False) and the four eye corners (MediaPipe's corner landmarks' vertices), of
+    the ``corner`` sizes."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     out = []
     arcs = lip_arcs(model)
@@ -66,7 +74,7 @@ def contact_regions(model: FaceModel, base: np.ndarray, mouth: bool = True) -> l
     for side, upper in (("left", mpt.LEFT_EYE_UPPER), ("right", mpt.RIGHT_EYE_UPPER)):
         for which, k in (("inner", upper[0]), ("outer", upper[-1])):
             if lv[k] >= 0:
-                out.append(ContactRegion(f"{side}_eye_{which}_corner", base[weld[lv[k]]], **EYE_CORNER))
+                out.append(ContactRegion(f"{side}_eye_{which}_corner", base[weld[lv[k]]], **corner))
     return out
 
 
@@ -113,3 +121,44 @@ def settle_contacts(model: FaceModel, base: np.ndarray, rest: np.ndarray, mouth:
         record["lip_gap_mm"] = round(float(lip_gap(rest, upper, lower).max()) * 1e3, 2)
         record["lip_gap_after_mm"] = round(float(lip_gap(out, upper, lower).max()) * 1e3, 2)
     return out, record
+
+
+SHAPE_MOVE_M = 1e-5      # a shape moving less than this within a region is left as it is
+
+
+def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
+                  ) -> tuple[dict[str, np.ndarray], dict | None]:
+    """The rig's ``settle_shapes`` step: every shape's displacement (n, 3) within the eye-corner
+    regions of ``rest`` (:data:`SHAPE_CORNER`: within 2 mm, blended out by 5 mm, so a blink still
+    shuts the lids beside the corners) replaced by its smooth field of space, blended back by the rims (one
+    factorisation per region for all shapes).  Returns the shapes and the correction record
+    (shapes changed, the largest change), or None when nothing changed."""
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    reps = np.unique(weld)
+    base = np.asarray(rest, np.float64)[reps]
+    names = list(expressions)
+    disp = np.stack([np.asarray(expressions[n], np.float64)[reps] for n in names])      # (k, m, 3)
+    out = disp.copy()
+    for region in contact_regions(model, rest, mouth=False, corner=SHAPE_CORNER):
+        d = np.linalg.norm(base - region.centre, axis=1)
+        inside = np.flatnonzero(d < region.rim)
+        moving = np.flatnonzero(np.abs(disp[:, inside]).max(axis=(1, 2)) > SHAPE_MOVE_M) if len(inside) else []
+        if len(moving) == 0:
+            continue
+        field = SpatialField(base[inside], region.spacing)
+        values = out[np.ix_(moving, inside)].transpose(1, 0, 2).reshape(len(inside), -1)
+        smooth = field.fit(values).reshape(len(inside), len(moving), 3).transpose(1, 0, 2)
+        s = smoothstep((region.rim - d[inside]) / (region.rim - region.core))[None, :, None]
+        out[np.ix_(moving, inside)] = (1.0 - s) * out[np.ix_(moving, inside)] + s * smooth
+    change = np.linalg.norm(out - disp, axis=2).max(axis=1)
+    changed = [n for n, c in zip(names, change) if c > MOVED_M]
+    result = dict(expressions)
+    for i, n in enumerate(names):
+        if change[i] > 0:
+            full = np.array(expressions[n], dtype=np.float64, copy=True)
+            full[reps] = out[i]
+            result[n] = full[weld]
+    if not changed:
+        return result, None
+    return result, {"step": "settle_shapes", "shapes_changed": len(changed),
+                    "max_change_mm": round(float(change.max()) * 1e3, 2)}
