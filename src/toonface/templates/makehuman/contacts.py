@@ -17,10 +17,11 @@ corners) the residual is replaced by its fit by a smooth field of space
 ball's rim.  Coincident points then move alike: the lips stay closed as hm08 closed them, with
 their rolls, the lids join as hm08 joins them, and the broad shape the photo gave (the mouth's
 width and height, the eye's slant) is kept, as the field keeps what is coarser than its spacing.
-The shapes get the same at the eyes' corners (``settle_shapes``): the lids meet at a point
-there, and a transferred blink moved the fitted upper lid through the lower one beside it
-(7 crossings per eye on the sample photo); each shape's displacement within the corner balls
-is made a smooth field of space, so both lids move alike where they meet.
+The shapes get the same at the eyes' and the mouth's corners (``settle_shapes``): the lids and
+the lips meet at a point there, and the transferred shapes moved one through the other beside
+it (the sample photo: a blink 7 crossings per eye below the outer corner; mouthLeft 26,
+mouthFunnel 16 at the mouth's corners); each shape's displacement within the corner balls is
+made a smooth field of space, so both sheets move alike where they meet.
 
 The mouth's region replaces what the ``close_lips`` and ``untangle_mouth`` steps of lips.py did
 after the fact (the sample: 616 vertices moved up to 7.6 mm, then 129 crossings smoothed down to
@@ -58,18 +59,22 @@ class ContactRegion:
 MOUTH = dict(core=0.030, rim=0.045, spacing=0.008)      # the lips' contact reaches ~25 mm to each side
 EYE_CORNER = dict(core=0.004, rim=0.010, spacing=0.003)  # the lids meet within a few mm of a corner
 SHAPE_CORNER = dict(core=0.002, rim=0.005, spacing=0.002)  # the shapes' corners: tighter, a blink must shut
+SHAPE_MOUTH_CORNER = dict(core=0.005, rim=0.012, spacing=0.003)  # where the lips meet at each side
 
 
 def contact_regions(model: FaceModel, base: np.ndarray, mouth: bool = True,
-                    corner: dict = EYE_CORNER) -> list[ContactRegion]:
+                    corner: dict = EYE_CORNER, mouth_corner: dict | None = None) -> list[ContactRegion]:
     """The contact regions on ``base`` (the model's vertices without expression): the mouth (unless
-    ``mouth`` is False) and the four eye corners (MediaPipe's corner landmarks' vertices), of
-    the ``corner`` sizes."""
+    ``mouth`` is False), the two mouth corners when ``mouth_corner`` gives their size, and the
+    four eye corners (MediaPipe's corner landmarks' vertices) of the ``corner`` size."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     out = []
     arcs = lip_arcs(model)
     if mouth and arcs is not None:
         out.append(ContactRegion("mouth", base[np.concatenate(arcs)].mean(axis=0), **MOUTH))
+    if mouth_corner is not None and arcs is not None:
+        for name, k in zip(("right", "left"), arcs[2]):
+            out.append(ContactRegion(f"{name}_mouth_corner", base[k], **mouth_corner))
     lv = model.landmark_vertices
     for side, upper in (("left", mpt.LEFT_EYE_UPPER), ("right", mpt.RIGHT_EYE_UPPER)):
         for which, k in (("inner", upper[0]), ("outer", upper[-1])):
@@ -124,13 +129,15 @@ def settle_contacts(model: FaceModel, base: np.ndarray, rest: np.ndarray, mouth:
 
 
 SHAPE_MOVE_M = 1e-5      # a shape moving less than this within a region is left as it is
+RIGID_PARTS = ("teeth", "gums_tongue")   # move as wholes in the shapes (jawOpen's lower teeth): left out
 
 
 def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
                   ) -> tuple[dict[str, np.ndarray], dict | None]:
     """The rig's ``settle_shapes`` step: every shape's displacement (n, 3) within the eye-corner
     regions of ``rest`` (:data:`SHAPE_CORNER`: within 2 mm, blended out by 5 mm, so a blink still
-    shuts the lids beside the corners) replaced by its smooth field of space, blended back by the rims (one
+    shuts the lids beside the corners) and the mouth-corner ones (:data:`SHAPE_MOUTH_CORNER`),
+    but on the teeth and tongue (:data:`RIGID_PARTS`), replaced by its smooth field of space, blended back by the rims (one
     factorisation per region for all shapes).  Returns the shapes and the correction record
     (shapes changed, the largest change), or None when nothing changed."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
@@ -139,9 +146,14 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
     names = list(expressions)
     disp = np.stack([np.asarray(expressions[n], np.float64)[reps] for n in names])      # (k, m, 3)
     out = disp.copy()
-    for region in contact_regions(model, rest, mouth=False, corner=SHAPE_CORNER):
+    rigid = np.zeros(len(model.vertices), bool)
+    for part in RIGID_PARTS:
+        if part in model.parts:
+            rigid[model.parts[part]] = True
+    rigid = rigid[reps]
+    for region in contact_regions(model, rest, mouth=False, corner=SHAPE_CORNER, mouth_corner=SHAPE_MOUTH_CORNER):
         d = np.linalg.norm(base - region.centre, axis=1)
-        inside = np.flatnonzero(d < region.rim)
+        inside = np.flatnonzero((d < region.rim) & ~rigid)
         moving = np.flatnonzero(np.abs(disp[:, inside]).max(axis=(1, 2)) > SHAPE_MOVE_M) if len(inside) else []
         if len(moving) == 0:
             continue
