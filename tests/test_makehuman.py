@@ -367,3 +367,49 @@ def test_fitted_bust_cap_stays_flat_and_uncrossed(built):
     assert np.ptp(v[cap, 1]) < 1e-9
     on_cap = np.isin(avatar.faces, cap).all(axis=1)
     assert len(self_intersections(v, avatar.faces[on_cap])) == 0
+
+
+# MakeHuman's own units that still pass through themselves once transferred (mean head,
+# surface crossings): mouthClose closes the lips jawOpen parts, so alone it presses them
+# through each other (ARKit's definition); mouthRollUpper rolls the upper lip in behind the
+# lower one, which the lips' height rows do not see (18); cheekSquint lifts the lower lid's
+# skin into the upper lid's fold (11 per side); viseme_PP mixes in mouthRollUpper.
+KNOWN_CROSSING_SHAPES = {"mouthClose", "mouthRollUpper", "cheekSquintLeft", "cheekSquintRight", "viseme_PP"}
+
+
+def test_mean_head_shapes_do_not_pass_through_themselves():
+    """Every shape of the neutral bust but :data:`KNOWN_CROSSING_SHAPES` is free of surface
+    crossings on its own (before contacts.settle_shapes and lips.ring_pairs: also cheekPuff 5,
+    eyeLookDown 11 per side, eyeSquint 2, mouthFunnel 22, mouthLeft 26, mouthRight 18,
+    mouthShrugLower 4)."""
+    _data_or_skip()
+    from toonface.geom.intersections import self_intersections
+    from toonface.pipeline import neutral_avatar
+    from toonface.templates.makehuman.lips import visible_faces
+    from toonface.templates.registry import get_template
+
+    model = get_template("makehuman").model
+    avatar = neutral_avatar("bust")
+    n = len(model.vertices)
+    rest = avatar.vertices[:n]
+    moving = np.zeros(n, bool)
+    for d in avatar.expressions.values():
+        moving |= np.abs(d[:n]).max(axis=1) > 1e-6
+    faces = visible_faces(model)
+    faces = faces[moving[faces].any(axis=1)]
+    assert len(self_intersections(rest, faces)) == 0
+    crossing = {name for name, d in avatar.expressions.items() if len(self_intersections(rest + d[:n], faces))}
+    assert crossing <= KNOWN_CROSSING_SHAPES, sorted(crossing - KNOWN_CROSSING_SHAPES)
+
+
+def test_ring_pairs_face_each_other_across_the_mouth():
+    _data_or_skip()
+    from toonface.templates.makehuman.lips import ring_pairs
+    from toonface.templates.registry import get_template
+
+    model = get_template("makehuman").model
+    upper, lower = ring_pairs(model)
+    v = model.vertices
+    assert len(upper) >= 15 and len(set(zip(upper.tolist(), lower.tolist()))) == len(upper)
+    assert (v[upper, 1] > v[lower, 1]).all()                        # upper above its partner
+    assert np.abs(v[upper, 0] - v[lower, 0]).max() < 0.004          # and facing it

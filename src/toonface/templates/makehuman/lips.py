@@ -34,6 +34,29 @@ def lip_arcs(model: FaceModel) -> tuple[np.ndarray, np.ndarray, np.ndarray] | No
     return ids[:9], ids[9:18], ids[18:]
 
 
+def ring_pairs(model: FaceModel) -> tuple[np.ndarray, np.ndarray] | None:
+    """Welded ``(upper, lower)`` facing vertex pairs along hm08's lip contact ring
+    (``parts["mouth_opening"]``, ordered round the mouth): the ring split at its extreme
+    vertices in x into the upper and the lower arc, each upper vertex paired with the lower one
+    nearest it in x.  Denser than :func:`lip_arcs`' nine landmark pairs (a rolled lip passed
+    through its partner between them); None where the model has no such ring."""
+    ring = model.parts.get("mouth_opening")
+    if ring is None or len(ring) < 6:
+        return None
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    ring = weld[np.asarray(ring)]
+    x = model.vertices[ring, 0]
+    i, j = sorted((int(np.argmin(x)), int(np.argmax(x))))
+    arc_a, arc_b = ring[i + 1:j], np.concatenate([ring[j + 1:], ring[:i]])
+    if len(arc_a) == 0 or len(arc_b) == 0:
+        return None
+    y = model.vertices[:, 1]
+    upper, lower = (arc_a, arc_b) if y[arc_a].mean() > y[arc_b].mean() else (arc_b, arc_a)
+    nearest = np.abs(model.vertices[upper, 0][:, None] - model.vertices[lower, 0][None]).argmin(axis=1)
+    pairs = np.unique(np.column_stack([upper, lower[nearest]]), axis=0)   # one row per pair
+    return pairs[:, 0], pairs[:, 1]
+
+
 def lip_gap(vertices: np.ndarray, upper: np.ndarray, lower: np.ndarray) -> np.ndarray:
     """The vertical opening (metres, + apart, - crossed) between each facing pair."""
     return vertices[upper, 1] - vertices[lower, 1]

@@ -23,7 +23,7 @@ from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput
 from toonface.templates.builtin.rig import rig_eyeballs
 from toonface.templates.ict.rig import neutralise
 from toonface.templates.makehuman.body import build_body, hm08_to_metres
-from toonface.templates.makehuman.contacts import settle_contacts, settle_shapes
+from toonface.templates.makehuman.contacts import settle_contacts
 from toonface.templates.makehuman.data import CREDIT, base_mesh
 from toonface.templates.makehuman.hair import makehuman_hair
 from toonface.templates.makehuman.lips import untangle_mouth
@@ -97,8 +97,8 @@ class MakeHumanTemplate:
         fine residual made smooth in space where the lips and the lids' corners touch; with a kept
         expression only the corners, then lips.py's ``untangle_mouth`` step on the fitted mouth);
         the face units transferred onto it with the lids' and lips' contact in the solve
-        (units.py), their motion at the eyes' corners settled in space (contacts.py's
-        ``settle_shapes``), and the visemes."""
+        (units.py, then their motion settled in space at the eyes' and the mouth's corners), and
+        the visemes."""
         model = self._model
         removed: dict[str, float] = {}
         corrections: list[dict] = []
@@ -119,9 +119,8 @@ class MakeHumanTemplate:
             if untangled:
                 corrections.append(untangled)
         rigged = transfer_units(model, rest)
-        expressions, corners = settle_shapes(model, rigged.neutral, dict(rigged.expressions))
-        if corners:
-            corrections.append(corners)
+        corrections.extend(rigged.corrections)
+        expressions = dict(rigged.expressions)
         expressions.update(viseme_shapes(expressions))
         return RigOutput(rigged.neutral, expressions, removed, tuple(corrections))
 

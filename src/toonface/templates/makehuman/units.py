@@ -1,20 +1,32 @@
 """MakeHuman's 52 sculpted ARKit face units moved onto a head of the template's topology: the ICT
 rig's deformation transfer (templates/ict/rig.py ``rig_ict``) with the MakeHuman constraints in
 its solve: the lids' contact in the blinks (``lid_contact``, hm08's eye rims) and the lips'
-contact in every mouth shape (``lip_pairs``, the inner lip contours of lips.py).  Used by the
-fitted avatars' rig (template.py) and by the neutral avatar (neutral.py) on the mean head."""
+contact in every mouth shape (``lip_pairs``: lips.py's ``ring_pairs``, the 23 facing pairs of
+hm08's lip contact ring; MediaPipe's nine inner-lip pairs left mouthLeft / Right, cheekPuff
+and mouthShrugLower passing through between them), then their
+motion settled in space at the eyes' and the mouth's corners (contacts.py's ``settle_shapes``).
+Used by the fitted avatars' rig (template.py) and by the neutral avatar (neutral.py) on the
+mean head."""
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
 from toonface.templates.builtin.rig import RigResult
 from toonface.templates.ict.rig import rig_ict
-from toonface.templates.makehuman.lips import lip_arcs
+from toonface.templates.makehuman.contacts import settle_shapes
+from toonface.templates.makehuman.lips import lip_arcs, ring_pairs
 from toonface.types import FaceModel
 
 
 def transfer_units(model: FaceModel, rest: np.ndarray) -> RigResult:
     """The 52 face units on ``rest`` (n, 3, the rest head as it stays: no expression removed)."""
-    arcs = lip_arcs(model)
-    return rig_ict(model, rest, {}, keep_expression=True, lid_contact=True,
-                   lip_pairs=None if arcs is None else arcs[:2])
+    pairs = ring_pairs(model)
+    if pairs is None:
+        arcs = lip_arcs(model)
+        pairs = None if arcs is None else arcs[:2]
+    rigged = rig_ict(model, rest, {}, keep_expression=True, lid_contact=True, lip_pairs=pairs)
+    expressions, settled = settle_shapes(model, rigged.neutral, dict(rigged.expressions))
+    return replace(rigged, expressions=expressions,
+                   corrections=tuple(rigged.corrections) + ((settled,) if settled else ()))
