@@ -372,16 +372,15 @@ def test_fitted_bust_cap_stays_flat_and_uncrossed(built):
 # MakeHuman's own units that still pass through themselves once transferred (mean head,
 # surface crossings): mouthClose closes the lips jawOpen parts, so alone it presses them
 # through each other (ARKit's definition); mouthRollUpper rolls the upper lip in behind the
-# lower one, which the lips' height rows do not see (18); cheekSquint lifts the lower lid's
-# skin into the upper lid's fold (11 per side); viseme_PP mixes in mouthRollUpper.
-KNOWN_CROSSING_SHAPES = {"mouthClose", "mouthRollUpper", "cheekSquintLeft", "cheekSquintRight", "viseme_PP"}
+# lower one's front, which the lips' height rows on the contact ring do not see (18).
+KNOWN_CROSSING_SHAPES = {"mouthClose", "mouthRollUpper"}
 
 
 def test_mean_head_shapes_do_not_pass_through_themselves():
     """Every shape of the neutral bust but :data:`KNOWN_CROSSING_SHAPES` is free of surface
-    crossings on its own (before contacts.settle_shapes and lips.ring_pairs: also cheekPuff 5,
-    eyeLookDown 11 per side, eyeSquint 2, mouthFunnel 22, mouthLeft 26, mouthRight 18,
-    mouthShrugLower 4)."""
+    crossings on its own (before contacts.settle_shapes, lips.ring_pairs and viseme_PP's smaller
+    roll: also cheekPuff 5, cheekSquint 11 and eyeLookDown 11 per side, eyeSquint 2, mouthFunnel
+    22, mouthLeft 26, mouthRight 18, mouthShrugLower 4, viseme_PP 24)."""
     _data_or_skip()
     from toonface.geom.intersections import self_intersections
     from toonface.pipeline import neutral_avatar

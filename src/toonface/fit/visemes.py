@@ -17,8 +17,8 @@ from toonface.landmarks.topology import ARKIT_NAMES
 # name -> (ARKit weights, why)
 VISEMES: Mapping[str, tuple[Mapping[str, float], str]] = {
     "viseme_sil": ({}, "silence: the rest face"),
-    "viseme_PP": ({"mouthPressLeft": 0.7, "mouthPressRight": 0.7, "mouthRollLower": 0.35, "mouthRollUpper": 0.25},
-                  "p, b, m: both lips pressed together, jaw closed"),
+    "viseme_PP": ({"mouthPressLeft": 0.7, "mouthPressRight": 0.7, "mouthRollLower": 0.35, "mouthRollUpper": 0.1},
+                  "p, b, m: both lips pressed together, jaw closed (mouthRollUpper at 0.25 passed the upper lip through the lower on MakeHuman)"),
     "viseme_FF": ({"mouthRollLower": 0.75, "mouthUpperUpLeft": 0.3, "mouthUpperUpRight": 0.3, "jawOpen": 0.12},
                   "f, v: the lower lip rolled in under the upper teeth, upper lip lifted off them"),
     "viseme_TH": ({"jawOpen": 0.3, "tongueOut": 0.55, "mouthUpperUpLeft": 0.15, "mouthUpperUpRight": 0.15},

@@ -135,10 +135,11 @@ RIGID_PARTS = ("teeth", "gums_tongue")   # move as wholes in the shapes (jawOpen
 def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
                   ) -> tuple[dict[str, np.ndarray], dict | None]:
     """The rig's ``settle_shapes`` step: every shape's displacement (n, 3) within the eye-corner
-    regions of ``rest`` (:data:`SHAPE_CORNER`: within 2 mm, blended out by 5 mm, so a blink still
-    shuts the lids beside the corners) and the mouth-corner ones (:data:`SHAPE_MOUTH_CORNER`),
-    but on the teeth and tongue (:data:`RIGID_PARTS`), replaced by its smooth field of space, blended back by the rims (one
-    factorisation per region for all shapes).  Returns the shapes and the correction record
+    regions of ``rest`` (the blinks' :data:`SHAPE_CORNER`: within 2 mm, blended out by 5 mm, so
+    they still shut the lids beside the corners; the others' :data:`EYE_CORNER`) and, but for the
+    blinks, the mouth-corner ones (:data:`SHAPE_MOUTH_CORNER`), off the teeth and tongue
+    (:data:`RIGID_PARTS`), replaced by its smooth field of space, blended back by the rims (one
+    factorisation per region and group for all its shapes).  Returns the shapes and the correction record
     (shapes changed, the largest change), or None when nothing changed."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     reps = np.unique(weld)
@@ -151,17 +152,25 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
         if part in model.parts:
             rigid[model.parts[part]] = True
     rigid = rigid[reps]
-    for region in contact_regions(model, rest, mouth=False, corner=SHAPE_CORNER, mouth_corner=SHAPE_MOUTH_CORNER):
-        d = np.linalg.norm(base - region.centre, axis=1)
-        inside = np.flatnonzero((d < region.rim) & ~rigid)
-        moving = np.flatnonzero(np.abs(disp[:, inside]).max(axis=(1, 2)) > SHAPE_MOVE_M) if len(inside) else []
-        if len(moving) == 0:
-            continue
-        field = SpatialField(base[inside], region.spacing)
-        values = out[np.ix_(moving, inside)].transpose(1, 0, 2).reshape(len(inside), -1)
-        smooth = field.fit(values).reshape(len(inside), len(moving), 3).transpose(1, 0, 2)
-        s = smoothstep((region.rim - d[inside]) / (region.rim - region.core))[None, :, None]
-        out[np.ix_(moving, inside)] = (1.0 - s) * out[np.ix_(moving, inside)] + s * smooth
+    blinks = np.array([n.startswith("eyeBlink") for n in names])
+    # the blinks within the tight corner balls (they must shut beside the corners), every other
+    # shape within the rest head's (EYE_CORNER: cheekSquint lifted the lower lid's skin into the
+    # upper lid's fold 5 mm beyond the outer corner); the mouth's corners alike for all
+    for group, corner in ((blinks, SHAPE_CORNER), (~blinks, EYE_CORNER)):
+        mouth_corner = SHAPE_MOUTH_CORNER if corner is EYE_CORNER else None
+        for region in contact_regions(model, rest, mouth=False, corner=corner, mouth_corner=mouth_corner):
+            d = np.linalg.norm(base - region.centre, axis=1)
+            inside = np.flatnonzero((d < region.rim) & ~rigid)
+            if len(inside) == 0:
+                continue
+            moving = np.flatnonzero(group & (np.abs(disp[:, inside]).max(axis=(1, 2)) > SHAPE_MOVE_M))
+            if len(moving) == 0:
+                continue
+            field = SpatialField(base[inside], region.spacing)
+            values = out[np.ix_(moving, inside)].transpose(1, 0, 2).reshape(len(inside), -1)
+            smooth = field.fit(values).reshape(len(inside), len(moving), 3).transpose(1, 0, 2)
+            s = smoothstep((region.rim - d[inside]) / (region.rim - region.core))[None, :, None]
+            out[np.ix_(moving, inside)] = (1.0 - s) * out[np.ix_(moving, inside)] + s * smooth
     change = np.linalg.norm(out - disp, axis=2).max(axis=1)
     changed = [n for n, c in zip(names, change) if c > MOVED_M]
     result = dict(expressions)
