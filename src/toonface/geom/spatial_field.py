@@ -11,6 +11,8 @@ where the template's surfaces touch.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -49,6 +51,14 @@ def grid_second_differences(shape: tuple[int, int, int]) -> sp.csr_matrix:
                       sp.kron(sp.kron(eye[0], eye[1]), second(shape[2]))]).tocsr()
 
 
+@lru_cache(maxsize=64)
+def bending_gram(shape: tuple[int, int, int]) -> sp.csr_matrix:
+    """``D^T D`` of :func:`grid_second_differences` (cached per grid shape: the regions of one
+    template come in a few sizes)."""
+    bend = grid_second_differences(shape)
+    return (bend.T @ bend).tocsr()
+
+
 class SpatialField:
     """The smooth fields of space through fixed ``points`` (n, 3): a trilinear grid of node spacing
     ``spacing`` over the points' box, whose nodes ``g`` minimise ``|W g - values|^2 +
@@ -62,9 +72,8 @@ class SpatialField:
         origin = p.min(axis=0) - spacing
         shape = tuple(int(s) for s in np.ceil((p.max(axis=0) + spacing - origin) / spacing).astype(int) + 1)
         self.weights = trilinear_weights(p, origin, spacing, shape)
-        bend = grid_second_differences(shape)
         n = self.weights.shape[1]
-        system = self.weights.T @ self.weights + smoothness * (bend.T @ bend) + 1e-9 * sp.identity(n)
+        system = self.weights.T @ self.weights + smoothness * bending_gram(shape) + 1e-9 * sp.identity(n)
         self._lu = spla.splu(system.tocsc())
 
     def fit(self, values: np.ndarray) -> np.ndarray:

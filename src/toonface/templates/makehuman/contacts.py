@@ -33,11 +33,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
+from toonface.geom.laplacian import adjacency
 from toonface.geom.ramps import smoothstep
 from toonface.geom.spatial_field import SpatialField, smooth_field
 from toonface.landmarks import topology as mpt
-from toonface.templates.makehuman.lips import lip_arcs, lip_gap
+from toonface.templates.makehuman.lips import lip_arcs, lip_gap, visible_faces
 from toonface.types import FaceModel
 
 MOVED_M = 1e-4          # a vertex moved by more than 0.1 mm counts as moved in the report
@@ -45,15 +48,22 @@ MOVED_M = 1e-4          # a vertex moved by more than 0.1 mm counts as moved in 
 
 @dataclass(frozen=True)
 class ContactRegion:
-    """A ball where the template's surfaces touch: the residual is settled within ``core`` of
-    ``centre`` and blended back to the fitted one by ``rim`` (metres); ``spacing`` is the
-    field's grid spacing (detail finer than it is smoothed away)."""
+    """Balls where the template's surfaces touch: values are settled within ``core`` of
+    ``centre`` ((3,), or (k, 3) for a union of balls) and blended back to their own by ``rim``
+    (metres); ``spacing`` is the field's grid spacing (detail finer than it is smoothed away)."""
 
     name: str
     centre: np.ndarray
     core: float
     rim: float
     spacing: float
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """(n,) each point's distance to the nearest centre."""
+        c = np.asarray(self.centre, np.float64).reshape(-1, 3)
+        if len(c) == 1:
+            return np.linalg.norm(points - c[0], axis=1)
+        return cKDTree(c).query(points)[0]
 
 
 MOUTH = dict(core=0.030, rim=0.045, spacing=0.008)      # the lips' contact reaches ~25 mm to each side
@@ -83,10 +93,45 @@ def contact_regions(model: FaceModel, base: np.ndarray, mouth: bool = True,
     return out
 
 
+FOLD_NEAR_M = 0.0025     # two skin points this close in space ...
+FOLD_RINGS = 4           # ... but more than this many edges apart on the mesh lie on two sheets
+FOLD_EYE_RADIUS_M = 0.02  # searched within this of each eye's centre (the lids' folds)
+FOLD = dict(core=0.002, rim=0.005, spacing=0.002)
+
+
+def fold_contacts(model: FaceModel, rest: np.ndarray) -> list[np.ndarray]:
+    """Per eye (left, right; empty ones left out), (k, 3): where two sheets of the outer surface about the eyes touch on ``rest``: the
+    midpoints of skin vertex pairs within :data:`FOLD_NEAR_M` of each other in space but more
+    than :data:`FOLD_RINGS` edges apart (the upper lid's fold over the lid, which the fit
+    tightens on some faces: the sample photo's eyeWideRight lifted the lid through it, 19
+    crossings)."""
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    faces = visible_faces(model)
+    adj = adjacency(len(rest), faces)
+    skin = np.unique(faces)
+    lv = model.landmark_vertices
+    out = []
+    for eye in (mpt.LEFT_EYE, mpt.RIGHT_EYE):
+        centre = rest[weld[lv[eye]]].mean(axis=0)
+        region = skin[np.linalg.norm(rest[skin] - centre, axis=1) < FOLD_EYE_RADIUS_M]
+        pairs = cKDTree(rest[region]).query_pairs(FOLD_NEAR_M, output_type="ndarray")
+        if len(pairs) == 0:
+            continue
+        step = ((adj[region][:, region] + sp.identity(len(region))) > 0).astype(np.float32)
+        reach = sp.identity(len(region), dtype=np.float32, format="csr")
+        for _ in range(FOLD_RINGS):
+            reach = ((reach @ step) > 0).astype(np.float32)
+        apart = np.asarray(reach[pairs[:, 0], pairs[:, 1]]).ravel() == 0
+        p = pairs[apart]
+        if len(p):
+            out.append(0.5 * (rest[region[p[:, 0]]] + rest[region[p[:, 1]]]))
+    return out
+
+
 def settle_residual(base: np.ndarray, residual: np.ndarray, region: ContactRegion) -> np.ndarray:
     """(n, 3) ``residual`` with its values within ``region`` replaced by their smooth field of
     space (fitted on the region's ``base`` positions), blended back towards the rim."""
-    d = np.linalg.norm(base - region.centre, axis=1)
+    d = region.distance(base)
     inside = np.flatnonzero(d < region.rim)
     out = np.array(residual, dtype=np.float64, copy=True)
     if len(inside) == 0:
@@ -137,7 +182,8 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
     """The rig's ``settle_shapes`` step: every shape's displacement (n, 3) within the eye-corner
     regions of ``rest`` (the blinks' :data:`SHAPE_CORNER`: within 2 mm, blended out by 5 mm, so
     they still shut the lids beside the corners; the others' :data:`EYE_CORNER`) and, but for the
-    blinks, the mouth-corner ones (:data:`SHAPE_MOUTH_CORNER`), off the teeth and tongue
+    blinks, the mouth-corner ones (:data:`SHAPE_MOUTH_CORNER`) and the lids' folds
+    (:func:`fold_contacts`), off the teeth and tongue
     (:data:`RIGID_PARTS`), replaced by its smooth field of space, blended back by the rims (one
     factorisation per region and group for all its shapes).  Returns the shapes and the correction record
     (shapes changed, the largest change), or None when nothing changed."""
@@ -156,10 +202,12 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
     # the blinks within the tight corner balls (they must shut beside the corners), every other
     # shape within the rest head's (EYE_CORNER: cheekSquint lifted the lower lid's skin into the
     # upper lid's fold 5 mm beyond the outer corner); the mouth's corners alike for all
+    fold_zone = [ContactRegion("eye_fold", points, **FOLD) for points in fold_contacts(model, rest)]
     for group, corner in ((blinks, SHAPE_CORNER), (~blinks, EYE_CORNER)):
         mouth_corner = SHAPE_MOUTH_CORNER if corner is EYE_CORNER else None
-        for region in contact_regions(model, rest, mouth=False, corner=corner, mouth_corner=mouth_corner):
-            d = np.linalg.norm(base - region.centre, axis=1)
+        zones = contact_regions(model, rest, mouth=False, corner=corner, mouth_corner=mouth_corner)
+        for region in zones + (fold_zone if corner is EYE_CORNER else []):
+            d = region.distance(base)
             inside = np.flatnonzero((d < region.rim) & ~rigid)
             if len(inside) == 0:
                 continue
