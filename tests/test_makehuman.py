@@ -376,19 +376,11 @@ def test_fitted_bust_cap_stays_flat_and_uncrossed(built):
 KNOWN_CROSSING_SHAPES = {"mouthClose", "mouthRollUpper"}
 
 
-def test_mean_head_shapes_do_not_pass_through_themselves():
-    """Every shape of the neutral bust but :data:`KNOWN_CROSSING_SHAPES` is free of surface
-    crossings on its own (before contacts.settle_shapes, lips.ring_pairs and viseme_PP's smaller
-    roll: also cheekPuff 5, cheekSquint 11 and eyeLookDown 11 per side, eyeSquint 2, mouthFunnel
-    22, mouthLeft 26, mouthRight 18, mouthShrugLower 4, viseme_PP 24)."""
-    _data_or_skip()
+def _shapes_crossing(model, avatar) -> set[str]:
+    """The avatar's morph targets that pass its outer surface through itself, each alone."""
     from toonface.geom.intersections import self_intersections
-    from toonface.pipeline import neutral_avatar
     from toonface.templates.makehuman.lips import visible_faces
-    from toonface.templates.registry import get_template
 
-    model = get_template("makehuman").model
-    avatar = neutral_avatar("bust")
     n = len(model.vertices)
     rest = avatar.vertices[:n]
     moving = np.zeros(n, bool)
@@ -397,7 +389,29 @@ def test_mean_head_shapes_do_not_pass_through_themselves():
     faces = visible_faces(model)
     faces = faces[moving[faces].any(axis=1)]
     assert len(self_intersections(rest, faces)) == 0
-    crossing = {name for name, d in avatar.expressions.items() if len(self_intersections(rest + d[:n], faces))}
+    return {name for name, d in avatar.expressions.items() if len(self_intersections(rest + d[:n], faces))}
+
+
+def test_fitted_shapes_do_not_pass_through_themselves(built):
+    """The sample photo's avatar: every shape but :data:`KNOWN_CROSSING_SHAPES` is clean alone
+    (before today's contacts.py steps also cheekSquintRight, eyeLookDown L/R, eyeWideRight 19
+    (its lid lifted through the fold, fold_contacts), mouthFunnel, mouthLeft/Right,
+    mouthShrugLower and viseme_PP)."""
+    avatar, _, model = built
+    crossing = _shapes_crossing(model, avatar)
+    assert crossing <= KNOWN_CROSSING_SHAPES, sorted(crossing - KNOWN_CROSSING_SHAPES)
+
+
+def test_mean_head_shapes_do_not_pass_through_themselves():
+    """Every shape of the neutral bust but :data:`KNOWN_CROSSING_SHAPES` is free of surface
+    crossings on its own (before contacts.settle_shapes, lips.ring_pairs and viseme_PP's smaller
+    roll: also cheekPuff 5, cheekSquint 11 and eyeLookDown 11 per side, eyeSquint 2, mouthFunnel
+    22, mouthLeft 26, mouthRight 18, mouthShrugLower 4, viseme_PP 24)."""
+    _data_or_skip()
+    from toonface.pipeline import neutral_avatar
+    from toonface.templates.registry import get_template
+
+    crossing = _shapes_crossing(get_template("makehuman").model, neutral_avatar("bust"))
     assert crossing <= KNOWN_CROSSING_SHAPES, sorted(crossing - KNOWN_CROSSING_SHAPES)
 
 
