@@ -158,24 +158,23 @@ def test_rest_lips_closed_and_jaw_open_opens_them(built):
 
 def test_keep_expression_keeps_the_fitted_mouth(built):
     """With the expression kept, settle_contacts leaves the mouth as fitted (only the eyes'
-    corners settle) and untangle_mouth may move the skin only about the mouth."""
-    from toonface.templates.makehuman.contacts import EYE_CORNER
+    corners and folds settle) and untangle_mouth may move the skin only about the mouth."""
+    from toonface.templates.makehuman.contacts import FOLD, FOLD_EYE_RADIUS_M
     from toonface.templates.makehuman.lips import UNTANGLE_REGION_M, lip_arcs
 
     _, fit, _ = built
     model = fit.template.model
     rig = fit.template.rig(fit.fine.vertices, fit.observation, fit.coarse, keep_expression=True)
     step = next(c for c in rig.corrections if c["step"] == "settle_contacts")
-    assert "mouth" not in step["regions"] and len(step["regions"]) == 4
+    assert "mouth" not in step["regions"] and sum("corner" in r for r in step["regions"]) == 4
     v = fit.fine.vertices
     moved = np.linalg.norm(rig.neutral - v, axis=1) > 1e-9
     mouth = v[np.concatenate(lip_arcs(model))].mean(axis=0)
     base = fit.coarse.vertices     # the regions are balls on the coarse head
-    corners = base[model.landmark_vertices[[mpt.LEFT_EYE_UPPER[0], mpt.LEFT_EYE_UPPER[-1],
-                                            mpt.RIGHT_EYE_UPPER[0], mpt.RIGHT_EYE_UPPER[-1]]]]
-    near_corner = (np.linalg.norm(base[moved][:, None] - corners[None], axis=2) < EYE_CORNER["rim"]).any(axis=1)
+    eyes = np.array([base[model.landmark_vertices[eye]].mean(axis=0) for eye in (mpt.LEFT_EYE, mpt.RIGHT_EYE)])
+    near_eye = (np.linalg.norm(base[moved][:, None] - eyes[None], axis=2) < FOLD_EYE_RADIUS_M + FOLD["rim"]).any(axis=1)
     near_mouth = np.linalg.norm(v[moved] - mouth, axis=1) < UNTANGLE_REGION_M
-    assert (near_corner | near_mouth).all()
+    assert moved.any() and (near_eye | near_mouth).all()
 
 
 def test_rest_head_does_not_pass_through_itself(built):
@@ -395,7 +394,7 @@ def _shapes_crossing(model, avatar) -> set[str]:
 def test_fitted_shapes_do_not_pass_through_themselves(built):
     """The sample photo's avatar: every shape but :data:`KNOWN_CROSSING_SHAPES` is clean alone
     (before today's contacts.py steps also cheekSquintRight, eyeLookDown L/R, eyeWideRight 19
-    (its lid lifted through the fold, fold_contacts), mouthFunnel, mouthLeft/Right,
+    (its lid lifted through the fold, fold_pairs), mouthFunnel, mouthLeft/Right,
     mouthShrugLower and viseme_PP)."""
     avatar, _, model = built
     crossing = _shapes_crossing(model, avatar)

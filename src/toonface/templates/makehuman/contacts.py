@@ -99,32 +99,43 @@ FOLD_EYE_RADIUS_M = 0.02  # searched within this of each eye's centre (the lids'
 FOLD = dict(core=0.002, rim=0.005, spacing=0.002)
 
 
-def fold_contacts(model: FaceModel, rest: np.ndarray) -> list[np.ndarray]:
-    """Per eye (left, right; empty ones left out), (k, 3): where two sheets of the outer surface about the eyes touch on ``rest``: the
-    midpoints of skin vertex pairs within :data:`FOLD_NEAR_M` of each other in space but more
-    than :data:`FOLD_RINGS` edges apart (the upper lid's fold over the lid, which the fit
-    tightens on some faces: the sample photo's eyeWideRight lifted the lid through it, 19
-    crossings)."""
+def fold_pairs(model: FaceModel, vertices: np.ndarray) -> list[np.ndarray]:
+    """Per eye (left, right), (k, 2) skin vertex pairs (k may be 0) where two sheets of the outer
+    surface about the eyes touch on ``vertices``: within :data:`FOLD_NEAR_M` of each other in
+    space but more than :data:`FOLD_RINGS` edges apart on the mesh (the upper lid's fold over
+    the lid: the fit tightens it on some faces, and the sample photo's eyeWideRight lifted the
+    lid through it, 19 crossings; on toon_pairs 077559 the fold crossed the lid at rest)."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     faces = visible_faces(model)
-    adj = adjacency(len(rest), faces)
+    adj = adjacency(len(vertices), faces)
     skin = np.unique(faces)
     lv = model.landmark_vertices
     out = []
     for eye in (mpt.LEFT_EYE, mpt.RIGHT_EYE):
-        centre = rest[weld[lv[eye]]].mean(axis=0)
-        region = skin[np.linalg.norm(rest[skin] - centre, axis=1) < FOLD_EYE_RADIUS_M]
-        pairs = cKDTree(rest[region]).query_pairs(FOLD_NEAR_M, output_type="ndarray")
+        centre = vertices[weld[lv[eye]]].mean(axis=0)
+        region = skin[np.linalg.norm(vertices[skin] - centre, axis=1) < FOLD_EYE_RADIUS_M]
+        pairs = cKDTree(vertices[region]).query_pairs(FOLD_NEAR_M, output_type="ndarray")
         if len(pairs) == 0:
+            out.append(np.zeros((0, 2), np.int64))
             continue
         step = ((adj[region][:, region] + sp.identity(len(region))) > 0).astype(np.float32)
         reach = sp.identity(len(region), dtype=np.float32, format="csr")
         for _ in range(FOLD_RINGS):
             reach = ((reach @ step) > 0).astype(np.float32)
         apart = np.asarray(reach[pairs[:, 0], pairs[:, 1]]).ravel() == 0
-        p = pairs[apart]
-        if len(p):
-            out.append(0.5 * (rest[region[p[:, 0]]] + rest[region[p[:, 1]]]))
+        out.append(region[pairs[apart]].reshape(-1, 2))
+    return out
+
+
+def fold_regions(model: FaceModel, base: np.ndarray, *found_on: np.ndarray) -> list[ContactRegion]:
+    """The lids' folds found on any of ``found_on`` (a fitted head, its base), one region per
+    eye about the pairs' midpoints on ``base``."""
+    found = [fold_pairs(model, v) for v in found_on]
+    out = []
+    for side, per_eye in zip(("left", "right"), zip(*found)):
+        ids = np.unique(np.vstack(per_eye), axis=0)
+        if len(ids):
+            out.append(ContactRegion(f"{side}_eye_fold", 0.5 * (base[ids[:, 0]] + base[ids[:, 1]]), **FOLD))
     return out
 
 
@@ -152,6 +163,7 @@ def settle_contacts(model: FaceModel, base: np.ndarray, rest: np.ndarray, mouth:
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     reps = np.unique(weld)
     regions = contact_regions(model, base, mouth)
+    regions += fold_regions(model, base, base, rest)
     if not regions:
         return rest, None
     b = np.asarray(base, np.float64)[reps]
@@ -183,7 +195,7 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
     regions of ``rest`` (the blinks' :data:`SHAPE_CORNER`: within 2 mm, blended out by 5 mm, so
     they still shut the lids beside the corners; the others' :data:`EYE_CORNER`) and, but for the
     blinks, the mouth-corner ones (:data:`SHAPE_MOUTH_CORNER`) and the lids' folds
-    (:func:`fold_contacts`), off the teeth and tongue
+    (:func:`fold_pairs`), off the teeth and tongue
     (:data:`RIGID_PARTS`), replaced by its smooth field of space, blended back by the rims (one
     factorisation per region and group for all its shapes).  Returns the shapes and the correction record
     (shapes changed, the largest change), or None when nothing changed."""
@@ -202,7 +214,7 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
     # the blinks within the tight corner balls (they must shut beside the corners), every other
     # shape within the rest head's (EYE_CORNER: cheekSquint lifted the lower lid's skin into the
     # upper lid's fold 5 mm beyond the outer corner); the mouth's corners alike for all
-    fold_zone = [ContactRegion("eye_fold", points, **FOLD) for points in fold_contacts(model, rest)]
+    fold_zone = fold_regions(model, rest, rest)
     for group, corner in ((blinks, SHAPE_CORNER), (~blinks, EYE_CORNER)):
         mouth_corner = SHAPE_MOUTH_CORNER if corner is EYE_CORNER else None
         zones = contact_regions(model, rest, mouth=False, corner=corner, mouth_corner=mouth_corner)
