@@ -54,6 +54,12 @@ HANG_COVER = 0.6             # of the rows from the eyes down to the split: hair
 STRAND_WIDTH = 0.1           # of the face width: hair inside the face oval thinner than this is a strand, not a fringe
 LOCK_WIDTH = 0.15           # of the face width: hanging hair narrower than this is an edge, not a lock
 NECK_HALF_WIDTH = 0.25       # of the face width: no hair hangs in front of the neck's middle
+EAR_SIDES = (mpt.FACE_OVAL[24:31], mpt.FACE_OVAL[6:13])   # the oval's sides from the brows (162, 389) to the
+                             # nose's base (172, 397): the ears sit beside them
+EAR_WIDTH = 0.22             # of the face width: the ear zone reaches this far out beside the oval's widest point
+EAR_REACH = 0.15             # of the face height: hair over an ear continues at least this far below the zone
+EAR_HIDDEN_TURN = 0.1        # of the face width: the nose tip this far from the middle towards a side hides that ear
+EAR_COVER = 0.9              # of a zone column and its reach: hair there for the column's zone pixels to be hair
 
 
 @dataclass(frozen=True)
@@ -267,6 +273,57 @@ def hanging_hair(head_hair: np.ndarray, cand: np.ndarray, split: int, eye_row: i
     return out
 
 
+def ear_zones(lm: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(h, w) bool: where the ears sit, beside the face oval between the brows' and the nose base's
+    height (:data:`EAR_SIDES`), out to :data:`EAR_WIDTH` face widths beyond the oval's widest point
+    on that side (along the face's own left-right axis, so a rolled head's zones roll with it).
+    A head turned so that its nose tip lies more than :data:`EAR_HIDDEN_TURN` face widths towards
+    one side hides that side's ear behind the head: beside that cheek is hair or background, so
+    that side has no zone."""
+    axis = lm[454, :2] - lm[234, :2]
+    fw = float(np.linalg.norm(axis))
+    out = np.zeros(shape, bool)
+    if fw < 1e-6:
+        return out
+    axis = axis / fw
+    centre = 0.5 * (lm[454, :2] + lm[234, :2])
+    turn = float((lm[mpt.NOSE_TIP, :2] - centre) @ axis) / fw     # 0 frontal, +-0.5 the nose at a side
+    for side, sign in zip(EAR_SIDES, (-1.0, 1.0)):
+        if sign * turn > EAR_HIDDEN_TURN:
+            continue                           # the head turns away on this side: its ear is behind it
+        inner = lm[side, :2]
+        reach = float(np.max(sign * (inner - centre) @ axis)) + EAR_WIDTH * fw
+        outer = inner + (reach - sign * (inner - centre) @ axis)[:, None] * sign * axis[None, :]
+        out |= _polygon_mask(shape, np.concatenate([inner, outer[::-1]]))
+    return out
+
+
+def ear_prior(mask: np.ndarray, cand: np.ndarray, zones: np.ndarray, oval: np.ndarray, reach: int,
+              min_width: int) -> np.ndarray:
+    """``mask`` without what it holds of the ear ``zones`` (:func:`ear_zones`) in the columns where
+    the hair does not pass the ear: a zone column keeps its hair only when ``mask`` or ``cand``
+    (the hair-coloured pixels, also below the nose) covers at least :data:`EAR_COVER` of it from
+    the row above the zone (outside the face ``oval``) down to ``reach`` rows below it.  Hair over
+    an ear falls from the head's hair past the lobe (a bob, long hair); a shadowed or dark ear
+    under a short cut, and the shadow behind it, are the hair's colour and touch the hair above
+    the ear, but end at the lobe, over the neck or the background.  Passing columns narrower
+    than ``min_width`` together are dropped too."""
+    cols = zones.any(axis=0)
+    if not cols.any():
+        return mask
+    h = mask.shape[0]
+    rows = np.arange(h)[:, None]
+    top = np.where(cols, np.argmax(zones, axis=0), h)
+    bottom = np.where(cols, h - 1 - np.argmax(zones[::-1], axis=0), -1)
+    span = (rows >= top - 1) & (rows <= bottom + reach) & cols[None, :] & ~(oval & ~zones)
+    hair = mask | cand
+    passes = ((hair & span).sum(axis=0) >= EAR_COVER * span.sum(axis=0)) & cols
+    # hair passing an ear is a lock, not a line of columns (a collar's edge, the neck's shadow)
+    passes = cv2.morphologyEx(passes.astype(np.uint8)[None, :], cv2.MORPH_OPEN,
+                              np.ones((1, max(1, min_width)), np.uint8))[0].astype(bool)
+    return mask & ~(zones & ~passes[None, :])
+
+
 def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarray | None = None) -> HairRegion | None:
     """The hair region of ``image`` (h, w, 3 uint8) about the face whose landmarks (478, 2|3, image
     pixels) are ``landmarks``, inside ``person_mask`` (h, w float, or None: an ellipse about the
@@ -316,10 +373,13 @@ def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarr
     fillable = ((d_skin > MIN_SKIN_DISTANCE) | (rows < top - FOREHEAD_KEEP * fh)) & (rows < split)
     mask = fill_columns(mask, oval, fillable)
     mask = fill_holes(mask) & person & ~face
+    # beside the face, the ears: hair only where it passes them
+    lock = max(3, int(round(LOCK_WIDTH * fw)))
+    mask = ear_prior(mask, cand, ear_zones(lm, (h, w)), oval, int(round(EAR_REACH * fh)), lock)
     # below it, only hair that hangs from the head's (long hair), beside the neck
     neck = (cx - NECK_HALF_WIDTH * fw, cx + NECK_HALF_WIDTH * fw)
     eye_row = int(round(float(lm[np.concatenate([mpt.RIGHT_EYE, mpt.LEFT_EYE]), 1].mean())))
-    mask |= hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=max(3, int(round(LOCK_WIDTH * fw))))
+    mask |= hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=lock)
     mask = fill_holes(mask) & person & ~face
     mask = drop_forehead_strands(mask, oval, int(round(STRAND_WIDTH * fw)))
     oval_area = float(oval.sum())
