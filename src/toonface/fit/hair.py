@@ -54,7 +54,7 @@ HANG_COVER = 0.6             # of the rows from the eyes down to the split: hair
 STRAND_WIDTH = 0.1           # of the face width: hair inside the face oval thinner than this is a strand, not a fringe
 LOCK_WIDTH = 0.15           # of the face width: hanging hair narrower than this is an edge, not a lock
 NECK_HALF_WIDTH = 0.25       # of the face width: no hair hangs in front of the neck's middle
-EAR_SIDES = (mpt.FACE_OVAL[24:31], mpt.FACE_OVAL[6:13])   # the oval's sides from the brows (162, 389) to the
+EAR_SIDES = (mpt.FACE_OVAL[24:32], mpt.FACE_OVAL[5:13])   # the oval's sides from the brows (21, 251) to the
                              # nose's base (172, 397): the ears sit beside them
 EAR_WIDTH = 0.22             # of the face width: the ear zone reaches this far out beside the oval's widest point
 EAR_REACH = 0.15             # of the face height: hair over an ear continues at least this far below the zone
