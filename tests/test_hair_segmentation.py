@@ -19,12 +19,19 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 from conftest import EVALDATA, khronos_report, require
 from hair_helpers import LONG, LONG_BELOW_CHIN, NECK_HAIR_MAX, SHORT, SIZE, hair_length, makehuman_avatar
+from scipy import ndimage
 
+from toonface.fit.hair import ear_zones, hair_region, segment_hair
 from toonface.io.image import load_image
+from toonface.landmarks import topology as mpt
+
+EAR_SHORT_MAX = 0.05      # of a seen ear zone (fit/hair.ear_zones): at most this is hair under a short cut
+EAR_LONG_MIN = 0.6        # ... at least this under long hair (measured 0.65 to 0.97)
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +73,121 @@ def test_long_hair_hangs_past_the_chin_beside_the_neck(observed, style):
             bad.append(f"{rel}: lowest hair {low if low is None else round(low, 2)} face heights under the chin, "
                        f"neck {neck:.2f} hair")
     assert not bad, "long hair came out short (or over the neck):\n" + "\n".join(bad)
+
+
+def _ear_zone_shares(mask, landmarks):
+    """The hair share of each ear zone the face shows (one per side; the far side of a turned head has none)."""
+    labels, n = ndimage.label(ear_zones(landmarks[:, :2], mask.shape))
+    return [float(mask[labels == i].mean()) for i in range(1, n + 1)]
+
+
+@pytest.mark.parametrize("style", ["toon", "none"])
+def test_ears_are_hair_only_under_long_hair(observed, style):
+    """fit/hair.ear_prior: beside the face at ear height, short cuts show ears (lit, shadowed or
+    dark: 077559's shadowed ear and the wall's shadow behind it gave its 3D hair a flap), long
+    hair covers them.  Before the prior 11 of the 13 short portraits had more than 5 % of an ear
+    zone as hair on the photo path (077559: 52 %)."""
+    bad = []
+    for rel in SHORT + LONG:
+        pixels, obs = observed[rel][style]
+        region = hair_region(pixels, obs)
+        shares = _ear_zone_shares(region.mask, obs.landmarks)
+        if rel in SHORT and any(s > EAR_SHORT_MAX for s in shares):
+            bad.append(f"{rel} (short): ear zones {[round(s, 2) for s in shares]} hair")
+        if rel in LONG and any(s < EAR_LONG_MIN for s in shares):
+            bad.append(f"{rel} (long): ear zones {[round(s, 2) for s in shares]} hair")
+    assert not bad, "\n".join(bad)
+
+
+def _synthetic_portrait(lm: np.ndarray, hair_to: float | None, size: int = 512):
+    """A flat portrait about the landmarks ``lm`` (478, 2): grey background, skin face and neck,
+    a blue top, dark brown hair over the head down to the brows beside the face (``hair_to``
+    None) or falling beside it to ``hair_to`` face heights below the chin, and on each side a
+    shadowed ear (a dark ellipse, near the hair's colour) beside the face oval from just above
+    the brows to the nose's base, its top under the hair.  Returns (image, person mask, the ears'
+    visible pixels, the hair's pixels beside the face at ear height)."""
+    hair_c, ear_c, skin_c, top_c = (58, 40, 30), (84, 58, 46), (212, 168, 140), (70, 90, 150)
+    img = np.full((size, size, 3), 228, np.uint8)
+    person = np.zeros((size, size), np.uint8)
+    oval = np.round(lm[mpt.FACE_OVAL]).astype(np.int32).reshape(-1, 1, 2)
+    fw, fh = np.ptp(lm[:, 0]), np.ptp(lm[:, 1])
+    cx, chin = lm[:, 0].min() + 0.5 * fw, lm[mpt.CHIN, 1]
+    brow = lm[np.concatenate([mpt.RIGHT_BROW, mpt.LEFT_BROW]), 1].min()
+    for box, colour in ((((cx - 0.3 * fw, chin - 0.2 * fh), (cx + 0.3 * fw, size)), skin_c),
+                        (((cx - 1.2 * fw, chin + 0.35 * fh), (cx + 1.2 * fw, size)), top_c)):
+        p0, p1 = (tuple(int(v) for v in p) for p in box)
+        cv2.rectangle(img, p0, p1, colour, -1)
+        cv2.rectangle(person, p0, p1, 1, -1)
+    head = (int(cx), int(0.5 * (lm[234, 1] + lm[454, 1])))
+    axes = (int(0.62 * fw), int(0.95 * fh))
+    hair = np.zeros((size, size), np.uint8)
+    cv2.ellipse(hair, head, axes, 0, 0, 360, 1, -1)
+    hair[int(brow):] = 0
+    if hair_to is not None:
+        for s in (-1, 1):
+            xa, xb = sorted((int(cx + s * 0.3 * fw), int(cx + s * 0.75 * fw)))
+            cv2.rectangle(hair, (xa, head[1] - axes[1] // 2), (xb, int(chin + hair_to * fh)), 1, -1)
+    ears = np.zeros((size, size), np.uint8)
+    top, bottom = brow - 0.05 * fh, lm[2, 1]
+    for i, s in ((234, -1), (454, 1)):
+        cv2.ellipse(ears, (int(lm[i, 0] + s * 0.08 * fw), int(0.5 * (top + bottom))),
+                    (int(0.08 * fw), int(0.5 * (bottom - top))), 0, 0, 360, 1, -1)
+    img[ears > 0] = ear_c
+    img[hair > 0] = hair_c
+    cv2.fillPoly(img, [oval], skin_c)
+    person |= hair | ears
+    cv2.fillPoly(person, [oval], 1)
+    face = np.zeros((size, size), np.uint8)
+    cv2.fillPoly(face, [oval], 1)
+    rows = np.arange(size)[:, None]
+    beside = (hair > 0) & (rows > brow) & (rows < lm[2, 1]) & (face == 0)
+    return img, person.astype(np.float32), (ears > 0) & (hair == 0), beside
+
+
+@pytest.fixture(scope="module")
+def sample_landmarks():
+    """The sample portrait's 478 landmarks at 512 px (pixels, x y)."""
+    pytest.importorskip("mediapipe")
+    import toonface
+    from toonface.landmarks.detect import detect_face
+
+    obs, _ = detect_face(toonface.sample_portrait(512))
+    return obs.landmarks[:, :2]
+
+
+@pytest.mark.parametrize("hair_to", [None, 0.0, 0.5], ids=["short", "bob", "long"])
+def test_a_dark_ear_is_hair_only_when_the_hair_passes_it(sample_landmarks, hair_to):
+    """fit/hair.ear_prior on a drawn portrait: a shadowed ear the hair's colour beside the face,
+    its top under a short cut, is not hair (without the prior 99 % of it was); hair falling over
+    the ears to the chin (a bob) or past it is hair beside the face at ear height."""
+    img, person, ears, beside = _synthetic_portrait(sample_landmarks, hair_to)
+    region = segment_hair(img, sample_landmarks, person)
+    assert region is not None
+    if hair_to is None:
+        assert ears.sum() > 2000
+        assert region.mask[ears].mean() < 0.1, f"{region.mask[ears].mean():.2f} of the ears taken as hair"
+        assert region.bottom_px.max() < sample_landmarks[2, 1] - 0.1 * np.ptp(sample_landmarks[:, 1])
+    else:
+        assert beside.sum() > 4000
+        assert region.mask[beside].mean() > 0.9, f"{region.mask[beside].mean():.2f} of the hair over the ears kept"
+
+
+def test_a_turned_heads_far_ear_has_no_zone(sample_landmarks):
+    """fit/hair.ear_zones: one zone each side of a frontal face, about a fifth of a face width
+    beyond the oval at ear height; with the nose tip moved a fifth of the face width towards
+    the image's right (the head turned that way), only the near (left) zone is left."""
+    lm = sample_landmarks.copy()
+    zones = ear_zones(lm, (512, 512))
+    labels, n = ndimage.label(zones)
+    assert n == 2
+    fw = lm[454, 0] - lm[234, 0]
+    for i, point in ((1, 234), (2, 454)):
+        xs = np.nonzero(labels == i)[1]
+        side = xs.mean() < lm[mpt.NOSE_TIP, 0]
+        assert (xs.min() < lm[point, 0] - 0.15 * fw) if side else (xs.max() > lm[point, 0] + 0.15 * fw)
+    lm[mpt.NOSE_TIP, 0] += 0.2 * fw
+    turned = ear_zones(lm, (512, 512))
+    assert turned.any() and not turned[:, int(lm[mpt.NOSE_TIP, 0]):].any()
 
 
 def test_person_masks_do_not_share_the_segmenters_buffer():
