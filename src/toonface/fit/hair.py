@@ -59,7 +59,7 @@ EAR_SIDES = (mpt.FACE_OVAL[24:32], mpt.FACE_OVAL[5:13])   # the oval's sides fro
 EAR_WIDTH = 0.22             # of the face width: the ear zone reaches this far out beside the oval's widest point
 EAR_REACH = 0.15             # of the face height: hair over an ear continues at least this far below the zone
 EAR_HIDDEN_TURN = 0.1        # of the face width: the nose tip this far from the middle towards a side hides that ear
-EAR_COVER = 0.9              # of a zone column and its reach: hair there for the column's zone pixels to be hair
+EAR_COVER = 0.9              # of a zone column and its reach: hair there for the hair to pass the ear there
 
 
 @dataclass(frozen=True)
@@ -298,30 +298,32 @@ def ear_zones(lm: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return out
 
 
-def ear_prior(mask: np.ndarray, cand: np.ndarray, zones: np.ndarray, oval: np.ndarray, reach: int,
+def ear_prior(mask: np.ndarray, hanging: np.ndarray, zones: np.ndarray, oval: np.ndarray, reach: int,
               min_width: int) -> np.ndarray:
-    """``mask`` without what it holds of the ear ``zones`` (:func:`ear_zones`) in the columns where
-    the hair does not pass the ear: a zone column keeps its hair only when ``mask`` or ``cand``
-    (the hair-coloured pixels, also below the nose) covers at least :data:`EAR_COVER` of it from
-    the row above the zone (outside the face ``oval``) down to ``reach`` rows below it.  Hair over
-    an ear falls from the head's hair past the lobe (a bob, long hair); a shadowed or dark ear
-    under a short cut, and the shadow behind it, are the hair's colour and touch the hair above
-    the ear, but end at the lobe, over the neck or the background.  Passing columns narrower
-    than ``min_width`` together are dropped too."""
-    cols = zones.any(axis=0)
-    if not cols.any():
+    """``mask`` (the head's hair, above the nose's base) without its hair in each ear zone
+    (:func:`ear_zones`, one per side) that the hair does not pass: a zone column is passed when
+    ``mask`` or ``hanging`` (:func:`hanging_hair` of ``mask``: the locks below the nose's base)
+    covers at least :data:`EAR_COVER` of it from the row above the zone (outside the face
+    ``oval``) down to ``reach`` rows below it, and a zone keeps its hair when at least
+    ``min_width`` adjacent columns of it are passed.  Hair over an ear falls from the head's hair
+    past the lobe (a bob, long hair); a shadowed or dark ear under a short cut, and the shadow
+    behind it, are the hair's colour and touch the hair above the ear, but end at the lobe, over
+    the neck, a collar or the background, from which no hair hangs.  (A whole zone, not column
+    by column: long hair passing the ear often shows the neck's skin under its inner columns.)"""
+    labels, n = ndimage.label(zones)
+    if n == 0:
         return mask
     h = mask.shape[0]
     rows = np.arange(h)[:, None]
+    cols = zones.any(axis=0)
     top = np.where(cols, np.argmax(zones, axis=0), h)
     bottom = np.where(cols, h - 1 - np.argmax(zones[::-1], axis=0), -1)
     span = (rows >= top - 1) & (rows <= bottom + reach) & cols[None, :] & ~(oval & ~zones)
-    hair = mask | cand
-    passes = ((hair & span).sum(axis=0) >= EAR_COVER * span.sum(axis=0)) & cols
-    # hair passing an ear is a lock, not a line of columns (a collar's edge, the neck's shadow)
+    passes = (((mask | hanging) & span).sum(axis=0) >= EAR_COVER * span.sum(axis=0)) & cols
     passes = cv2.morphologyEx(passes.astype(np.uint8)[None, :], cv2.MORPH_OPEN,
                               np.ones((1, max(1, min_width)), np.uint8))[0].astype(bool)
-    return mask & ~(zones & ~passes[None, :])
+    passed = np.unique(labels[:, passes])
+    return mask & ~(zones & ~np.isin(labels, passed[passed > 0]))
 
 
 def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarray | None = None) -> HairRegion | None:
@@ -373,12 +375,14 @@ def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarr
     fillable = ((d_skin > MIN_SKIN_DISTANCE) | (rows < top - FOREHEAD_KEEP * fh)) & (rows < split)
     mask = fill_columns(mask, oval, fillable)
     mask = fill_holes(mask) & person & ~face
-    # beside the face, the ears: hair only where it passes them
-    lock = max(3, int(round(LOCK_WIDTH * fw)))
-    mask = ear_prior(mask, cand, ear_zones(lm, (h, w)), oval, int(round(EAR_REACH * fh)), lock)
-    # below it, only hair that hangs from the head's (long hair), beside the neck
+    # below it, only hair that hangs from the head's (long hair), beside the neck; beside the
+    # face the ears, hair only where the head's hair passes them (hangs on below them)
     neck = (cx - NECK_HALF_WIDTH * fw, cx + NECK_HALF_WIDTH * fw)
     eye_row = int(round(float(lm[np.concatenate([mpt.RIGHT_EYE, mpt.LEFT_EYE]), 1].mean())))
+    lock = max(3, int(round(LOCK_WIDTH * fw)))
+    hanging = hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=lock)
+    mask = ear_prior(mask, hanging, ear_zones(lm, (h, w)), oval, int(round(EAR_REACH * fh)),
+                     max(3, int(round(STRAND_WIDTH * fw))))
     mask |= hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=lock)
     mask = fill_holes(mask) & person & ~face
     mask = drop_forehead_strands(mask, oval, int(round(STRAND_WIDTH * fw)))
