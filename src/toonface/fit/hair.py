@@ -18,7 +18,11 @@ There is no hair model in the project; the region comes from what is already det
    the sides of the face, in locks, beside the neck.  A suit, a dark collar or a shadowed neck
    under a short cut is the hair's colour but starts under an ear, the jaw or the background,
    so it is never hair (the old single connected region gave short-haired men in suits
-   shoulder-length hair).
+   shoulder-length hair);
+6. **the ears** (:func:`ear_zones`, :func:`ear_prior`): beside the face between the brows' and
+   the nose base's height the head's hair stays only where it passes the ear, hanging on below
+   it.  A shadowed or dark ear under a short cut is the hair's colour and touches the hair above
+   it, so it came out as hair, and the 3D hair got a flap at ear height.
 
 :func:`hair_region` is what the templates call: the cartoon's drawn hair when the stylizer drew
 one (it is :func:`segment_hair` run on the warped photo, so the 2D and the 3D hair agree), else
