@@ -305,29 +305,35 @@ def ear_zones(lm: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 def ear_prior(mask: np.ndarray, hanging: np.ndarray, zones: np.ndarray, oval: np.ndarray, reach: int,
               min_width: int) -> np.ndarray:
     """``mask`` (the head's hair, above the nose's base) without its hair in each ear zone
-    (:func:`ear_zones`, one per side) that the hair does not pass: a zone column is passed when
-    ``mask`` or ``hanging`` (:func:`hanging_hair` of ``mask``: the locks below the nose's base)
-    covers at least :data:`EAR_COVER` of it from the row above the zone (outside the face
-    ``oval``) down to ``reach`` rows below it, and a zone keeps its hair when at least
-    ``min_width`` adjacent columns of it are passed.  Hair over an ear falls from the head's hair
-    past the lobe (a bob, long hair); a shadowed or dark ear under a short cut, and the shadow
-    behind it, are the hair's colour and touch the hair above the ear, but end at the lobe, over
-    the neck, a collar or the background, from which no hair hangs.  (A whole zone, not column
-    by column: long hair passing the ear often shows the neck's skin under its inner columns.)"""
-    labels, n = ndimage.label(zones)
-    if n == 0:
+    (:func:`ear_zones`: a run of adjacent columns on each side) that the hair does not pass.  A
+    zone column is passed when ``mask`` or ``hanging`` (:func:`hanging_hair` of ``mask``: the
+    locks below the nose's base) covers at least :data:`EAR_COVER` of it from the row above the
+    zone (outside the face ``oval``) down to ``reach`` rows below it; a zone keeps its hair when
+    at least ``min_width`` adjacent columns of it are passed.  Hair over an ear falls from the
+    head's hair past the lobe (a bob, long hair); a shadowed or dark ear under a short cut, and
+    the shadow behind it, are the hair's colour and touch the hair above the ear, but end at the
+    lobe, over the neck, a collar or the background, from which no hair hangs.  (A whole zone,
+    not column by column: long hair passing the ear often shows the neck's skin under its inner
+    columns.)"""
+    xs = np.flatnonzero(zones.any(axis=0))
+    if len(xs) == 0:
         return mask
-    h = mask.shape[0]
-    rows = np.arange(h)[:, None]
-    cols = zones.any(axis=0)
-    top = np.where(cols, np.argmax(zones, axis=0), h)
-    bottom = np.where(cols, h - 1 - np.argmax(zones[::-1], axis=0), -1)
-    span = (rows >= top - 1) & (rows <= bottom + reach) & cols[None, :] & ~(oval & ~zones)
-    passes = (((mask | hanging) & span).sum(axis=0) >= EAR_COVER * span.sum(axis=0)) & cols
-    passes = cv2.morphologyEx(passes.astype(np.uint8)[None, :], cv2.MORPH_OPEN,
-                              np.ones((1, max(1, min_width)), np.uint8))[0].astype(bool)
-    passed = np.unique(labels[:, passes])
-    return mask & ~(zones & ~np.isin(labels, passed[passed > 0]))
+    h, w = mask.shape
+    top, bottom = np.argmax(zones[:, xs], axis=0), h - 1 - np.argmax(zones[::-1, xs], axis=0)
+    r0, r1 = max(0, int(top.min()) - 1), min(h, int(bottom.max()) + reach + 1)
+    rows = np.arange(r0, r1)[:, None]
+    zone = zones[r0:r1, xs]
+    span = (rows >= top - 1) & (rows <= bottom + reach) & ~(oval[r0:r1, xs] & ~zone)
+    hair = (mask[r0:r1, xs] | hanging[r0:r1, xs]) & span
+    passes = np.zeros(w, np.uint8)
+    passes[xs] = hair.sum(axis=0) >= EAR_COVER * span.sum(axis=0)
+    passes = cv2.morphologyEx(passes[None, :], cv2.MORPH_OPEN, np.ones((1, max(1, min_width)), np.uint8))[0]
+    # the zones are the runs of adjacent columns (one a side): a run with a passed column keeps its hair
+    run = np.cumsum(np.diff(xs, prepend=xs[0]) > 1)
+    kept = np.isin(run, run[passes[xs] > 0])
+    out = mask.copy()
+    out[:, xs[~kept]] &= ~zones[:, xs[~kept]]
+    return out
 
 
 def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarray | None = None) -> HairRegion | None:
@@ -385,9 +391,11 @@ def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarr
     eye_row = int(round(float(lm[np.concatenate([mpt.RIGHT_EYE, mpt.LEFT_EYE]), 1].mean())))
     lock = max(3, int(round(LOCK_WIDTH * fw)))
     hanging = hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=lock)
-    mask = ear_prior(mask, hanging, ear_zones(lm, (h, w)), oval, int(round(EAR_REACH * fh)),
+    head = ear_prior(mask, hanging, ear_zones(lm, (h, w)), oval, int(round(EAR_REACH * fh)),
                      max(3, int(round(STRAND_WIDTH * fw))))
-    mask |= hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=lock)
+    if not np.array_equal(head, mask):        # an ear taken away: no lock hangs from it either
+        hanging = hanging_hair(head, cand, split, eye_row, neck, gap=k, min_width=lock)
+    mask = head | hanging
     mask = fill_holes(mask) & person & ~face
     mask = drop_forehead_strands(mask, oval, int(round(STRAND_WIDTH * fw)))
     oval_area = float(oval.sum())
