@@ -33,6 +33,8 @@ from toonface.landmarks import topology as mpt
 EAR_SHORT_MAX = 0.05      # of a seen ear zone (fit/hair.ear_zones): at most this is hair under a short cut
 EAR_LONG_MIN = 0.75       # ... at least this under long hair (measured 0.80 to 0.98)
 EAR_SHOWN = {"real_300w_helen_test/3213143311_1.jpg"}   # long hair tucked behind the ear: the ear shows
+EAR_COVERED = {"real_300w_helen_test/3179878396_1.jpg"}  # a short cut over the ears to the lobes: not
+                          # asserted (the prior takes it: hair ending at the lobe does not pass the ear)
 
 
 @pytest.fixture(scope="module")
@@ -86,14 +88,15 @@ def _ear_zone_shares(mask, landmarks):
 def test_ears_are_hair_only_under_long_hair(observed, style):
     """fit/hair.ear_prior: beside the face at ear height, short cuts show ears (lit, shadowed or
     dark: 077559's shadowed ear and the wall's shadow behind it gave its 3D hair a flap), long
-    hair covers them (but where it is tucked behind a shown ear, ``EAR_SHOWN``).  Before the prior
-    each of the 13 short portraits had 14 to 87 % of an ear zone as hair (077559: 48-52 %)."""
+    hair covers them (``EAR_SHOWN`` and ``EAR_COVERED`` are the exceptions looked at).  Before
+    the prior each of the 13 short portraits had 14 to 87 % of an ear zone as hair on either
+    path (077559: 48-52 %)."""
     bad = []
     for rel in SHORT + LONG:
         pixels, obs = observed[rel][style]
         region = hair_region(pixels, obs)
         shares = _ear_zone_shares(region.mask, obs.landmarks)
-        if rel in SHORT and any(s > EAR_SHORT_MAX for s in shares):
+        if rel in SHORT and rel not in EAR_COVERED and any(s > EAR_SHORT_MAX for s in shares):
             bad.append(f"{rel} (short): ear zones {[round(s, 2) for s in shares]} hair")
         if rel in LONG and rel not in EAR_SHOWN and any(s < EAR_LONG_MIN for s in shares):
             bad.append(f"{rel} (long): ear zones {[round(s, 2) for s in shares]} hair")
