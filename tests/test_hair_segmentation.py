@@ -34,7 +34,7 @@ EAR_SHORT_MAX = 0.05      # of a seen ear zone (fit/hair.ear_zones): at most thi
 EAR_LONG_MIN = 0.75       # ... at least this under long hair (measured 0.80 to 0.98)
 EAR_SHOWN = {"real_300w_helen_test/3213143311_1.jpg"}   # long hair tucked behind the ear: the ear shows
 EAR_COVERED = {"real_300w_helen_test/3179878396_1.jpg"}  # a short cut over the ears to the lobes: not
-                          # asserted (the prior takes it: hair ending at the lobe does not pass the ear)
+                          # asserted (one side kept as a bob, the other, narrower against the dark, taken)
 
 
 @pytest.fixture(scope="module")
@@ -159,11 +159,12 @@ def sample_landmarks():
     return obs.landmarks[:, :2]
 
 
-@pytest.mark.parametrize("hair_to", [None, 0.0, 0.5], ids=["short", "bob", "long"])
+@pytest.mark.parametrize("hair_to", [None, -0.45, 0.0, 0.5], ids=["short", "lobes", "chin", "long"])
 def test_a_dark_ear_is_hair_only_when_the_hair_passes_it(sample_landmarks, hair_to):
     """fit/hair.ear_prior on a drawn portrait: a shadowed ear the hair's colour beside the face,
-    its top under a short cut, is not hair (without the prior 99 % of it was); hair falling over
-    the ears to the chin (a bob) or past it is hair beside the face at ear height."""
+    its top under a short cut, is not hair (without the prior 99 % of it was); hair covering the
+    ears to about their lobes (kept by its width: 15 % without ``EAR_MASS``), falling to the chin
+    or past it is hair beside the face at ear height."""
     img, person, ears, beside = _synthetic_portrait(sample_landmarks, hair_to)
     region = segment_hair(img, sample_landmarks, person)
     assert region is not None

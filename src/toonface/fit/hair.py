@@ -20,9 +20,10 @@ There is no hair model in the project; the region comes from what is already det
    so it is never hair (the old single connected region gave short-haired men in suits
    shoulder-length hair);
 6. **the ears** (:func:`ear_zones`, :func:`ear_prior`): beside the face between the brows' and
-   the nose base's height the head's hair stays only where it passes the ear, hanging on below
-   it.  A shadowed or dark ear under a short cut is the hair's colour and touches the hair above
-   it, so it came out as hair, and the 3D hair got a flap at ear height.
+   the nose base's height the head's hair stays only where it covers the ear: hanging on below
+   it, or as wide as a bob over it.  A shadowed or dark ear under a short cut is the hair's
+   colour and touches the hair above it, so it came out as hair, and the 3D hair got a flap at
+   ear height.
 
 :func:`hair_region` is what the templates call: the cartoon's drawn hair when the stylizer drew
 one (it is :func:`segment_hair` run on the warped photo, so the 2D and the 3D hair agree), else
@@ -64,6 +65,7 @@ EAR_WIDTH = 0.22             # of the face width: the ear zone reaches this far 
 EAR_REACH = 0.15             # of the face height: hair over an ear continues at least this far below the zone
 EAR_HIDDEN_TURN = 0.1        # of the face width: the nose tip this far from the middle towards a side hides that ear
 EAR_COVER = 0.9              # of a zone column and its reach: hair there for the hair to pass the ear there
+EAR_MASS = 0.85              # of the zone's width: hair this wide over the ear's upper half covers the ear
 
 
 @dataclass(frozen=True)
@@ -305,16 +307,18 @@ def ear_zones(lm: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 def ear_prior(mask: np.ndarray, hanging: np.ndarray, zones: np.ndarray, oval: np.ndarray, reach: int,
               min_width: int) -> np.ndarray:
     """``mask`` (the head's hair, above the nose's base) without its hair in each ear zone
-    (:func:`ear_zones`: a run of adjacent columns on each side) that the hair does not pass.  A
-    zone column is passed when ``mask`` or ``hanging`` (:func:`hanging_hair` of ``mask``: the
-    locks below the nose's base) covers at least :data:`EAR_COVER` of it from the row above the
-    zone (outside the face ``oval``) down to ``reach`` rows below it; a zone keeps its hair when
-    at least ``min_width`` adjacent columns of it are passed.  Hair over an ear falls from the
-    head's hair past the lobe (a bob, long hair); a shadowed or dark ear under a short cut, and
-    the shadow behind it, are the hair's colour and touch the hair above the ear, but end at the
-    lobe, over the neck, a collar or the background, from which no hair hangs.  (A whole zone,
-    not column by column: long hair passing the ear often shows the neck's skin under its inner
-    columns.)"""
+    (:func:`ear_zones`: a run of adjacent columns on each side) that the hair does not cover.
+    A zone keeps its hair when the hair passes the ear, falling past the lobe: at least
+    ``min_width`` adjacent zone columns each covered at least :data:`EAR_COVER` by ``mask`` or
+    ``hanging`` (:func:`hanging_hair` of ``mask``: the locks below the nose's base) from the row
+    above the zone (outside the face ``oval``) down to ``reach`` rows below it; or when the hair
+    spans the zone's width (at least :data:`EAR_MASS` of it, the median row) over the upper half
+    of the ear's height, a bob covering the ears to the lobes.  A shadowed or dark ear under a
+    short cut, with the shadow behind it, is the hair's colour and touches the hair above it, but
+    it is narrower than the zone (the zone reaches 0.22 face widths beyond the head's widest
+    point) and it ends at the lobe, over the neck, a collar or the background, from which no hair
+    hangs.  (A whole zone, not column by column: long hair passing the ear often shows the neck's
+    skin under its inner columns.)"""
     xs = np.flatnonzero(zones.any(axis=0))
     if len(xs) == 0:
         return mask
@@ -328,9 +332,18 @@ def ear_prior(mask: np.ndarray, hanging: np.ndarray, zones: np.ndarray, oval: np
     passes = np.zeros(w, np.uint8)
     passes[xs] = hair.sum(axis=0) >= EAR_COVER * span.sum(axis=0)
     passes = cv2.morphologyEx(passes[None, :], cv2.MORPH_OPEN, np.ones((1, max(1, min_width)), np.uint8))[0]
-    # the zones are the runs of adjacent columns (one a side): a run with a passed column keeps its hair
+    # the zones are the runs of adjacent columns (one a side): a run with a passed column keeps its
+    # hair, and so does one whose hair spans the zone over the ear's upper half (a bob covering the
+    # ear down to the lobe: an ear, with the shadow beside it, is narrower than the zone)
     run = np.cumsum(np.diff(xs, prepend=xs[0]) > 1)
-    kept = np.isin(run, run[passes[xs] > 0])
+    held = set(run[passes[xs] > 0].tolist())
+    for j in set(run.tolist()) - held:
+        widths = zone[:, run == j].sum(axis=1)
+        ear = np.flatnonzero(widths)
+        upper = ear[len(ear) // 4:max(len(ear) // 4 + 1, len(ear) // 2)]
+        if len(ear) and np.median((mask[r0:r1, xs] & zone)[upper][:, run == j].sum(axis=1) / widths[upper]) >= EAR_MASS:
+            held.add(j)
+    kept = np.isin(run, list(held))
     out = mask.copy()
     out[:, xs[~kept]] &= ~zones[:, xs[~kept]]
     return out
