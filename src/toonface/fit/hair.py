@@ -65,7 +65,7 @@ EAR_WIDTH = 0.22             # of the face width: the ear zone reaches this far 
 EAR_REACH = 0.15             # of the face height: hair over an ear continues at least this far below the zone
 EAR_HIDDEN_TURN = 0.1        # of the face width: the nose tip this far from the middle towards a side hides that ear
 EAR_COVER = 0.9              # of a zone column and its reach: hair there for the hair to pass the ear there
-EAR_MASS = 0.85              # of the zone's width: hair this wide over the ear's upper half covers the ear
+EAR_MASS = 0.85              # of the zone's width: hair this wide over the ear's upper part covers the ear
 
 
 @dataclass(frozen=True)
@@ -312,13 +312,13 @@ def ear_prior(mask: np.ndarray, hanging: np.ndarray, zones: np.ndarray, oval: np
     ``min_width`` adjacent zone columns each covered at least :data:`EAR_COVER` by ``mask`` or
     ``hanging`` (:func:`hanging_hair` of ``mask``: the locks below the nose's base) from the row
     above the zone (outside the face ``oval``) down to ``reach`` rows below it; or when the hair
-    spans the zone's width (at least :data:`EAR_MASS` of it, the median row) over the upper half
-    of the ear's height, a bob covering the ears to the lobes.  A shadowed or dark ear under a
-    short cut, with the shadow behind it, is the hair's colour and touches the hair above it, but
-    it is narrower than the zone (the zone reaches 0.22 face widths beyond the head's widest
-    point) and it ends at the lobe, over the neck, a collar or the background, from which no hair
-    hangs.  (A whole zone, not column by column: long hair passing the ear often shows the neck's
-    skin under its inner columns.)"""
+    spans the zone's width (at least :data:`EAR_MASS` of it, the median row) over the second
+    quarter of the zone's height (the ear's upper part), a bob covering the ears to the lobes.
+    A shadowed or dark ear under a short cut, with the shadow behind it, is the hair's colour and
+    touches the hair above it, but it is narrower than the zone (the zone reaches 0.22 face widths
+    beyond the head's widest point) and it ends at the lobe, over the neck, a collar or the
+    background, from which no hair hangs.  (A whole zone, not column by column: long hair passing
+    the ear often shows the neck's skin under its inner columns.)"""
     xs = np.flatnonzero(zones.any(axis=0))
     if len(xs) == 0:
         return mask
@@ -337,11 +337,12 @@ def ear_prior(mask: np.ndarray, hanging: np.ndarray, zones: np.ndarray, oval: np
     # ear down to the lobe: an ear, with the shadow beside it, is narrower than the zone)
     run = np.cumsum(np.diff(xs, prepend=xs[0]) > 1)
     held = set(run[passes[xs] > 0].tolist())
+    inside = mask[r0:r1, xs] & zone
     for j in set(run.tolist()) - held:
         widths = zone[:, run == j].sum(axis=1)
-        ear = np.flatnonzero(widths)
-        upper = ear[len(ear) // 4:max(len(ear) // 4 + 1, len(ear) // 2)]
-        if len(ear) and np.median((mask[r0:r1, xs] & zone)[upper][:, run == j].sum(axis=1) / widths[upper]) >= EAR_MASS:
+        rows_j = np.flatnonzero(widths)
+        upper = rows_j[len(rows_j) // 4:max(len(rows_j) // 4 + 1, len(rows_j) // 2)]
+        if len(upper) and np.median(inside[upper][:, run == j].sum(axis=1) / widths[upper]) >= EAR_MASS:
             held.add(j)
     kept = np.isin(run, list(held))
     out = mask.copy()
