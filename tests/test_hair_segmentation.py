@@ -191,10 +191,14 @@ def test_a_turned_heads_far_ear_has_no_zone(sample_landmarks):
     labels, n = ndimage.label(zones)
     assert n == 2
     fw = lm[454, 0] - lm[234, 0]
-    for i, point in ((1, 234), (2, 454)):
-        xs = np.nonzero(labels == i)[1]
-        side = xs.mean() < lm[mpt.NOSE_TIP, 0]
-        assert (xs.min() < lm[point, 0] - 0.15 * fw) if side else (xs.max() > lm[point, 0] + 0.15 * fw)
+    sides = sorted((np.nonzero(labels == i)[1] for i in (1, 2)), key=np.mean)
+    for xs, point, out in zip(sides, (234, 454), (-1, 1)):
+        assert out * ((xs.min() if out < 0 else xs.max()) - lm[point, 0]) > 0.15 * fw   # out beside the face
+    face = np.zeros((512, 512), np.uint8)
+    cv2.fillPoly(face, [np.round(lm[mpt.FACE_OVAL]).astype(np.int32).reshape(-1, 1, 2)], 1)
+    assert not (zones & cv2.erode(face, np.ones((5, 5), np.uint8)).astype(bool)).any()       # not over it
+    ys = np.nonzero(zones)[0]
+    assert ys.min() < lm[np.concatenate([mpt.RIGHT_BROW, mpt.LEFT_BROW]), 1].max() and ys.max() > lm[2, 1]
     lm[mpt.NOSE_TIP, 0] += 0.2 * fw
     turned = ear_zones(lm, (512, 512))
     assert turned.any() and not turned[:, int(lm[mpt.NOSE_TIP, 0]):].any()
