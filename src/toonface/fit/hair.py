@@ -65,7 +65,8 @@ EAR_WIDTH = 0.22             # of the face width: the ear zone reaches this far 
 EAR_REACH = 0.15             # of the face height: hair over an ear continues at least this far below the zone
 EAR_HIDDEN_TURN = 0.1        # of the face width: the nose tip this far from the middle towards a side hides that ear
 EAR_COVER = 0.9              # of a zone column and its reach: hair there for the hair to pass the ear there
-EAR_MASS = 0.85              # of the zone's width: hair this wide over the ear's upper part covers the ear
+EAR_MASS = 0.78              # of the zone's width: hair this wide over the ear's upper part covers the ear (measured:
+                             # ears with what lies beside them 0.20-0.76, bobs 0.80-0.98: the sample's warped, drawn)
 
 
 @dataclass(frozen=True)
