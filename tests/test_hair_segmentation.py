@@ -154,14 +154,38 @@ def _synthetic_portrait(lm: np.ndarray, hair_to: float | None, size: int = 512):
 
 
 @pytest.fixture(scope="module")
-def sample_landmarks():
-    """The sample portrait's 478 landmarks at 512 px (pixels, x y)."""
+def sample_observed():
+    """The sample portrait at 512 px and its observation."""
     pytest.importorskip("mediapipe")
     import toonface
     from toonface.landmarks.detect import detect_face
 
-    obs, _ = detect_face(toonface.sample_portrait(512))
-    return obs.landmarks[:, :2]
+    image = toonface.sample_portrait(512)
+    obs, _ = detect_face(image)
+    return image.pixels, obs
+
+
+@pytest.fixture(scope="module")
+def sample_landmarks(sample_observed):
+    """The sample portrait's 478 landmarks at 512 px (pixels, x y)."""
+    return sample_observed[1].landmarks[:, :2]
+
+
+def test_the_samples_bob_covers_its_ears(sample_observed):
+    """The sample's bob covers her ears to about the lobes (it ends above the zones' lower half):
+    fit/hair.ear_prior keeps it, in the photo, in the cartoon's hair (its warp) and with
+    ``--exaggerate 1``'s stronger warp (there its hair spans 0.82 of a zone's width over the ear's
+    upper part, just above ``EAR_MASS``)."""
+    from toonface.stylize.styles import stylize
+
+    pixels, obs = sample_observed
+    cases = {"photo": (segment_hair(pixels, obs.landmarks, obs.person_mask).mask, obs.landmarks)}
+    for strength in (0.5, 1.0):
+        styled = stylize(pixels, obs.landmarks, "toon", exaggerate=strength, person_mask=obs.person_mask)
+        cases[f"cartoon {strength}"] = (styled.hair_mask, styled.landmarks)
+    for name, (mask, landmarks) in cases.items():
+        shares = _ear_zone_shares(mask, landmarks)
+        assert len(shares) == 2 and min(shares) > 0.35, f"{name}: ear zones {[round(s, 2) for s in shares]} hair"
 
 
 @pytest.mark.parametrize("hair_to", [None, -0.45, 0.0, 0.5], ids=["short", "lobes", "chin", "long"])
