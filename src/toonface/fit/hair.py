@@ -18,7 +18,12 @@ There is no hair model in the project; the region comes from what is already det
    the sides of the face, in locks, beside the neck.  A suit, a dark collar or a shadowed neck
    under a short cut is the hair's colour but starts under an ear, the jaw or the background,
    so it is never hair (the old single connected region gave short-haired men in suits
-   shoulder-length hair).
+   shoulder-length hair);
+6. **the ears** (:func:`ear_zones`, :func:`ear_prior`): beside the face between the brows' and
+   the nose base's height the head's hair stays only where it covers the ear: hanging on below
+   it, or as wide as a bob over it.  A shadowed or dark ear under a short cut is the hair's
+   colour and touches the hair above it, so it came out as hair, and the 3D hair got a flap at
+   ear height.
 
 :func:`hair_region` is what the templates call: the cartoon's drawn hair when the stylizer drew
 one (it is :func:`segment_hair` run on the warped photo, so the 2D and the 3D hair agree), else
@@ -54,6 +59,14 @@ HANG_COVER = 0.6             # of the rows from the eyes down to the split: hair
 STRAND_WIDTH = 0.1           # of the face width: hair inside the face oval thinner than this is a strand, not a fringe
 LOCK_WIDTH = 0.15           # of the face width: hanging hair narrower than this is an edge, not a lock
 NECK_HALF_WIDTH = 0.25       # of the face width: no hair hangs in front of the neck's middle
+EAR_SIDES = (mpt.FACE_OVAL[24:32], mpt.FACE_OVAL[5:13])   # the oval's sides from the brows (21, 251) to the
+                             # nose's base (172, 397): the ears sit beside them
+EAR_WIDTH = 0.22             # of the face width: the ear zone reaches this far out beside the oval's widest point
+EAR_REACH = 0.15             # of the face height: hair over an ear continues at least this far below the zone
+EAR_HIDDEN_TURN = 0.1        # of the face width: the nose tip this far from the middle towards a side hides that ear
+EAR_COVER = 0.9              # of a zone column and its reach: hair there for the hair to pass the ear there
+EAR_MASS = 0.78              # of the zone's width: hair this wide over the ear's upper part covers the ear (measured:
+                             # ears with what lies beside them 0.20-0.76, bobs 0.80-0.98: the sample's warped, drawn)
 
 
 @dataclass(frozen=True)
@@ -267,6 +280,77 @@ def hanging_hair(head_hair: np.ndarray, cand: np.ndarray, split: int, eye_row: i
     return out
 
 
+def ear_zones(lm: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(h, w) bool: where the ears sit, beside the face oval between the brows' and the nose base's
+    height (:data:`EAR_SIDES`), out to :data:`EAR_WIDTH` face widths beyond the oval's widest point
+    on that side (along the face's own left-right axis, so a rolled head's zones roll with it).
+    A head turned so that its nose tip lies more than :data:`EAR_HIDDEN_TURN` face widths towards
+    one side hides that side's ear behind the head: beside that cheek is hair or background, so
+    that side has no zone."""
+    axis = lm[454, :2] - lm[234, :2]
+    fw = float(np.linalg.norm(axis))
+    out = np.zeros(shape, bool)
+    if fw < 1e-6:
+        return out
+    axis = axis / fw
+    centre = 0.5 * (lm[454, :2] + lm[234, :2])
+    turn = float((lm[mpt.NOSE_TIP, :2] - centre) @ axis) / fw     # 0 frontal, +-0.5 the nose at a side
+    for side, sign in zip(EAR_SIDES, (-1.0, 1.0)):
+        if sign * turn > EAR_HIDDEN_TURN:
+            continue                           # the head turns away on this side: its ear is behind it
+        inner = lm[side, :2]
+        reach = float(np.max(sign * (inner - centre) @ axis)) + EAR_WIDTH * fw
+        outer = inner + (reach - sign * (inner - centre) @ axis)[:, None] * sign * axis[None, :]
+        out |= _polygon_mask(shape, np.concatenate([inner, outer[::-1]]))
+    return out
+
+
+def ear_prior(mask: np.ndarray, hanging: np.ndarray, zones: np.ndarray, oval: np.ndarray, reach: int,
+              min_width: int) -> np.ndarray:
+    """``mask`` (the head's hair, above the nose's base) without its hair in each ear zone
+    (:func:`ear_zones`: a run of adjacent columns on each side) that the hair does not cover.
+    A zone keeps its hair when the hair passes the ear, falling past the lobe: at least
+    ``min_width`` adjacent zone columns each covered at least :data:`EAR_COVER` by ``mask`` or
+    ``hanging`` (:func:`hanging_hair` of ``mask``: the locks below the nose's base) from the row
+    above the zone (outside the face ``oval``) down to ``reach`` rows below it; or when the hair
+    spans the zone's width (at least :data:`EAR_MASS` of it, the median row) over the second
+    quarter of the zone's height (the ear's upper part), a bob covering the ears to the lobes.
+    A shadowed or dark ear under a short cut, with the shadow behind it, is the hair's colour and
+    touches the hair above it, but it is narrower than the zone (the zone reaches 0.22 face widths
+    beyond the head's widest point) and it ends at the lobe, over the neck, a collar or the
+    background, from which no hair hangs.  (A whole zone, not column by column: long hair passing
+    the ear often shows the neck's skin under its inner columns.)"""
+    xs = np.flatnonzero(zones.any(axis=0))
+    if len(xs) == 0:
+        return mask
+    h, w = mask.shape
+    top, bottom = np.argmax(zones[:, xs], axis=0), h - 1 - np.argmax(zones[::-1, xs], axis=0)
+    r0, r1 = max(0, int(top.min()) - 1), min(h, int(bottom.max()) + reach + 1)
+    rows = np.arange(r0, r1)[:, None]
+    zone = zones[r0:r1, xs]
+    span = (rows >= top - 1) & (rows <= bottom + reach) & ~(oval[r0:r1, xs] & ~zone)
+    hair = (mask[r0:r1, xs] | hanging[r0:r1, xs]) & span
+    passes = np.zeros(w, np.uint8)
+    passes[xs] = hair.sum(axis=0) >= EAR_COVER * span.sum(axis=0)
+    passes = cv2.morphologyEx(passes[None, :], cv2.MORPH_OPEN, np.ones((1, max(1, min_width)), np.uint8))[0]
+    # the zones are the runs of adjacent columns (one a side): a run with a passed column keeps its
+    # hair, and so does one whose hair spans the zone over the ear's upper half (a bob covering the
+    # ear down to the lobe: an ear, with the shadow beside it, is narrower than the zone)
+    run = np.cumsum(np.diff(xs, prepend=xs[0]) > 1)
+    held = set(run[passes[xs] > 0].tolist())
+    inside = mask[r0:r1, xs] & zone
+    for j in set(run.tolist()) - held:
+        widths = zone[:, run == j].sum(axis=1)
+        rows_j = np.flatnonzero(widths)
+        upper = rows_j[len(rows_j) // 4:max(len(rows_j) // 4 + 1, len(rows_j) // 2)]
+        if len(upper) and np.median(inside[upper][:, run == j].sum(axis=1) / widths[upper]) >= EAR_MASS:
+            held.add(j)
+    kept = np.isin(run, list(held))
+    out = mask.copy()
+    out[:, xs[~kept]] &= ~zones[:, xs[~kept]]
+    return out
+
+
 def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarray | None = None) -> HairRegion | None:
     """The hair region of ``image`` (h, w, 3 uint8) about the face whose landmarks (478, 2|3, image
     pixels) are ``landmarks``, inside ``person_mask`` (h, w float, or None: an ellipse about the
@@ -316,10 +400,17 @@ def segment_hair(image: np.ndarray, landmarks: np.ndarray, person_mask: np.ndarr
     fillable = ((d_skin > MIN_SKIN_DISTANCE) | (rows < top - FOREHEAD_KEEP * fh)) & (rows < split)
     mask = fill_columns(mask, oval, fillable)
     mask = fill_holes(mask) & person & ~face
-    # below it, only hair that hangs from the head's (long hair), beside the neck
+    # below it, only hair that hangs from the head's (long hair), beside the neck; beside the
+    # face the ears, hair only where the head's hair passes them (hangs on below them)
     neck = (cx - NECK_HALF_WIDTH * fw, cx + NECK_HALF_WIDTH * fw)
     eye_row = int(round(float(lm[np.concatenate([mpt.RIGHT_EYE, mpt.LEFT_EYE]), 1].mean())))
-    mask |= hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=max(3, int(round(LOCK_WIDTH * fw))))
+    lock = max(3, int(round(LOCK_WIDTH * fw)))
+    hanging = hanging_hair(mask, cand, split, eye_row, neck, gap=k, min_width=lock)
+    head = ear_prior(mask, hanging, ear_zones(lm, (h, w)), oval, int(round(EAR_REACH * fh)),
+                     max(3, int(round(STRAND_WIDTH * fw))))
+    if not np.array_equal(head, mask):        # an ear taken away: no lock hangs from it either
+        hanging = hanging_hair(head, cand, split, eye_row, neck, gap=k, min_width=lock)
+    mask = head | hanging
     mask = fill_holes(mask) & person & ~face
     mask = drop_forehead_strands(mask, oval, int(round(STRAND_WIDTH * fw)))
     oval_area = float(oval.sum())
