@@ -23,7 +23,16 @@ import cv2
 import numpy as np
 import pytest
 from conftest import EVALDATA, khronos_report, require
-from hair_helpers import HELEN, LONG, LONG_BELOW_CHIN, NECK_HAIR_MAX, SHORT, SIZE, hair_length, makehuman_avatar
+from hair_helpers import (
+    HELEN,
+    LONG,
+    LONG_BELOW_CHIN,
+    NECK_HAIR_MAX,
+    SHORT,
+    SIZE,
+    hair_length,
+    makehuman_avatar,
+)
 from scipy import ndimage
 
 from toonface.fit.hair import ear_zones, hair_region, segment_hair

@@ -58,3 +58,14 @@ def test_settle_residual_keeps_contacts_and_leaves_the_rest():
     assert np.abs(out[:n][core] - out[n:][core]).max() < 1e-9
     outside = d >= region.rim
     assert np.array_equal(out[outside], residual[outside])
+
+
+def test_active_second_differences_match_the_full_grid_inside():
+    """On a fully active grid, the active operator is the full one (same rows up to order)."""
+    from toonface.geom.spatial_field import active_second_differences
+
+    shape = (4, 5, 3)
+    full = grid_second_differences(shape)
+    act = active_second_differences(shape, np.ones(int(np.prod(shape)), bool))
+    assert act.shape == full.shape
+    assert np.allclose((act.T @ act).toarray(), (full.T @ full).toarray())

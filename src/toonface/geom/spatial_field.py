@@ -11,8 +11,6 @@ where the template's surfaces touch.
 """
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -51,29 +49,58 @@ def grid_second_differences(shape: tuple[int, int, int]) -> sp.csr_matrix:
                       sp.kron(sp.kron(eye[0], eye[1]), second(shape[2]))]).tocsr()
 
 
-@lru_cache(maxsize=64)
-def bending_gram(shape: tuple[int, int, int]) -> sp.csr_matrix:
-    """``D^T D`` of :func:`grid_second_differences` (cached per grid shape: the regions of one
-    template come in a few sizes)."""
-    bend = grid_second_differences(shape)
-    return (bend.T @ bend).tocsr()
+def active_second_differences(shape: tuple[int, int, int], active: np.ndarray) -> sp.csr_matrix:
+    """(rows, m) the grid's second differences along each axis at the stencils whose three nodes
+    are all ``active`` ((prod(shape),) bool; columns: the active nodes in order).  Zero on any
+    linear field, as :func:`grid_second_differences`, on the active nodes only."""
+    index = np.full(active.size, -1, np.int64)
+    index[active] = np.arange(int(active.sum()))
+    coords = np.stack(np.unravel_index(np.flatnonzero(active), shape), axis=1)
+    rows, cols, vals, r = [], [], [], 0
+    for axis in range(3):
+        lo, hi = coords.copy(), coords.copy()
+        lo[:, axis] -= 1
+        hi[:, axis] += 1
+        inside = (lo[:, axis] >= 0) & (hi[:, axis] < shape[axis])
+        mid = np.flatnonzero(active)[inside]
+        a = index[np.ravel_multi_index(tuple(lo[inside].T), shape)]
+        c = index[np.ravel_multi_index(tuple(hi[inside].T), shape)]
+        ok = (a >= 0) & (c >= 0)
+        k = int(ok.sum())
+        rid = r + np.arange(k)
+        rows += [rid, rid, rid]
+        cols += [a[ok], index[mid[ok]], c[ok]]
+        vals += [np.ones(k), -2.0 * np.ones(k), np.ones(k)]
+        r += k
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(r, int(active.sum())))
 
 
 class SpatialField:
     """The smooth fields of space through fixed ``points`` (n, 3): a trilinear grid of node spacing
     ``spacing`` over the points' box, whose nodes ``g`` minimise ``|W g - values|^2 +
     smoothness |D g|^2`` (``W`` the trilinear weights, ``D`` the grid's second differences).
-    The system depends on the points only, so it is factored once and :meth:`fit` serves any
-    number of value columns.  A linear field is kept exactly, detail finer than about the
-    spacing is smoothed away, and points at one place get one value."""
+    Only the nodes the points touch and their neighbours are unknowns (the points lie on a
+    surface: most of the box's nodes would be empty), so the system is small; it depends on the
+    points only, so it is factored once and :meth:`fit` serves any number of value columns.
+    A linear field is kept exactly, detail finer than about the spacing is smoothed away, and
+    points at one place get one value."""
 
     def __init__(self, points: np.ndarray, spacing: float, smoothness: float = 1.0):
         p = np.asarray(points, np.float64)
-        origin = p.min(axis=0) - spacing
-        shape = tuple(int(s) for s in np.ceil((p.max(axis=0) + spacing - origin) / spacing).astype(int) + 1)
-        self.weights = trilinear_weights(p, origin, spacing, shape)
-        n = self.weights.shape[1]
-        system = self.weights.T @ self.weights + smoothness * bending_gram(shape) + 1e-9 * sp.identity(n)
+        origin = p.min(axis=0) - 2 * spacing
+        shape = tuple(int(s) for s in np.ceil((p.max(axis=0) + 2 * spacing - origin) / spacing).astype(int) + 1)
+        weights = trilinear_weights(p, origin, spacing, shape)
+        touched = np.zeros(int(np.prod(shape)), bool)
+        touched[weights.indices] = True
+        active = touched.reshape(shape).copy()
+        for axis in range(3):        # one node more each way, so every touched node has its stencils
+            active |= np.roll(touched.reshape(shape), 1, axis) | np.roll(touched.reshape(shape), -1, axis)
+        active = active.ravel()
+        self.weights = weights[:, np.flatnonzero(active)].tocsr()
+        bend = active_second_differences(shape, active)
+        m = self.weights.shape[1]
+        system = self.weights.T @ self.weights + smoothness * (bend.T @ bend) + 1e-9 * sp.identity(m)
         self._lu = spla.splu(system.tocsc())
 
     def fit(self, values: np.ndarray) -> np.ndarray:
