@@ -1,32 +1,31 @@
-"""The MakeHuman rig's ``settle_contacts`` step: where hm08's surfaces touch (the closed lips, the
-lids at each eye's corners), the fine fit's residual is made a smooth function of space, so the
-rest head keeps the template's contacts instead of passing through itself.
+"""The MakeHuman rig's contact steps: where hm08's surfaces touch (the closed lips, the lids at
+each eye's corners, the upper lids' folds), displacements are made smooth functions of space, so
+the rest head and its shapes keep the template's contacts instead of passing through themselves.
 
-Why it is needed.  The rest head is the coarse morphable fit without its expression (``base``:
-hm08 plus identity targets, whose lips meet and lids join as MakeHuman modelled them, free of
-crossings) plus the fine fit's residual (``fitted - expression - base``).  That residual is a
-mesh deformation (fit/fine_head.py's Laplacian fit to the photo's landmarks), and it carries what
-the expression fit did not explain: on a smiling, parted mouth it lifts the upper lip and lowers
-the lower lip by up to 10 mm (the sample portrait), and at an eye's corner it pulls the upper lid
-over the lower.  Taking the expression off then leaves the lips apart with their inner rolls
-folded through each other, and the lids crossed at the corners.
+``settle_contacts`` (the rest head).  The rest head is the coarse morphable fit without its
+expression (``base``: hm08 plus identity targets, whose lips meet and lids join as MakeHuman
+modelled them, free of crossings) plus the fine fit's residual (``fitted - expression -
+base``).  That residual is a mesh deformation (fit/fine_head.py's Laplacian fit to the photo's
+landmarks), and it carries what the expression fit did not explain: on a smiling, parted mouth
+it lifts the upper lip and lowers the lower lip by up to 10 mm (the sample portrait), at an
+eye's corner it pulls the upper lid over the lower, and on some faces it presses the upper
+lid's fold through the lid (toon_pairs 077559: 42 crossings).  In each contact region (a ball
+about the mouth's centre, about each eye's two corners, about the folds' touching points) the
+residual is replaced by its fit by a smooth field of space
+(:class:`toonface.geom.spatial_field.SpatialField`), blended back towards the region's rim.
+Coincident points then move alike: the lips stay closed as hm08 closed them, with their rolls,
+the lids join as hm08 joins them, and the broad shape the photo gave (the mouth's width and
+height, the eye's slant) is kept, as the field keeps what is coarser than its spacing.  The
+mouth's region replaces what the ``close_lips`` and ``untangle_mouth`` steps of lips.py did after
+the fact (the sample: 616 vertices moved up to 7.6 mm, then 129 crossings smoothed down to 14);
+with a kept expression (``--keep-expression``) the mouth stays as fitted and only the eyes'
+regions settle.
 
-What it does.  In each contact region (a ball about the mouth's centre, and about each eye's two
-corners) the residual is replaced by its fit by a smooth field of space
-(:func:`toonface.geom.spatial_field.smooth_field`), blended back into the residual towards the
-ball's rim.  Coincident points then move alike: the lips stay closed as hm08 closed them, with
-their rolls, the lids join as hm08 joins them, and the broad shape the photo gave (the mouth's
-width and height, the eye's slant) is kept, as the field keeps what is coarser than its spacing.
-The shapes get the same at the eyes' and the mouth's corners (``settle_shapes``): the lids and
-the lips meet at a point there, and the transferred shapes moved one through the other beside
-it (the sample photo: a blink 7 crossings per eye below the outer corner; mouthLeft 26,
-mouthFunnel 16 at the mouth's corners); each shape's displacement within the corner balls is
-made a smooth field of space, so both sheets move alike where they meet.
-
-The mouth's region replaces what the ``close_lips`` and ``untangle_mouth`` steps of lips.py did
-after the fact (the sample: 616 vertices moved up to 7.6 mm, then 129 crossings smoothed down to
-14); with a kept expression (``--keep-expression``) the mouth stays as fitted and only the eyes'
-corners are settled.
+``settle_shapes`` (the transferred shapes).  The same at the eyes' and the mouth's corners and
+the lids' folds: the sheets meet at a point or a line there, and the transferred shapes moved
+one through the other beside it (the sample photo: a blink 7 crossings per eye below the outer
+corner; mouthLeft 26 and mouthFunnel 16 at the mouth's corners; eyeWideRight 19 through the
+fold), so each shape's displacement there is made a smooth field of space.
 """
 from __future__ import annotations
 
