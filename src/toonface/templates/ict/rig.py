@@ -250,22 +250,31 @@ LID_STRIP_RINGS = 3       # hm08's lid margin is a flat strip three vertex rows 
 LID_GAP_M = 3e-4          # the shut upper strip rests this far above the lower one
 
 
-def lid_margins(model: FaceModel, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Welded ``(upper, lower, corners)`` vertex ids of one eye's lid margins (``side`` "Left" or
-    "Right"): the rim loop ``parts["left_eye_opening"]`` (ordered around the eye) split at its
-    inner and outer corner (its extreme vertices in x) into the upper and the lower arc, each
-    without the corners; None where the model has no such rim (ICT)."""
-    rim = model.parts.get(f"{side.lower()}_eye_opening")
-    if rim is None or len(rim) < 6:
+def split_loop(model: FaceModel, part: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Welded ``(upper, lower, corners)`` vertex ids of a loop part (``model.parts[part]``,
+    ordered round an opening: an eye's rim, the lips' contact ring) split at its extreme
+    vertices in x into the upper and the lower arc, each without the corners; None where the
+    model has no such loop or an arc is empty."""
+    loop = model.parts.get(part)
+    if loop is None or len(loop) < 6:
         return None
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
-    rim = weld[np.asarray(rim)]
-    x = model.vertices[rim, 0]
+    loop = weld[np.asarray(loop)]
+    x = model.vertices[loop, 0]
     i, j = sorted((int(np.argmin(x)), int(np.argmax(x))))
-    arc_a, arc_b = rim[i + 1:j], np.concatenate([rim[j + 1:], rim[:i]])
+    arc_a, arc_b = loop[i + 1:j], np.concatenate([loop[j + 1:], loop[:i]])
+    if len(arc_a) == 0 or len(arc_b) == 0:
+        return None
     y = model.vertices[:, 1]
     upper, lower = (arc_a, arc_b) if y[arc_a].mean() > y[arc_b].mean() else (arc_b, arc_a)
-    return upper, lower, rim[[i, j]]
+    return upper, lower, loop[[i, j]]
+
+
+def lid_margins(model: FaceModel, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Welded ``(upper, lower, corners)`` vertex ids of one eye's lid margins (``side`` "Left" or
+    "Right"): the rim loop ``parts["left_eye_opening"]`` split at its inner and outer corner
+    (:func:`split_loop`); None where the model has no such rim (ICT)."""
+    return split_loop(model, f"{side.lower()}_eye_opening")
 
 
 def _ring_distance(adj, seed: np.ndarray, allowed: np.ndarray, depth: int) -> np.ndarray:

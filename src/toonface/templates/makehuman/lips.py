@@ -14,6 +14,7 @@ import numpy as np
 
 from toonface.geom.intersections import self_intersections, untangle
 from toonface.landmarks import topology as mpt
+from toonface.templates.ict.rig import split_loop
 from toonface.types import FaceModel
 
 UPPER = mpt.INNER_LIPS[19:10:-1]   # 191 80 81 82 13 312 311 310 415: right corner to left
@@ -40,18 +41,10 @@ def ring_pairs(model: FaceModel) -> tuple[np.ndarray, np.ndarray] | None:
     vertices in x into the upper and the lower arc, each upper vertex paired with the lower one
     nearest it in x.  Denser than :func:`lip_arcs`' nine landmark pairs (a rolled lip passed
     through its partner between them); None where the model has no such ring."""
-    ring = model.parts.get("mouth_opening")
-    if ring is None or len(ring) < 6:
+    arcs = split_loop(model, "mouth_opening")
+    if arcs is None:
         return None
-    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
-    ring = weld[np.asarray(ring)]
-    x = model.vertices[ring, 0]
-    i, j = sorted((int(np.argmin(x)), int(np.argmax(x))))
-    arc_a, arc_b = ring[i + 1:j], np.concatenate([ring[j + 1:], ring[:i]])
-    if len(arc_a) == 0 or len(arc_b) == 0:
-        return None
-    y = model.vertices[:, 1]
-    upper, lower = (arc_a, arc_b) if y[arc_a].mean() > y[arc_b].mean() else (arc_b, arc_a)
+    upper, lower, _ = arcs
     nearest = np.abs(model.vertices[upper, 0][:, None] - model.vertices[lower, 0][None]).argmin(axis=1)
     pairs = np.unique(np.column_stack([upper, lower[nearest]]), axis=0)   # one row per pair
     return pairs[:, 0], pairs[:, 1]
