@@ -14,6 +14,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.spatial import cKDTree
+
+from toonface.geom.ramps import smoothstep
 
 
 def trilinear_weights(points: np.ndarray, origin: np.ndarray, spacing: float,
@@ -116,3 +119,33 @@ def smooth_field(points: np.ndarray, values: np.ndarray, spacing: float, smoothn
     if len(points) == 0:
         return np.asarray(values, np.float64).copy()
     return SpatialField(points, spacing, smoothness).fit(values)
+
+
+def settle_in_balls(points: np.ndarray, values: np.ndarray, centres: np.ndarray, core: float, rim: float,
+                    spacing: float, where: np.ndarray | None = None) -> np.ndarray:
+    """``values`` ((n, d) at ``points`` (n, 3), or (k, n, 3): k displacement fields) with those
+    within ``core`` of the nearest of ``centres`` ((3,) or (c, 3)) replaced by their smooth
+    field of space (:class:`SpatialField`, one factorisation for all), blended back to their
+    own by ``rim`` (smoothstep in the distance).  ``where`` (n,) bool: the points that take part
+    (others keep their values and do not enter the fit).  Where two sheets of a surface meet
+    at a point (an eye's or the mouth's corner), their displacements then agree there."""
+    p = np.asarray(points, np.float64)
+    out = np.array(values, dtype=np.float64, copy=True)
+    c = np.asarray(centres, np.float64).reshape(-1, 3)
+    d = np.linalg.norm(p - c[0], axis=1) if len(c) == 1 else cKDTree(c).query(p)[0]
+    take = d < rim
+    if where is not None:
+        take &= np.asarray(where, bool)
+    inside = np.flatnonzero(take)
+    if len(inside) == 0:
+        return out
+    s = smoothstep((rim - d[inside]) / (rim - core))
+    field = SpatialField(p[inside], spacing)
+    if out.ndim == 2:
+        out[inside] = (1.0 - s[:, None]) * out[inside] + s[:, None] * field.fit(out[inside])
+        return out
+    k = out.shape[0]
+    block = out[:, inside].transpose(1, 0, 2).reshape(len(inside), -1)
+    smooth = field.fit(block).reshape(len(inside), k, 3).transpose(1, 0, 2)
+    out[:, inside] = (1.0 - s[None, :, None]) * out[:, inside] + s[None, :, None] * smooth
+    return out

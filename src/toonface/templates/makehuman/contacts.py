@@ -36,8 +36,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from toonface.geom.laplacian import adjacency
-from toonface.geom.ramps import smoothstep
-from toonface.geom.spatial_field import SpatialField, smooth_field
+from toonface.geom.spatial_field import settle_in_balls
 from toonface.landmarks import topology as mpt
 from toonface.templates.makehuman.lips import lip_arcs, lip_gap, visible_faces
 from toonface.types import FaceModel
@@ -138,18 +137,13 @@ def fold_regions(model: FaceModel, base: np.ndarray, *found_on: np.ndarray) -> l
     return out
 
 
-def settle_residual(base: np.ndarray, residual: np.ndarray, region: ContactRegion) -> np.ndarray:
-    """(n, 3) ``residual`` with its values within ``region`` replaced by their smooth field of
-    space (fitted on the region's ``base`` positions), blended back towards the rim."""
-    d = region.distance(base)
-    inside = np.flatnonzero(d < region.rim)
-    out = np.array(residual, dtype=np.float64, copy=True)
-    if len(inside) == 0:
-        return out
-    field = smooth_field(base[inside], residual[inside], region.spacing)
-    s = smoothstep((region.rim - d[inside]) / (region.rim - region.core))[:, None]
-    out[inside] = (1.0 - s) * residual[inside] + s * field
-    return out
+def settle_residual(base: np.ndarray, residual: np.ndarray, region: ContactRegion,
+                    where: np.ndarray | None = None) -> np.ndarray:
+    """``residual`` ((n, 3), or (k, n, 3) shapes) with its values within ``region`` of ``base``
+    replaced by their smooth field of space, blended back towards the rim
+    (:func:`toonface.geom.spatial_field.settle_in_balls`; ``where``: the vertices that take
+    part)."""
+    return settle_in_balls(base, residual, region.centre, region.core, region.rim, region.spacing, where)
 
 
 def settle_contacts(model: FaceModel, base: np.ndarray, rest: np.ndarray, mouth: bool = True
@@ -218,18 +212,10 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
         mouth_corner = SHAPE_MOUTH_CORNER if corner is EYE_CORNER else None
         zones = contact_regions(model, rest, mouth=False, corner=corner, mouth_corner=mouth_corner)
         for region in zones + (fold_zone if corner is EYE_CORNER else []):
-            d = region.distance(base)
-            inside = np.flatnonzero((d < region.rim) & ~rigid)
-            if len(inside) == 0:
-                continue
-            moving = np.flatnonzero(group & (np.abs(disp[:, inside]).max(axis=(1, 2)) > SHAPE_MOVE_M))
-            if len(moving) == 0:
-                continue
-            field = SpatialField(base[inside], region.spacing)
-            values = out[np.ix_(moving, inside)].transpose(1, 0, 2).reshape(len(inside), -1)
-            smooth = field.fit(values).reshape(len(inside), len(moving), 3).transpose(1, 0, 2)
-            s = smoothstep((region.rim - d[inside]) / (region.rim - region.core))[None, :, None]
-            out[np.ix_(moving, inside)] = (1.0 - s) * out[np.ix_(moving, inside)] + s * smooth
+            near = (region.distance(base) < region.rim) & ~rigid
+            moving = np.flatnonzero(group & (np.abs(disp[:, near]).max(axis=(1, 2), initial=0.0) > SHAPE_MOVE_M))
+            if len(moving):
+                out[moving] = settle_residual(base, out[moving], region, where=~rigid)
     change = np.linalg.norm(out - disp, axis=2).max(axis=1)
     changed = [n for n, c in zip(names, change) if c > MOVED_M]
     result = dict(expressions)
