@@ -28,6 +28,7 @@ from toonface.geom.intersections import (
     untangle_start,
 )
 from toonface.geom.laplacian import cached_adjacency, cached_bilaplacian, cached_bilaplacian_solver
+from toonface.geom.spatial_field import settle_in_balls
 from toonface.io.files import cache_dir, load_npz_cache, save_npz_cache
 from toonface.landmarks import topology as mpt
 from toonface.templates.builtin.expressions import (
@@ -149,9 +150,11 @@ def template_gradients(model: FaceModel, shapes: Mapping[str, np.ndarray]) -> So
 
 
 def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[str, np.ndarray],
-                         gradients: SourceGradients | None = None) -> dict[str, np.ndarray]:
+                         gradients: SourceGradients | None = None, corners: bool = False) -> dict[str, np.ndarray]:
     """Paper Eq. 14-16 for all shapes at once: one factorisation for the user's face.
-    ``gradients``: ``template_gradients(model, shapes)`` when the caller has them."""
+    ``gradients``: ``template_gradients(model, shapes)`` when the caller has them.  Then the
+    built-in's contacts: the lids' (``enforce_contacts``), with ``corners`` the lips' corners
+    (``settle_mouth_corners``), and the lips' order (``keep_lips_in_order``, last, so it holds)."""
     names = list(shapes)
     source = np.stack([model.vertices + shapes[n] for n in names])
     system = transfer_system(neutral, model.faces, model.vertices)
@@ -161,6 +164,8 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
         out[name] = d * locality_mask(model, shapes[name])[:, None]
     if model.identity_basis is None and "left_eye_opening" in model.parts:
         out = enforce_contacts(model, neutral, out)
+    if corners and model.identity_basis is None and "mouth_opening" in model.parts:
+        out = settle_mouth_corners(model, neutral, out)
     if model.identity_basis is None and "mouth_opening" in model.parts:
         out = keep_lips_in_order(model, neutral, out)
     normals = np.cross(neutral[model.faces[:, 1]] - neutral[model.faces[:, 0]],
@@ -479,7 +484,7 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
         before = rest
         rest = untangle_rest(model, rest, cavity=True)
         corrections.append(correction_record("untangle_cavity", before, rest))
-    basis = transfer_expressions(model, rest, shapes, template_gradients(model, shapes))
+    basis = transfer_expressions(model, rest, shapes, template_gradients(model, shapes), corners=True)
     if model.identity_basis is None and "mouth_bag" in model.parts and MEND_SHAPES:
         clean: dict = {}
         mended = untangle_shapes(model, rest, basis, shapes, clean=clean)
@@ -494,6 +499,38 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
         corrections.append(shape_corrections("mend_mixes", unfolded, basis))
     full = {n: basis.get(n, np.zeros_like(neutral)) for n in mpt.ARKIT_NAMES}
     return RigResult(rest, full, removed, tuple(c for c in corrections if c))
+
+
+# where the lips meet at each side, every shape's motion is made one smooth field of space
+# (geom/spatial_field.settle_in_balls): within CORNER_CORE_MW of the corner, blended out by
+# CORNER_RIM_MW (mouth widths), on a CORNER_SPACING_MW grid
+CORNER_CORE_MW, CORNER_RIM_MW, CORNER_SPACING_MW = 0.10, 0.24, 0.06
+CORNER_MOVE_M = 1e-5
+
+
+def settle_mouth_corners(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Each shape's displacement about the two inner-lip
+    corners (MediaPipe 78 and 308) made a smooth field of space, so the upper and the lower lip
+    move alike where they meet.  The transferred shapes moved one lip through the other beside
+    the corners (the sample: jawForward 78 crossings, jawRight 48, mouthPressRight 53,
+    mouthRollUpper 106, mouthShrugLower 17, all within about 3 mm of a corner), which the
+    mending then smoothed apart round after round.  Part of the transfer, before
+    ``keep_lips_in_order`` (whose rows must hold on the result).  The shapes that move nothing there are
+    returned as they are (the same arrays)."""
+    corners = rest[mpt.INNER_LIPS[[0, 10]]]
+    width = float(np.linalg.norm(corners[0] - corners[1]))
+    names = list(shapes)
+    disp = np.stack([shapes[n] for n in names])
+    near = np.linalg.norm(rest[:, None] - corners[None], axis=2).min(axis=1) < CORNER_RIM_MW * width
+    moving = np.flatnonzero(np.abs(disp[:, near]).max(axis=(1, 2), initial=0.0) > CORNER_MOVE_M)
+    out = dict(shapes)
+    if len(moving) == 0:
+        return out
+    settled = settle_in_balls(rest, disp[moving], corners, CORNER_CORE_MW * width, CORNER_RIM_MW * width,
+                              CORNER_SPACING_MW * width)
+    for i, k in enumerate(moving):
+        out[names[k]] = settled[i]
+    return out
 
 
 def removal_that_keeps_lips_apart(model: FaceModel, neutral: np.ndarray, taken: np.ndarray) -> float:
