@@ -506,6 +506,9 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
 # CORNER_RIM_MW (mouth widths), on a CORNER_SPACING_MW grid
 CORNER_CORE_MW, CORNER_RIM_MW, CORNER_SPACING_MW = 0.10, 0.24, 0.06
 CORNER_MOVE_M = 1e-5
+# the lips part at the corners by design in these (settled, jawOpen stretched the corners:
+# fold-free on 38 of the 66 evaldata faces instead of 49, and one face's open mouth crossed)
+CORNER_EXEMPT = ("jawOpen", "mouthClose")
 
 
 def settle_mouth_corners(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -515,14 +518,16 @@ def settle_mouth_corners(model: FaceModel, rest: np.ndarray, shapes: dict[str, n
     the corners (the sample: jawForward 78 crossings, jawRight 48, mouthPressRight 53,
     mouthRollUpper 106, mouthShrugLower 17, all within about 3 mm of a corner), which the
     mending then smoothed apart round after round.  Part of the transfer, before
-    ``keep_lips_in_order`` (whose rows must hold on the result).  The shapes that move nothing there are
+    ``keep_lips_in_order`` (whose rows must hold on the result); :data:`CORNER_EXEMPT` part
+    the lips there by design and are left as they are.  The shapes that move nothing there are
     returned as they are (the same arrays)."""
     corners = rest[mpt.INNER_LIPS[[0, 10]]]
     width = float(np.linalg.norm(corners[0] - corners[1]))
     names = list(shapes)
     disp = np.stack([shapes[n] for n in names])
     near = np.linalg.norm(rest[:, None] - corners[None], axis=2).min(axis=1) < CORNER_RIM_MW * width
-    moving = np.flatnonzero(np.abs(disp[:, near]).max(axis=(1, 2), initial=0.0) > CORNER_MOVE_M)
+    moving = np.flatnonzero((np.abs(disp[:, near]).max(axis=(1, 2), initial=0.0) > CORNER_MOVE_M)
+                            & ~np.isin(names, CORNER_EXEMPT))
     out = dict(shapes)
     if len(moving) == 0:
         return out
