@@ -501,3 +501,28 @@ def test_correction_steps_are_reported_in_order_as_plain_data(sample_avatar):
     same = {"a": rest}
     assert shape_corrections("y", same, dict(same)) is None
     assert shape_corrections("y", same, {"a": moved})["shapes"] == {"a": {"vertices_moved": 3, "max_move_mm": 2.0}}
+
+
+def test_mouth_corners_settle_inside_the_transfer(sample_avatar):
+    """rig.settle_mouth_corners: the transferred shapes pass one lip through the other beside
+    the mouth's corners (the sample: jawForward, mouthPressRight, mouthRollUpper 53-106
+    crossings, left to the mending); with the corners settled in the transfer they do not, and
+    the lips' order rows still hold (they run after it)."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.builtin.rig import CORNER_RIM_MW, template_gradients, transfer_expressions
+
+    model = builtin_template()
+    rest = np.asarray(sample_avatar.vertices, float)[: len(model.vertices)]
+    names = ("jawForward", "mouthPressRight", "mouthRollUpper")
+    shapes = template_expressions(model)
+    shapes = {n: shapes[n] for n in names}
+    corners = rest[mpt.INNER_LIPS[[0, 10]]]
+    width = np.linalg.norm(corners[0] - corners[1])
+    near = np.linalg.norm(rest[:, None] - corners[None], axis=2).min(axis=1) < 2 * CORNER_RIM_MW * width
+    faces = model.faces[near[model.faces].all(axis=1)]
+    raw = transfer_expressions(model, rest, shapes, template_gradients(model, shapes))
+    settled = transfer_expressions(model, rest, shapes, template_gradients(model, shapes), corners=True)
+    before = {n: len(self_intersections(rest + raw[n], faces)) for n in names}
+    after = {n: len(self_intersections(rest + settled[n], faces)) for n in names}
+    assert sum(before.values()) > 30, before
+    assert sum(after.values()) <= 0.1 * sum(before.values()), (before, after)
