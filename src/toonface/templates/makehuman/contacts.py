@@ -184,14 +184,16 @@ RIGID_PARTS = ("teeth", "gums_tongue")   # move as wholes in the shapes (jawOpen
 
 def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
                   ) -> tuple[dict[str, np.ndarray], dict | None]:
-    """The rig's ``settle_shapes`` step: every shape's displacement (n, 3) within the eye-corner
-    regions of ``rest`` (the blinks' :data:`SHAPE_CORNER`: within 2 mm, blended out by 5 mm, so
-    they still shut the lids beside the corners; the others' :data:`EYE_CORNER`) and, but for the
-    blinks, the mouth-corner ones (:data:`SHAPE_MOUTH_CORNER`) and the lids' folds
-    (:func:`fold_pairs`), off the teeth and tongue
-    (:data:`RIGID_PARTS`), replaced by its smooth field of space, blended back by the rims (one
-    factorisation per region and group for all its shapes).  Returns the shapes and the correction record
-    (shapes changed, the largest change), or None when nothing changed."""
+    """The rig's ``settle_shapes`` step: every shape's displacement (n, 3) replaced by its smooth
+    field of space, blended back by the rims, within
+    - the eye-corner regions of ``rest``: the blinks' :data:`SHAPE_CORNER` (within 2 mm,
+      blended out by 5 mm, so they still shut the lids beside the corners), the others'
+      :data:`EYE_CORNER`;
+    - for all but the blinks, the mouth's corners (:data:`SHAPE_MOUTH_CORNER`) and the lids'
+      folds (:func:`fold_pairs`);
+    the teeth and tongue (:data:`RIGID_PARTS`) left out.  One factorisation per region and
+    group serves all its shapes.  Returns the shapes and the correction record (shapes changed,
+    the largest change), or None when nothing changed."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     reps = np.unique(weld)
     base = np.asarray(rest, np.float64)[reps]
