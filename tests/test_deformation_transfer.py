@@ -42,3 +42,30 @@ def test_equality_rows_hold_exactly_and_rotate_with_the_target():
     turned = transfer_with_handles(v, source[None], target, f, border, np.zeros((1, len(border), 3)), rows,
                                    2.0 * want @ r.T)[0]
     assert np.allclose(turned, 2.0 * out @ r.T, atol=1e-7)
+
+
+def test_equality_rows_meet_their_values_exactly_all_or_a_subset():
+    """geom/deformation_transfer.EqualityRows: after the correction, C x = d holds (for all
+    rows or an active subset), and x moves least in S's norm (the constrained minimiser)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from toonface.geom.deformation_transfer import EqualityRows
+
+    rng = np.random.default_rng(3)
+    n = 40
+    a = sp.random(80, n, density=0.2, random_state=4) + sp.identity(80, format="csr")[:, :n]
+    s = (a.T @ a + 1e-3 * sp.identity(n)).tocsc()
+    b = rng.normal(size=n)
+    x = spla.splu(s).solve(b)
+    c = sp.random(5, n, density=0.3, random_state=5).tocsr()
+    d = rng.normal(size=5)
+    rows = EqualityRows(spla.splu(s), c)
+    fixed = x - rows.correction(c @ x - d)
+    assert np.allclose(c @ fixed, d)
+    # the KKT solution of min x'Sx/2 - b'x subject to Cx = d
+    kkt = sp.bmat([[s, c.T], [c, None]]).tocsc()
+    assert np.allclose(fixed, spla.spsolve(kkt, np.r_[b, d])[:n])
+    act = np.array([True, False, True, False, False])
+    part = x - rows.correction((c @ x - d)[act], act)
+    assert np.allclose((c @ part)[act], d[act])

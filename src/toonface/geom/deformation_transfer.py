@@ -207,6 +207,29 @@ def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutr
     return disp
 
 
+class EqualityRows:
+    """Exact equality rows ``C x = d`` on a least-squares solution of a factored system ``S``
+    (Lagrange multipliers by the capacitance matrix ``C S^-1 C^T``): ``S^-1 C^T`` and the
+    capacitance are computed once (``C``: (r, n) sparse, on the system's unknowns), then
+    :meth:`correction` gives the change that makes any solution meet the rows, for all rows
+    or an active subset of them.  Used by :func:`transfer_with_handles` and by the rigs'
+    contact rows (templates/ict/rig.py ``keep_lips_apart``)."""
+
+    def __init__(self, lu, c: sp.spmatrix):
+        self.c = sp.csr_matrix(c)
+        with threadpool_limits(1, user_api="blas"):
+            self.y = np.asarray(lu.solve(self.c.T.toarray()))            # S^-1 C^T
+        self.cap = np.asarray(self.c @ self.y)                             # C S^-1 C^T
+
+    def correction(self, violation: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """(n, ...) what to subtract from a solution whose rows miss their values by
+        ``violation`` ((r, ...) ``C x - d``, or only the ``rows`` given: a bool or index subset),
+        the least change in the system's norm that makes them exact."""
+        if rows is None:
+            return self.y @ np.linalg.solve(self.cap, violation)
+        return self.y[:, rows] @ np.linalg.solve(self.cap[np.ix_(rows, rows)], violation)
+
+
 def transfer_with_handles(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutral: np.ndarray,
                           faces: np.ndarray, fixed: np.ndarray, fixed_disp: np.ndarray,
                           equal: sp.spmatrix | None = None, offsets: np.ndarray | None = None,
@@ -255,14 +278,11 @@ def transfer_with_handles(source_neutral: np.ndarray, source_shapes: np.ndarray,
         sol = lu.solve(np.asarray(reduced))
     if equal is not None and equal.shape[0]:
         c = sp.csc_matrix(equal)
-        c_free = c[:, free]
-        with threadpool_limits(1, user_api="blas"):
-            y = lu.solve(c_free.T.toarray())                             # S^-1 C^T
-        cap = np.asarray(c_free @ y)                                     # C S^-1 C^T
+        rows = EqualityRows(lu, c[:, free])
         cols = [3 * shape + ax for shape in range(k) for ax in axes]
         d = np.asarray(offsets)[..., list(axes)].transpose(1, 0, 2).reshape(equal.shape[0], -1)
         d = d - c[:, fixed] @ pinned[:, cols]
-        sol[:, cols] -= y @ np.linalg.solve(cap, c_free @ sol[:, cols] - d)
+        sol[:, cols] -= rows.correction(rows.c @ sol[:, cols] - d)
     x = np.empty((n, k * 3))
     x[free] = sol
     x[fixed] = pinned

@@ -56,7 +56,7 @@ from scipy.spatial import cKDTree
 
 from toonface.fit.fine_head import head_system
 from toonface.geom.align import estimate_similarity_weighted
-from toonface.geom.deformation_transfer import transfer, transfer_system, transfer_with_handles
+from toonface.geom.deformation_transfer import EqualityRows, transfer, transfer_system, transfer_with_handles
 from toonface.geom.laplacian import adjacency, uniform_laplacian
 from toonface.landmarks import topology as mpt
 from toonface.templates.builtin.rig import LOCAL_RINGS, NEUTRALISED, RigResult, gaze_shapes
@@ -425,8 +425,7 @@ def keep_lips_apart(system, rest: np.ndarray, disp: np.ndarray, upper: np.ndarra
     m, n = len(upper), disp.shape[1]
     c = sp.csr_matrix((np.r_[np.ones(m), -np.ones(m)], (np.r_[np.arange(m), np.arange(m)], np.r_[upper, lower])),
                       shape=(m, n))
-    y = system.lu.solve(c.T.toarray())                                   # S^-1 C^T
-    cap = np.asarray(c @ y)
+    rows = EqualityRows(system.lu, c)
     used = 0
     gap = c @ rest[:, 1]
     # the least-squares correction spreads far (the upper face up, the lower down); it is faded
@@ -439,7 +438,7 @@ def keep_lips_apart(system, rest: np.ndarray, disp: np.ndarray, upper: np.ndarra
         act = (squeeze < -LIP_SQUEEZE_M) & (gap + squeeze / shares[k] < LIP_MIN_GAP_M)
         if act.any():
             want = shares[k] * np.minimum(0.0, LIP_MIN_GAP_M - gap[act])
-            disp[k][:, 1] -= fade * (y[:, act] @ np.linalg.solve(cap[np.ix_(act, act)], squeeze[act] - want))
+            disp[k][:, 1] -= fade * rows.correction(squeeze[act] - want, act)
             used += int(act.sum())
     return disp, used
 
