@@ -3,9 +3,26 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
-from toonface.geom.spatial_field import grid_second_differences, smooth_field, trilinear_weights
+from toonface.geom.spatial_field import SpatialField, active_second_differences, trilinear_weights
 from toonface.templates.makehuman.contacts import ContactRegion, settle_residual
+
+
+def grid_second_differences(shape: tuple[int, int, int]) -> sp.csr_matrix:
+    """Reference: the whole grid's second differences along each axis at its inner nodes
+    (rows: x, then y, then z), built from 1-D operators by Kronecker products."""
+    def second(m: int) -> sp.csr_matrix:
+        return sp.diags([np.ones(m - 2), -2.0 * np.ones(m - 2), np.ones(m - 2)], [0, 1, 2], shape=(m - 2, m))
+
+    eye = [sp.identity(m) for m in shape]
+    return sp.vstack([sp.kron(sp.kron(second(shape[0]), eye[1]), eye[2]),
+                      sp.kron(sp.kron(eye[0], second(shape[1])), eye[2]),
+                      sp.kron(sp.kron(eye[0], eye[1]), second(shape[2]))]).tocsr()
+
+
+def smooth_field(points, values, spacing):
+    return SpatialField(points, spacing).fit(values)
 
 
 def test_trilinear_weights_reproduce_positions():
@@ -21,7 +38,7 @@ def test_trilinear_weights_reproduce_positions():
 def test_second_differences_vanish_on_linear_fields():
     shape = (4, 5, 6)
     idx = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), axis=-1).reshape(-1, 3)
-    d = grid_second_differences(shape)
+    d = active_second_differences(shape, np.ones(int(np.prod(shape)), bool))
     assert d.shape == (2 * 5 * 6 + 4 * 3 * 6 + 4 * 5 * 4, idx.shape[0])
     assert np.allclose(d @ (idx @ np.array([0.3, -1.0, 2.0])), 0.0)
     assert not np.allclose(d @ (idx[:, 1] ** 2.0), 0.0)
@@ -62,8 +79,6 @@ def test_settle_residual_keeps_contacts_and_leaves_the_rest():
 
 def test_active_second_differences_match_the_full_grid_inside():
     """On a fully active grid, the active operator is the full one (same rows up to order)."""
-    from toonface.geom.spatial_field import active_second_differences
-
     shape = (4, 5, 3)
     full = grid_second_differences(shape)
     act = active_second_differences(shape, np.ones(int(np.prod(shape)), bool))

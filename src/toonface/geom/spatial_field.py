@@ -40,22 +40,10 @@ def trilinear_weights(points: np.ndarray, origin: np.ndarray, spacing: float,
                          shape=(n, int(np.prod(shape))))
 
 
-def grid_second_differences(shape: tuple[int, int, int]) -> sp.csr_matrix:
-    """The grid's second differences along each axis at its inner nodes, stacked (rows: x, then
-    y, then z): zero on any linear field, so a penalty on them bends nothing that is linear."""
-    def second(m: int) -> sp.csr_matrix:
-        return sp.diags([np.ones(m - 2), -2.0 * np.ones(m - 2), np.ones(m - 2)], [0, 1, 2], shape=(m - 2, m))
-
-    eye = [sp.identity(m) for m in shape]
-    return sp.vstack([sp.kron(sp.kron(second(shape[0]), eye[1]), eye[2]),
-                      sp.kron(sp.kron(eye[0], second(shape[1])), eye[2]),
-                      sp.kron(sp.kron(eye[0], eye[1]), second(shape[2]))]).tocsr()
-
-
 def active_second_differences(shape: tuple[int, int, int], active: np.ndarray) -> sp.csr_matrix:
     """(rows, m) the grid's second differences along each axis at the stencils whose three nodes
-    are all ``active`` ((prod(shape),) bool; columns: the active nodes in order).  Zero on any
-    linear field, as :func:`grid_second_differences`, on the active nodes only."""
+    are all ``active`` ((prod(shape),) bool; columns: the active nodes in order; rows: x, then y,
+    then z).  Zero on any linear field, so a penalty on them bends nothing that is linear."""
     index = np.full(active.size, -1, np.int64)
     index[active] = np.arange(int(active.sum()))
     coords = np.stack(np.unravel_index(np.flatnonzero(active), shape), axis=1)
@@ -113,22 +101,16 @@ class SpatialField:
         return np.asarray(self.weights @ nodes).reshape(v.shape)
 
 
-def smooth_field(points: np.ndarray, values: np.ndarray, spacing: float, smoothness: float = 1.0) -> np.ndarray:
-    """(n, d) the values of a smooth field of space at ``points`` (n, 3), fitted to ``values``
-    (n, d): :class:`SpatialField` for one set of values."""
-    if len(points) == 0:
-        return np.asarray(values, np.float64).copy()
-    return SpatialField(points, spacing, smoothness).fit(values)
-
-
 def settle_in_balls(points: np.ndarray, values: np.ndarray, centres: np.ndarray, core: float, rim: float,
-                    spacing: float, where: np.ndarray | None = None) -> np.ndarray:
+                    spacing: float, where: np.ndarray | None = None, still: float = 1e-5) -> np.ndarray:
     """``values`` ((n, d) at ``points`` (n, 3), or (k, n, 3): k displacement fields) with those
     within ``core`` of the nearest of ``centres`` ((3,) or (c, 3)) replaced by their smooth
     field of space (:class:`SpatialField`, one factorisation for all), blended back to their
     own by ``rim`` (smoothstep in the distance).  ``where`` (n,) bool: the points that take part
-    (others keep their values and do not enter the fit).  Where two sheets of a surface meet
-    at a point (an eye's or the mouth's corner), their displacements then agree there."""
+    (others keep their values and do not enter the fit).  Of k fields, those that move less
+    than ``still`` (metres, any coordinate) within the balls are returned as they are.  Where
+    two sheets of a surface meet at a point (an eye's or the mouth's corner), their
+    displacements then agree there."""
     p = np.asarray(points, np.float64)
     out = np.array(values, dtype=np.float64, copy=True)
     c = np.asarray(centres, np.float64).reshape(-1, 3)
@@ -140,12 +122,16 @@ def settle_in_balls(points: np.ndarray, values: np.ndarray, centres: np.ndarray,
     if len(inside) == 0:
         return out
     s = smoothstep((rim - d[inside]) / (rim - core))
-    field = SpatialField(p[inside], spacing)
     if out.ndim == 2:
+        field = SpatialField(p[inside], spacing)
         out[inside] = (1.0 - s[:, None]) * out[inside] + s[:, None] * field.fit(out[inside])
         return out
-    k = out.shape[0]
-    block = out[:, inside].transpose(1, 0, 2).reshape(len(inside), -1)
-    smooth = field.fit(block).reshape(len(inside), k, 3).transpose(1, 0, 2)
-    out[:, inside] = (1.0 - s[None, :, None]) * out[:, inside] + s[None, :, None] * smooth
+    moving = np.flatnonzero(np.abs(out[:, inside]).max(axis=(1, 2)) > still)
+    if len(moving) == 0:
+        return out
+    field = SpatialField(p[inside], spacing)
+    block = out[np.ix_(moving, inside)]
+    smooth = field.fit(block.transpose(1, 0, 2).reshape(len(inside), -1))
+    smooth = smooth.reshape(len(inside), len(moving), 3).transpose(1, 0, 2)
+    out[np.ix_(moving, inside)] = (1.0 - s[None, :, None]) * block + s[None, :, None] * smooth
     return out

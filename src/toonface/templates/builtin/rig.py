@@ -505,7 +505,6 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
 # (geom/spatial_field.settle_in_balls): within CORNER_CORE_MW of the corner, blended out by
 # CORNER_RIM_MW (mouth widths), on a CORNER_SPACING_MW grid
 CORNER_CORE_MW, CORNER_RIM_MW, CORNER_SPACING_MW = 0.10, 0.24, 0.06
-CORNER_MOVE_M = 1e-5
 # the lips part at the corners by design in these (settled, jawOpen stretched the corners:
 # fold-free on 38 of the 66 evaldata faces instead of 49, and one face's open mouth crossed)
 CORNER_EXEMPT = ("jawOpen", "mouthClose")
@@ -523,18 +522,15 @@ def settle_mouth_corners(model: FaceModel, rest: np.ndarray, shapes: dict[str, n
     returned as they are (the same arrays)."""
     corners = rest[mpt.INNER_LIPS[[0, 10]]]
     width = float(np.linalg.norm(corners[0] - corners[1]))
-    names = list(shapes)
-    disp = np.stack([shapes[n] for n in names])
-    near = np.linalg.norm(rest[:, None] - corners[None], axis=2).min(axis=1) < CORNER_RIM_MW * width
-    moving = np.flatnonzero((np.abs(disp[:, near]).max(axis=(1, 2), initial=0.0) > CORNER_MOVE_M)
-                            & ~np.isin(names, CORNER_EXEMPT))
+    names = [n for n in shapes if n not in CORNER_EXEMPT]
     out = dict(shapes)
-    if len(moving) == 0:
+    if not names:
         return out
-    settled = settle_in_balls(rest, disp[moving], corners, CORNER_CORE_MW * width, CORNER_RIM_MW * width,
-                              CORNER_SPACING_MW * width)
-    for i, k in enumerate(moving):
-        out[names[k]] = settled[i]
+    settled = settle_in_balls(rest, np.stack([shapes[n] for n in names]), corners, CORNER_CORE_MW * width,
+                              CORNER_RIM_MW * width, CORNER_SPACING_MW * width)
+    for name, d in zip(names, settled):
+        if not np.array_equal(d, shapes[name]):
+            out[name] = d
     return out
 
 

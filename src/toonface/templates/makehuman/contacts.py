@@ -35,13 +35,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from toonface.geom.laplacian import adjacency
+from toonface.geom.laplacian import cached_adjacency
 from toonface.geom.spatial_field import settle_in_balls
 from toonface.landmarks import topology as mpt
-from toonface.templates.makehuman.lips import lip_arcs, lip_gap, visible_faces
+from toonface.templates.makehuman.lips import MOVED_M, lip_arcs, lip_gap, visible_faces
 from toonface.types import FaceModel
-
-MOVED_M = 1e-4          # a vertex moved by more than 0.1 mm counts as moved in the report
 
 
 @dataclass(frozen=True)
@@ -55,13 +53,6 @@ class ContactRegion:
     core: float
     rim: float
     spacing: float
-
-    def distance(self, points: np.ndarray) -> np.ndarray:
-        """(n,) each point's distance to the nearest centre."""
-        c = np.asarray(self.centre, np.float64).reshape(-1, 3)
-        if len(c) == 1:
-            return np.linalg.norm(points - c[0], axis=1)
-        return cKDTree(c).query(points)[0]
 
 
 MOUTH = dict(core=0.030, rim=0.045, spacing=0.008)      # the lips' contact reaches ~25 mm to each side
@@ -105,7 +96,7 @@ def fold_pairs(model: FaceModel, vertices: np.ndarray) -> list[np.ndarray]:
     lid through it, 19 crossings; on toon_pairs 077559 the fold crossed the lid at rest)."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     faces = visible_faces(model)
-    adj = adjacency(len(vertices), faces)
+    adj = cached_adjacency(len(vertices), faces)
     skin = np.unique(faces)
     lv = model.landmark_vertices
     out = []
@@ -178,7 +169,6 @@ def settle_contacts(model: FaceModel, base: np.ndarray, rest: np.ndarray, mouth:
     return out, record
 
 
-SHAPE_MOVE_M = 1e-5      # a shape moving less than this within a region is left as it is
 RIGID_PARTS = ("teeth", "gums_tongue")   # move as wholes in the shapes (jawOpen's lower teeth): left out
 
 
@@ -214,10 +204,7 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
         mouth_corner = SHAPE_MOUTH_CORNER if corner is EYE_CORNER else None
         zones = contact_regions(model, rest, mouth=False, corner=corner, mouth_corner=mouth_corner)
         for region in zones + (fold_zone if corner is EYE_CORNER else []):
-            near = (region.distance(base) < region.rim) & ~rigid
-            moving = np.flatnonzero(group & (np.abs(disp[:, near]).max(axis=(1, 2), initial=0.0) > SHAPE_MOVE_M))
-            if len(moving):
-                out[moving] = settle_residual(base, out[moving], region, where=~rigid)
+            out[group] = settle_residual(base, out[group], region, where=~rigid)
     change = np.linalg.norm(out - disp, axis=2).max(axis=1)
     changed = [n for n, c in zip(names, change) if c > MOVED_M]
     result = dict(expressions)

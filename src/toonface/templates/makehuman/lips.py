@@ -17,6 +17,8 @@ from toonface.landmarks import topology as mpt
 from toonface.templates.ict.rig import split_loop
 from toonface.types import FaceModel
 
+MOVED_M = 1e-4          # a vertex moved by more than 0.1 mm counts as moved in the reports
+
 UPPER = mpt.INNER_LIPS[19:10:-1]   # 191 80 81 82 13 312 311 310 415: right corner to left
 LOWER = mpt.INNER_LIPS[1:10]       # 95 88 178 87 14 317 402 318 324: the same, facing them
 CORNERS = mpt.INNER_LIPS[[0, 10]]  # 78, 308
@@ -101,4 +103,4 @@ def untangle_mouth(model: FaceModel, vertices: np.ndarray) -> tuple[np.ndarray, 
     after = len(self_intersections(out, near))
     moved = np.linalg.norm(out - vertices, axis=1)
     return out, {"step": "untangle_mouth", "crossings_before": before, "crossings_after": after,
-                 "vertices_moved": int((moved > 1e-4).sum()), "max_move_mm": round(float(moved.max()) * 1e3, 2)}
+                 "vertices_moved": int((moved > MOVED_M).sum()), "max_move_mm": round(float(moved.max()) * 1e3, 2)}

@@ -101,14 +101,14 @@ def paint_mouth_opening(image: np.ndarray, obs: FaceObservation) -> np.ndarray:
         return image
     inner = np.zeros((h, w), np.uint8)
     cv2.fillPoly(inner, [np.round(opening).astype(np.int32)], 1)
+    grown = cv2.dilate(inner, np.ones((3, 3), np.uint8))
     lips = np.zeros((h, w), np.uint8)
     cv2.fillPoly(lips, [np.round(lm[mpt.OUTER_LIPS]).astype(np.int32)], 1)
-    ring = lips.astype(bool) & ~cv2.dilate(inner, np.ones((3, 3), np.uint8)).astype(bool)
+    ring = lips.astype(bool) & ~grown.astype(bool)
     if ring.sum() < 8:
         return image
     colour = np.median(image[ring].reshape(-1, 3), axis=0)
-    alpha = cv2.GaussianBlur(cv2.dilate(inner, np.ones((3, 3), np.uint8)).astype(np.float32), (0, 0),
-                             MOUTH_FEATHER_PX)[..., None]
+    alpha = cv2.GaussianBlur(grown.astype(np.float32), (0, 0), MOUTH_FEATHER_PX)[..., None]
     return np.clip(image * (1.0 - alpha) + colour * alpha, 0, 255).astype(np.uint8)
 
 
