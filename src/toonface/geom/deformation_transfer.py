@@ -13,10 +13,9 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
-from threadpoolctl import threadpool_limits
 
 from toonface.geom.align import estimate_similarity_weighted
+from toonface.geom.sparse_solve import factor_spd, solve_columns
 
 # V4 = V1 + (V2 - V1) x (V3 - V1) / sqrt(|(V2 - V1) x (V3 - V1)|)   (Eq. 14)
 REGULARISATION = 1e-8   # weight tying vertices to the target neutral (removes the translation null space)
@@ -73,10 +72,7 @@ class TransferSystem:
         rhs = self.matrix.T @ b + REGULARISATION * np.tile(self.target_rest, (1, k))
         n = self.n_vertices
         reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
-        # one BLAS thread: SuperLU's many-column triangular solves ran 4-10x slower with two
-        # OpenBLAS threads on a 2-core machine that had other work (or the rig's own threads)
-        with threadpool_limits(1, user_api="blas"):
-            x = self.lu.solve(np.asarray(reduced))
+        x = solve_columns(self.lu, reduced)
         return x.reshape(n, k, 3).transpose(1, 0, 2)
 
     def solve_changes(self, gradients: "SourceGradients") -> np.ndarray:
@@ -93,8 +89,7 @@ class TransferSystem:
             return out
         rhs = (self.matrix.T @ gradients.change).toarray()
         reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
-        with threadpool_limits(1, user_api="blas"):
-            x = self.lu.solve(np.asfortranarray(reduced))
+        x = solve_columns(self.lu, reduced)
         out[moving] = x.reshape(n, len(moving), 3).transpose(1, 0, 2)   # shapes that move nothing stay 0
         return out
 
@@ -125,7 +120,7 @@ def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutra
     n_vv, n_v4 = normal[:n, :n], normal[:n, n:]
     inv4 = 1.0 / normal[n:, n:].diagonal()
     schur = (n_vv - n_v4 @ sp.diags(inv4) @ n_v4.T).tocsc()
-    lu = spla.splu(schur, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    lu = factor_spd(schur)
     rest = np.vstack([aligned, fourth_vertices(aligned, faces)])
     return TransferSystem(a, lu, n_v4.tocsr(), inv4, n, rest, faces, (pose.rotation, pose.scale, pose.translation))
 
@@ -217,8 +212,7 @@ class EqualityRows:
 
     def __init__(self, lu, c: sp.spmatrix):
         self.c = sp.csr_matrix(c)
-        with threadpool_limits(1, user_api="blas"):
-            self.y = np.asarray(lu.solve(self.c.T.toarray()))            # S^-1 C^T
+        self.y = solve_columns(lu, self.c.T.toarray())                     # S^-1 C^T
         self.cap = np.asarray(self.c @ self.y)                             # C S^-1 C^T
 
     def correction(self, violation: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
@@ -273,9 +267,8 @@ def transfer_with_handles(source_neutral: np.ndarray, source_shapes: np.ndarray,
     inv4 = 1.0 / normal[m:, m:].diagonal()
     schur = (normal[:m, :m] - n_v4 @ sp.diags(inv4) @ n_v4.T).tocsc()
     reduced = rhs[:m] - n_v4 @ (inv4[:, None] * rhs[m:])
-    lu = spla.splu(schur, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-    with threadpool_limits(1, user_api="blas"):
-        sol = lu.solve(np.asarray(reduced))
+    lu = factor_spd(schur)
+    sol = solve_columns(lu, reduced)
     if equal is not None and equal.shape[0]:
         c = sp.csc_matrix(equal)
         rows = EqualityRows(lu, c[:, free])

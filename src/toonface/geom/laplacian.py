@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+
+from toonface.geom.sparse_solve import factor_spd, solve_columns
 
 
 def adjacency(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
@@ -108,11 +109,6 @@ def cached_bilaplacian_solver(n_vertices: int, faces: np.ndarray, fixed: np.ndar
     return _cached(key, lambda: FixedSolver(cached_bilaplacian(n_vertices, faces), fixed))
 
 
-def _factorize(matrix: sp.spmatrix):
-    """Factor a sparse symmetric positive definite matrix once; returns ``solve(rhs)``."""
-    return spla.factorized(sp.csc_matrix(matrix))
-
-
 @dataclass(frozen=True)
 class LaplacianSystem:
     """Precomputed normal equations of Eq. 10 for one mesh and one anchor set.
@@ -125,13 +121,13 @@ class LaplacianSystem:
     laplacian: sp.csr_matrix
     anchors: np.ndarray
     weight: float
-    _solve: object
+    _lu: object
 
     def solve(self, delta: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """(n, d) new positions for Laplacian coordinates ``delta`` (n, d) and anchor targets (k, d)."""
         rhs = self.laplacian.T @ delta
         np.add.at(rhs, self.anchors, (self.weight ** 2) * targets)
-        return np.column_stack([self._solve(rhs[:, c]) for c in range(rhs.shape[1])])
+        return solve_columns(self._lu, rhs)
 
 
 def laplacian_system(laplacian: sp.csr_matrix, anchors: np.ndarray, weight: float) -> LaplacianSystem:
@@ -140,7 +136,7 @@ def laplacian_system(laplacian: sp.csr_matrix, anchors: np.ndarray, weight: floa
     n = laplacian.shape[0]
     sel = sp.coo_matrix((np.full(anchors.size, weight ** 2), (anchors, anchors)), shape=(n, n))
     normal = (laplacian.T @ laplacian + sel).tocsc()
-    return LaplacianSystem(laplacian, anchors, float(weight), _factorize(normal))
+    return LaplacianSystem(laplacian, anchors, float(weight), factor_spd(normal))
 
 
 def laplacian_deform(vertices: np.ndarray, faces: np.ndarray, anchors: np.ndarray,
@@ -164,7 +160,7 @@ class FixedSolver:
         self.free = np.setdiff1d(np.arange(n), self.fixed)
         q = sp.csr_matrix(quadratic)[self.free]
         self.q_fk = q[:, self.fixed]
-        self._solve = _factorize(q[:, self.free])
+        self._lu = factor_spd(q[:, self.free])
 
     def solve(self, fixed_values: np.ndarray, free_rhs: np.ndarray | None = None) -> np.ndarray:
         values = np.asarray(fixed_values, dtype=np.float64).reshape(len(self.fixed), -1)
@@ -173,7 +169,7 @@ class FixedSolver:
             rhs = rhs + free_rhs
         out = np.zeros((self.n, values.shape[1]))
         out[self.fixed] = values
-        out[self.free] = np.column_stack([self._solve(rhs[:, c]) for c in range(values.shape[1])])
+        out[self.free] = solve_columns(self._lu, rhs).reshape(len(self.free), -1)
         return out
 
 

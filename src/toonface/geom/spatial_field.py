@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
 from toonface.geom.ramps import smoothstep
+from toonface.geom.sparse_solve import factor_spd, solve_columns
 
 
 def trilinear_weights(points: np.ndarray, origin: np.ndarray, spacing: float,
@@ -92,12 +92,12 @@ class SpatialField:
         bend = active_second_differences(shape, active)
         m = self.weights.shape[1]
         system = self.weights.T @ self.weights + smoothness * (bend.T @ bend) + 1e-9 * sp.identity(m)
-        self._lu = spla.splu(system.tocsc())
+        self._lu = factor_spd(system)
 
     def fit(self, values: np.ndarray) -> np.ndarray:
         """(n, d) the field's values at the points, fitted to ``values`` (n, d)."""
         v = np.asarray(values, np.float64)
-        nodes = self._lu.solve(np.asarray(self.weights.T @ v.reshape(len(v), -1)))
+        nodes = solve_columns(self._lu, self.weights.T @ v.reshape(len(v), -1))
         return np.asarray(self.weights @ nodes).reshape(v.shape)
 
 

@@ -159,9 +159,8 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
     source = np.stack([model.vertices + shapes[n] for n in names])
     system = transfer_system(neutral, model.faces, model.vertices)
     disp = transfer(model.vertices, source, neutral, model.faces, system, gradients)
-    out = {}
-    for name, d in zip(names, disp):
-        out[name] = d * locality_mask(model, shapes[name])[:, None]
+    masks = locality_masks(model, [shapes[n] for n in names])
+    out = {name: d * m[:, None] for name, d, m in zip(names, disp, masks)}
     if model.identity_basis is None and "left_eye_opening" in model.parts:
         out = enforce_contacts(model, neutral, out)
     if corners and model.identity_basis is None and "mouth_opening" in model.parts:
@@ -241,25 +240,25 @@ def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: n
 LOCAL_RINGS = (3, 6)   # full weight within 3 rings of what the template moves, none past 9
 
 
-def locality_mask(model: FaceModel, template_shape: np.ndarray) -> np.ndarray:
-    """(n,) weights keeping a transferred shape where its template moves: 1 on the template's
-    support grown by ``LOCAL_RINGS[0]`` vertex rings, fading to 0 over ``LOCAL_RINGS[1]`` more.
-    The least-squares transfer spreads sub-millimetre drift over the whole face otherwise."""
-    support = np.any(template_shape != 0, axis=1)
-    if not support.any():
-        return np.zeros(len(support))
-    if support.all():
-        return np.ones(len(support))
+def locality_masks(model: FaceModel, template_shapes: list[np.ndarray]) -> np.ndarray:
+    """(k, n) weights keeping each transferred shape where its template moves: 1 on the
+    template's support grown by ``LOCAL_RINGS[0]`` vertex rings, fading to 0 over
+    ``LOCAL_RINGS[1]`` more (a shape that moves everything keeps everything; one that moves
+    nothing keeps nothing).  The least-squares transfer spreads sub-millimetre drift over the
+    whole face otherwise.  All shapes grow together: one sparse product per ring."""
+    if not template_shapes:
+        return np.zeros((0, len(model.vertices)))
+    support = np.stack([np.any(d != 0, axis=1) for d in template_shapes], axis=1)     # (n, k)
     adj = _adjacency_cached(model)
     reached = support.copy()
     weight = support.astype(float)
     full, fade = LOCAL_RINGS
     for ring in range(1, full + fade + 1):
-        grown = reached | (adj @ reached.astype(float) > 0)
-        new = grown & ~reached
-        weight[new] = 1.0 if ring <= full else 1.0 - (ring - full) / (fade + 1)
+        grown = reached | (adj @ reached.astype(np.float32) > 0)
+        weight[grown & ~reached] = 1.0 if ring <= full else 1.0 - (ring - full) / (fade + 1)
         reached = grown
-    return weight
+    weight[:, support.all(axis=0)] = 1.0
+    return weight.T
 
 
 LIP_ORDER_EXEMPT = UNFOLD_EXEMPT + ("_detected",)
@@ -470,6 +469,8 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
             if closed and attempt == 0:
                 removed["lips_met_mm"] = closed   # > 0: gap closed, < 0: crossing undone
             corrections.append(correction_record("close_lips", before, rest, attempt=attempt))
+            if attempt and not closed:
+                break             # nothing left to close: the last attempt's face is untangled
             before = rest
             rest = untangle_rest(model, rest)
             corrections.append(correction_record("untangle_rest", before, rest, attempt=attempt))
@@ -629,11 +630,12 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
 
     known = {} if clean is None else clean
 
-    def mend(group, out):
-        """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean)."""
+    def known_clean(group, out) -> bool:
         seen = known.get(group)
-        if seen is not None and all(a is out[n] for a, n in zip(seen, group)):
-            return np.zeros_like(rest)
+        return seen is not None and all(a is out[n] for a, n in zip(seen, group))
+
+    def pose(group, out):
+        """``group`` posed on ``out``, the triangles searched and the vertices that may move."""
         posed = rest + sum(out[n] for n in group)
         wide = len(group) > 1 or group[0].startswith("jaw")
         faces, movable = searches[CHECK_RADIUS["wide" if wide else "mouth"]]
@@ -642,7 +644,22 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         near = faces_near(posed, faces, moved, 4 * edge)
         if len(near) < 0.7 * len(faces):
             faces = faces[near]
-        delta = smooth_apart(posed, faces, movable | free, free, seam) - posed
+        return posed, faces, movable | free
+
+    def check(group, out) -> None:
+        """Search ``group`` posed on ``out`` only, remembering it in ``known`` if clean (the
+        mixes are searched two at a time this way before they are mended in order)."""
+        if not known_clean(group, out):
+            posed, faces, movable = pose(group, out)
+            if len(untangle_start(posed, faces, movable)[3]) == 0:
+                known[group] = tuple(out[n] for n in group)
+
+    def mend(group, out):
+        """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean)."""
+        if known_clean(group, out):
+            return np.zeros_like(rest)
+        posed, faces, movable = pose(group, out)
+        delta = smooth_apart(posed, faces, movable, free, seam) - posed
         if not np.any(delta):
             known[group] = tuple(out[n] for n in group)
         return delta
@@ -664,6 +681,7 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         members = sorted({n for g in mixes for n in g if n in moves_lips and n not in UNFOLD_EXEMPT}, key=list(out).index)
 
         def mend_mixes() -> bool:
+            list(pool.map(lambda g: check(g, out), mixes))     # out does not change while they run
             changed, done = False, []
             for group in mixes:
                 delta = mend(group, out)

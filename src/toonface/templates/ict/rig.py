@@ -444,7 +444,7 @@ def keep_lips_apart(system, rest: np.ndarray, disp: np.ndarray, upper: np.ndarra
 
 
 def _locality(sysm: _IctRigSystem, template_shape: np.ndarray) -> np.ndarray:
-    """rig.locality_mask on the welded skin, with a magnitude threshold for the support."""
+    """rig.locality_masks on the welded skin, with a magnitude threshold for the support."""
     support = np.einsum("ij,ij->i", template_shape, template_shape) > (0.1 * SUPPORT_M) ** 2
     if not support.any():
         return np.zeros(len(support))
