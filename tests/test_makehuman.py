@@ -191,6 +191,32 @@ def test_rest_head_does_not_pass_through_itself(built):
     assert len(self_intersections(avatar.vertices, faces)) == 0
 
 
+def test_settle_crossings_undoes_a_fit_that_presses_a_fold_through_the_lid():
+    """On some faces the fit presses an upper lid's fold or a brow through the lid by more than
+    the contact regions see (toon_pairs 081680: 3 crossings at rest before the step).  The
+    ``settle_crossings`` step finds them and settles the displacement in small balls there:
+    the rest head's outer surface is free of crossings, moved by a few millimetres at most."""
+    _data_or_skip()
+    pytest.importorskip("mediapipe")
+    from pathlib import Path
+
+    import toonface
+    from toonface.geom.intersections import self_intersections
+    from toonface.pipeline import Options, make_avatar
+    from toonface.templates.makehuman.lips import visible_faces
+    from toonface.templates.registry import get_template
+
+    path = Path(__file__).resolve().parents[2] / "shared" / "evaldata" / "toon_pairs_vtoonify" / "081680_input.jpg"
+    if not path.exists():
+        pytest.skip(f"{path} is absent (../shared/evaldata)")
+    avatar = make_avatar(toonface.load_image(path, max_side=512), options=Options(template="makehuman", style="none"))
+    step = next(c for c in avatar.report["rig"]["corrections"] if c["step"] == "settle_crossings")
+    assert step["crossings_before"] > 0 and step["crossings_after"] == 0, step
+    assert step["max_move_mm"] < 5.0, step
+    model = get_template("makehuman").model
+    assert len(self_intersections(avatar.vertices[: len(model.vertices)], visible_faces(model))) == 0
+
+
 @pytest.mark.parametrize("side, upper, lower", [("Left", 386, 374), ("Right", 159, 145)])
 def test_blink_closes_the_lids(built, side, upper, lower):
     avatar, _, model = built

@@ -35,6 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from toonface.geom.intersections import self_intersections, unique_edges
 from toonface.geom.laplacian import cached_adjacency
 from toonface.geom.spatial_field import settle_in_balls
 from toonface.landmarks import topology as mpt
@@ -167,6 +168,51 @@ def settle_contacts(model: FaceModel, base: np.ndarray, rest: np.ndarray, mouth:
         record["lip_gap_mm"] = round(float(lip_gap(rest, upper, lower).max()) * 1e3, 2)
         record["lip_gap_after_mm"] = round(float(lip_gap(out, upper, lower).max()) * 1e3, 2)
     return out, record
+
+
+# balls about the vertices of the rest head's remaining crossings (growing by half each round)
+CROSSING = dict(core=0.003, rim=0.008, spacing=0.002)
+CROSSING_ROUNDS = 3
+
+
+def settle_crossings(model: FaceModel, base: np.ndarray, rest: np.ndarray) -> tuple[np.ndarray, dict | None]:
+    """The rig's ``settle_crossings`` step: where the rest head's outer surface still passes
+    through itself after ``settle_contacts``, its displacement is made a smooth field of space in
+    balls about the crossings' vertices (:data:`CROSSING`, growing by half each round, at most
+    :data:`CROSSING_ROUNDS` rounds of search and settle).  The first round settles the fine
+    residual over ``base``, as ``settle_contacts`` does; the later ones the whole displacement
+    from hm08's mean head (``model.vertices``), for a coarse fit that crosses itself (a strong
+    caricature's identity: caricature 18 of the evaluation set, 46 crossings in ``base``).
+
+    These are the places no contact region foresees: on 11 of the 66 evaluation faces the fit
+    pressed an upper lid's fold or a brow through the lid by more than the fold search sees
+    (3-46 crossings, 5-10 mm above the eyes' corners).  A head without crossings is returned
+    as it is (one search).  Returns the vertices (UV-seam copies equal) and the record
+    (crossings before and after, rounds, vertices moved, largest move), or None when clean."""
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    reps = np.unique(weld)
+    faces = visible_faces(model)
+    edges = unique_edges(faces)
+    out = np.array(rest, dtype=np.float64, copy=True)
+    hits = self_intersections(out, faces)
+    before, rounds = len(hits), 0
+    while len(hits) and rounds < CROSSING_ROUNDS:
+        ids = np.unique(np.concatenate([edges[hits[:, 0]].ravel(), faces[hits[:, 1]].ravel()]))
+        origin = np.asarray(base if rounds == 0 else model.vertices, np.float64)[reps]
+        grow = 1.5 ** rounds
+        origin_at = np.asarray(base if rounds == 0 else model.vertices, np.float64)[ids]
+        moved = settle_in_balls(origin, out[reps] - origin, origin_at, CROSSING["core"] * grow,
+                                CROSSING["rim"] * grow, CROSSING["spacing"])
+        out[reps] = origin + moved
+        out = out[weld]
+        rounds += 1
+        hits = self_intersections(out, faces)
+    if not before:
+        return rest, None
+    shift = np.linalg.norm(out - rest, axis=1)
+    return out, {"step": "settle_crossings", "crossings_before": before, "crossings_after": len(hits),
+                 "rounds": rounds, "vertices_moved": int((shift[reps] > MOVED_M).sum()),
+                 "max_move_mm": round(float(shift.max()) * 1e3, 2)}
 
 
 RIGID_PARTS = ("teeth", "gums_tongue")   # move as wholes in the shapes (jawOpen's lower teeth): left out

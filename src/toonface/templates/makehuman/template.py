@@ -23,7 +23,7 @@ from toonface.templates.base import AvatarParts, CoarseResult, NoteFn, RigOutput
 from toonface.templates.builtin.rig import rig_eyeballs
 from toonface.templates.ict.rig import neutralise
 from toonface.templates.makehuman.body import build_body, hm08_to_metres
-from toonface.templates.makehuman.contacts import settle_contacts
+from toonface.templates.makehuman.contacts import settle_contacts, settle_crossings
 from toonface.templates.makehuman.data import CREDIT, base_mesh
 from toonface.templates.makehuman.hair import makehuman_hair
 from toonface.templates.makehuman.lips import untangle_mouth
@@ -95,7 +95,8 @@ class MakeHumanTemplate:
         """The rest head: the coarse fit's expression removed (unless ``keep_expression``) from the
         fitted head and from the coarse one, then contacts.py's ``settle_contacts`` step (the
         fine residual made smooth in space where the lips and the lids' corners touch; with a kept
-        expression only the corners, then lips.py's ``untangle_mouth`` step on the fitted mouth);
+        expression only the corners, then lips.py's ``untangle_mouth`` step on the fitted mouth), and
+        ``settle_crossings`` where the surface still passes through itself;
         the face units transferred onto it with the lids' and lips' contact in the solve
         (units.py, then their motion settled in space at the eyes' and the mouth's corners), and
         the visemes."""
@@ -118,6 +119,9 @@ class MakeHumanTemplate:
             rest = rest[weld]
             if untangled:
                 corrections.append(untangled)
+        rest, crossed = settle_crossings(model, base, rest)
+        if crossed:
+            corrections.append(crossed)
         rigged = transfer_units(model, rest)
         corrections.extend(rigged.corrections)
         expressions = dict(rigged.expressions)
