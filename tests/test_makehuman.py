@@ -193,9 +193,10 @@ def test_rest_head_does_not_pass_through_itself(built):
 
 def test_settle_crossings_undoes_a_fit_that_presses_a_fold_through_the_lid():
     """On some faces the fit presses an upper lid's fold or a brow through the lid by more than
-    the contact regions see (toon_pairs 081680: 3 crossings at rest before the step).  The
-    ``settle_crossings`` step finds them and settles the displacement in small balls there:
-    the rest head's outer surface is free of crossings, moved by a few millimetres at most."""
+    the contact regions see (toon_pairs 081680: 3 crossings at rest before the step, on this
+    machine's cached MediaPipe response).  The ``settle_crossings`` step finds them and settles
+    the displacement in small balls there: the rest head's outer surface is free of crossings,
+    moved by a few millimetres at most."""
     _data_or_skip()
     pytest.importorskip("mediapipe")
     from pathlib import Path
@@ -210,11 +211,36 @@ def test_settle_crossings_undoes_a_fit_that_presses_a_fold_through_the_lid():
     if not path.exists():
         pytest.skip(f"{path} is absent (../shared/evaldata)")
     avatar = make_avatar(toonface.load_image(path, max_side=512), options=Options(template="makehuman", style="none"))
-    step = next(c for c in avatar.report["rig"]["corrections"] if c["step"] == "settle_crossings")
-    assert step["crossings_before"] > 0 and step["crossings_after"] == 0, step
-    assert step["max_move_mm"] < 5.0, step
     model = get_template("makehuman").model
     assert len(self_intersections(avatar.vertices[: len(model.vertices)], visible_faces(model))) == 0
+    # the fit varies a little with MediaPipe's measured response (measured afresh per cache), so
+    # the face may come out clean before the step: when it did not, the step says what it undid
+    step = next((c for c in avatar.report["rig"]["corrections"] if c["step"] == "settle_crossings"), None)
+    if step is not None:
+        assert step["crossings_before"] > 0 and step["crossings_after"] == 0, step
+        assert step["max_move_mm"] < 5.0, step
+
+
+def test_settle_crossings_clears_a_rest_head_that_crosses_itself(mean_rig):
+    """The mean head with its smile made 30 % stronger as a rest head: its lips' middles cross
+    (15 crossings); ``settle_crossings`` (the mean head as the base) leaves the outer surface
+    clean and moves only what lies about the mouth."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.makehuman.contacts import settle_crossings
+    from toonface.templates.makehuman.lips import visible_faces
+
+    model, rig = mean_rig
+    faces = visible_faces(model)
+    crossed = rig.neutral + 1.3 * (rig.expressions["mouthSmileLeft"] + rig.expressions["mouthSmileRight"])
+    assert len(self_intersections(crossed, faces)) > 0
+    out, record = settle_crossings(model, rig.neutral, crossed)
+    assert record["crossings_before"] > 0 and record["crossings_after"] == 0, record
+    assert len(self_intersections(out, faces)) == 0
+    moved = np.linalg.norm(out - crossed, axis=1) > 1e-6
+    mouth = model.vertices[model.landmark_vertices[13]]
+    assert np.linalg.norm(model.vertices[moved] - mouth, axis=1).max() < 0.04
+    same, none = settle_crossings(model, rig.neutral, rig.neutral)      # a clean head comes back as it is
+    assert none is None and same is rig.neutral
 
 
 @pytest.mark.parametrize("side, upper, lower", [("Left", 386, 374), ("Right", 159, 145)])
@@ -371,6 +397,32 @@ def test_mean_head_mouths_keep_the_lips_from_passing_through(mean_rig):
             pair = rig.neutral + rig.expressions[name] + rig.expressions[name[:-4] + "Right"]
             floor = np.minimum(gap0, LIP_MIN_GAP_M) - 4 * LIP_SQUEEZE_M
             assert (lip_gap(pair, upper, lower) >= floor).all(), name
+
+
+def test_settle_mixes_keeps_a_strong_smile_from_pressing_the_lips_through(mean_rig):
+    """Both sides of a smile at weight 1 pressed the lips' middles through each other on 8 of
+    the 66 evaluation faces (3-13 crossings), though each side alone kept them apart.  The mean
+    head's smile made 30 % stronger does the same (15 crossings); the ``settle_mixes`` step
+    settles the mix's shapes where it crosses: the smile and each side alone are then free of
+    crossings, and the shapes change only about the mouth."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.makehuman.contacts import settle_mixes
+    from toonface.templates.makehuman.lips import visible_faces
+
+    model, rig = mean_rig
+    faces = visible_faces(model)
+    names = ("mouthSmileLeft", "mouthSmileRight")
+    strong = {n: 1.3 * rig.expressions[n] for n in names}
+    assert len(self_intersections(rig.neutral + sum(strong.values()), faces)) > 0      # the case crosses
+    settled, record = settle_mixes(model, rig.neutral, strong)
+    before, after = record["mixes"]["+".join(names)]
+    assert before > 0 and after == 0
+    assert len(self_intersections(rig.neutral + sum(settled[n] for n in names), faces)) == 0
+    for n in names:
+        assert len(self_intersections(rig.neutral + settled[n], faces)) == 0, n
+        moved = np.linalg.norm(settled[n] - strong[n], axis=1) > 1e-6
+        mouth = model.vertices[model.landmark_vertices[13]]
+        assert np.linalg.norm(model.vertices[moved] - mouth, axis=1).max() < 0.04, n
 
 
 def test_lip_gap_shares_split_left_right_pairs():

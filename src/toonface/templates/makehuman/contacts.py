@@ -263,3 +263,55 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
         return result, None
     return result, {"step": "settle_shapes", "shapes_changed": len(changed),
                     "max_change_mm": round(float(change.max()) * 1e3, 2)}
+
+
+# the common mixes kept from passing through themselves (the blinks' are left to their contact
+# rows: settling them near a crossing would part the shut lids): a smile, a smile spoken, a kiss
+# with raised brows, the "oo" of speech
+CHECKED_MIXES = (("mouthSmileLeft", "mouthSmileRight"), ("jawOpen", "mouthSmileLeft", "mouthSmileRight"),
+                 ("mouthPucker", "browInnerUp"), ("jawOpen", "mouthFunnel"))
+
+
+def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
+                 ) -> tuple[dict[str, np.ndarray], dict | None]:
+    """The rig's ``settle_mixes`` step: each of :data:`CHECKED_MIXES` posed at weight 1 on
+    ``rest`` and searched; where its outer surface passes through itself, every shape of the mix
+    has its displacement settled in the balls :data:`CROSSING` about the crossings' vertices
+    (growing by half a round, at most :data:`CROSSING_ROUNDS` rounds), the teeth and tongue left
+    rigid.  The settling is linear, so settling each shape settles their sum: the mix moves
+    points at one place alike there, as each of its shapes does.  On the evaluation set a smile
+    (both sides) still pressed the lips' middles through each other on 8 of 66 faces (3-13
+    crossings), and jawOpen+mouthFunnel crossed on caricature 20 (22).  Returns the shapes and
+    the record (per mix that crossed: crossings before and after), or None when every mix was
+    clean (four searches)."""
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    reps = np.unique(weld)
+    faces = visible_faces(model)
+    edges = unique_edges(faces)
+    rigid = np.zeros(len(model.vertices), bool)
+    for part in RIGID_PARTS:
+        if part in model.parts:
+            rigid[model.parts[part]] = True
+    base = np.asarray(rest, np.float64)
+    out = dict(expressions)
+    found = {}
+    for mix in CHECKED_MIXES:
+        if not all(n in out for n in mix):
+            continue
+        hits = self_intersections(base + sum(out[n] for n in mix), faces)
+        before, rounds = len(hits), 0
+        while len(hits) and rounds < CROSSING_ROUNDS:
+            ids = np.unique(np.concatenate([edges[hits[:, 0]].ravel(), faces[hits[:, 1]].ravel()]))
+            grow = 1.5 ** rounds
+            stack = np.stack([np.asarray(out[n], np.float64)[reps] for n in mix])
+            settled = settle_in_balls(base[reps], stack, base[ids], CROSSING["core"] * grow, CROSSING["rim"] * grow,
+                                      CROSSING["spacing"], where=~rigid[reps])
+            for n, d in zip(mix, settled):
+                full = np.array(out[n], dtype=np.float64, copy=True)
+                full[reps] = d
+                out[n] = full[weld]
+            rounds += 1
+            hits = self_intersections(base + sum(out[n] for n in mix), faces)
+        if before:
+            found["+".join(mix)] = [before, len(hits)]
+    return out, ({"step": "settle_mixes", "mixes": found} if found else None)

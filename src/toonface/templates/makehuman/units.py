@@ -4,7 +4,8 @@ its solve: the lids' contact in the blinks (``lid_contact``, hm08's eye rims) an
 contact in every mouth shape (``lip_pairs``: lips.py's ``ring_pairs``, the 23 facing pairs of
 hm08's lip contact ring; MediaPipe's nine inner-lip pairs left mouthLeft / Right, cheekPuff
 and mouthShrugLower passing through between them), then their
-motion settled in space at the eyes' and the mouth's corners (contacts.py's ``settle_shapes``).
+motion settled in space at the eyes' and the mouth's corners (contacts.py's ``settle_shapes``) and
+where a common mix still passes through itself (``settle_mixes``).
 Used by the fitted avatars' rig (template.py) and by the neutral avatar (neutral.py) on the
 mean head."""
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 
 from toonface.templates.builtin.rig import RigResult
 from toonface.templates.ict.rig import rig_ict
-from toonface.templates.makehuman.contacts import settle_shapes
+from toonface.templates.makehuman.contacts import settle_mixes, settle_shapes
 from toonface.templates.makehuman.lips import lip_arcs, ring_pairs
 from toonface.types import FaceModel
 
@@ -28,5 +29,6 @@ def transfer_units(model: FaceModel, rest: np.ndarray) -> RigResult:
         pairs = None if arcs is None else arcs[:2]
     rigged = rig_ict(model, rest, {}, keep_expression=True, lid_contact=True, lip_pairs=pairs)
     expressions, settled = settle_shapes(model, rigged.neutral, dict(rigged.expressions))
-    return replace(rigged, expressions=expressions,
-                   corrections=tuple(rigged.corrections) + ((settled,) if settled else ()))
+    expressions, mixed = settle_mixes(model, rigged.neutral, expressions)
+    steps = tuple(step for step in (settled, mixed) if step)
+    return replace(rigged, expressions=expressions, corrections=tuple(rigged.corrections) + steps)
