@@ -52,8 +52,15 @@ from toonface.render.gl import RenderUnavailable, orbit_view, render_meshes
 from toonface.templates.base import TextureResult
 from toonface.templates.ict.texture import build_texture_ict, drawn_faces
 from toonface.types import FaceModel, FaceObservation, LoadedImage, Pose
+from toonface.version import __version__
 
-RESPONSE_VERSION = 1
+# part of the cache key with the package version: bump it when the calibration's reference texture
+# (reference_texture: the sample portrait fitted and textured by the template's own stages) or
+# the renders change, since the key hashes the model, not that code (2: the measured response
+# of 2026-12-16 20:32 on the development machine, made before the outfit colour and the painted
+# mouth opening changed the MakeHuman texture, still served a day later: its mean lay up to
+# 0.44 mm from a fresh measurement)
+RESPONSE_VERSION = 2
 VIEWS = ((-25.0, 0.0), (0.0, 0.0), (25.0, 0.0))   # (yaw, pitch) degrees of the calibration renders
 DELTA = 2.0                                        # identity standard deviations either side
 RENDER_SIZE = (512, 512)
@@ -94,13 +101,13 @@ def view_camera(view: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np
 
 def response_key(model: FaceModel) -> str:
     """Content key: the model's rest shape, triangles, identity basis and UVs, the detector's
-    checksum, the calibration settings."""
+    checksum, the calibration settings, the package version and :data:`RESPONSE_VERSION`."""
 
     h = hashlib.sha256()
     for arr in (model.vertices, model.faces, model.identity_basis, model.uv):
         h.update(np.ascontiguousarray(arr).tobytes())
     h.update(load_model(FACE_LANDMARKER).sha256.encode())
-    h.update(repr((RESPONSE_VERSION, VIEWS, DELTA, RENDER_SIZE, BACKGROUND)).encode())
+    h.update(repr((RESPONSE_VERSION, __version__, VIEWS, DELTA, RENDER_SIZE, BACKGROUND)).encode())
     return h.hexdigest()[:20]
 
 
