@@ -448,9 +448,10 @@ def test_fitted_bust_cap_stays_flat_and_uncrossed(built):
 
 # MakeHuman's own units that still pass through themselves once transferred (mean head,
 # surface crossings): mouthClose closes the lips jawOpen parts, so alone it presses them
-# through each other (ARKit's definition); mouthRollUpper rolls the upper lip in behind the
-# lower one's front, which the lips' height rows on the contact ring do not see (18).
-KNOWN_CROSSING_SHAPES = {"mouthClose", "mouthRollUpper"}
+# through each other (ARKit's definition).  (mouthRollUpper rolled the upper lip in behind the
+# lower one's front, which the lips' height rows on the contact ring do not see, 20 crossings,
+# until contacts.settle_mixes checked the rolls too.)
+KNOWN_CROSSING_SHAPES = {"mouthClose"}
 
 
 def _shapes_crossing(model, avatar) -> set[str]:

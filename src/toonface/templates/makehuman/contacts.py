@@ -29,6 +29,7 @@ fold), so each shape's displacement there is made a smooth field of space.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -265,11 +266,14 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
                     "max_change_mm": round(float(change.max()) * 1e3, 2)}
 
 
-# the common mixes kept from passing through themselves (the blinks' are left to their contact
+# the common poses kept from passing through themselves (the blinks' are left to their contact
 # rows: settling them near a crossing would part the shut lids): a smile, a smile spoken, a kiss
-# with raised brows, the "oo" of speech
+# with raised brows, the "oo" of speech, closed lips on an open jaw (ARKit's mouthClose), and
+# the lips' rolls alone (the upper roll turned its front down through the lower lip: 20
+# crossings on the mean head)
 CHECKED_MIXES = (("mouthSmileLeft", "mouthSmileRight"), ("jawOpen", "mouthSmileLeft", "mouthSmileRight"),
-                 ("mouthPucker", "browInnerUp"), ("jawOpen", "mouthFunnel"))
+                 ("mouthPucker", "browInnerUp"), ("jawOpen", "mouthFunnel"), ("jawOpen", "mouthClose"),
+                 ("mouthRollUpper",), ("mouthRollLower",))
 
 
 def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
@@ -281,9 +285,10 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     rigid.  The settling is linear, so settling each shape settles their sum: the mix moves
     points at one place alike there, as each of its shapes does.  On the evaluation set a smile
     (both sides) still pressed the lips' middles through each other on 8 of 66 faces (3-13
-    crossings), and jawOpen+mouthFunnel crossed on caricature 20 (22).  Returns the shapes and
-    the record (per mix that crossed: crossings before and after), or None when every mix was
-    clean (four searches)."""
+    crossings), and jawOpen+mouthFunnel crossed on caricature 20 (22).  Every pose is searched
+    once first (two at a time); a pose whose shapes an earlier one changed is searched again.
+    Returns the shapes and the record (per pose that crossed: crossings before and after), or
+    None when every pose was clean."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     reps = np.unique(weld)
     faces = visible_faces(model)
@@ -295,10 +300,12 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     base = np.asarray(rest, np.float64)
     out = dict(expressions)
     found = {}
-    for mix in CHECKED_MIXES:
-        if not all(n in out for n in mix):
-            continue
-        hits = self_intersections(base + sum(out[n] for n in mix), faces)
+    mixes = [mix for mix in CHECKED_MIXES if all(n in out for n in mix)]
+    with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
+        first = list(pool.map(lambda mix: self_intersections(base + sum(out[n] for n in mix), faces), mixes))
+    for mix, hits in zip(mixes, first):
+        if any(out[n] is not expressions[n] for n in mix):      # an earlier pose changed one of its shapes
+            hits = self_intersections(base + sum(out[n] for n in mix), faces)
         before, rounds = len(hits), 0
         while len(hits) and rounds < CROSSING_ROUNDS:
             ids = np.unique(np.concatenate([edges[hits[:, 0]].ravel(), faces[hits[:, 1]].ravel()]))
