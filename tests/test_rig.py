@@ -526,3 +526,27 @@ def test_mouth_corners_settle_inside_the_transfer(sample_avatar):
     after = {n: len(self_intersections(rest + settled[n], faces)) for n in names}
     assert sum(before.values()) > 30, before
     assert sum(after.values()) <= 0.1 * sum(before.values()), (before, after)
+
+
+def test_locality_masks_grow_from_each_shapes_support(builtin_model):
+    """rig.locality_masks, all shapes in one ring growth: full weight within LOCAL_RINGS[0]
+    rings of what the template shape moves, fading linearly to none over LOCAL_RINGS[1] more;
+    a shape moving everything keeps everything, one moving nothing keeps nothing."""
+    from scipy.sparse.csgraph import shortest_path
+
+    from toonface.geom.laplacian import cached_adjacency
+    from toonface.templates.builtin.rig import LOCAL_RINGS, locality_masks
+
+    model = builtin_model
+    n = len(model.vertices)
+    one = np.zeros((n, 3))
+    seed = int(model.landmark_vertices[1])          # the nose tip
+    one[seed] = 1e-3
+    masks = locality_masks(model, [one, np.full((n, 3), 1e-3), np.zeros((n, 3))])
+    rings = shortest_path(cached_adjacency(n, model.faces), unweighted=True, indices=seed)
+    full, fade = LOCAL_RINGS
+    want = np.where(rings <= full, 1.0, np.clip(1.0 - (rings - full) / (fade + 1), 0.0, 1.0))
+    want[rings > full + fade] = 0.0
+    assert np.allclose(masks[0], want)
+    assert (masks[0] == 1).sum() > 1 and (masks[0] == 0).sum() > n // 2
+    assert np.all(masks[1] == 1) and np.all(masks[2] == 0)
