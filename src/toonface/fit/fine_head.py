@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -30,6 +29,7 @@ from toonface.fit.coarse import project_orthographic
 from toonface.fit.fine import FINE_ANCHOR_WEIGHT, lift_targets
 from toonface.geom.align import estimate_similarity_weighted
 from toonface.geom.laplacian import adjacency, uniform_laplacian
+from toonface.geom.sparse_solve import factor_spd, solve_columns
 from toonface.types import CoarseFit, FaceModel, FineFit
 
 HEAD_WEIGHT = 0.05
@@ -84,7 +84,7 @@ class _HeadSystem:
         self.held = np.flatnonzero(held)
         self.free = np.flatnonzero(~held)
         self.coupling = normal[self.free][:, self.held]
-        self.solve = spla.factorized(sp.csc_matrix(normal[self.free][:, self.free]))
+        self.factor = factor_spd(normal[self.free][:, self.free])
         # attached parts: nearest skin vertices
         reps = np.unique(weld)
         skin_tree = cKDTree(model.vertices[self.skin])
@@ -135,7 +135,7 @@ def fit_fine_head(model: FaceModel, coarse: CoarseFit, targets2d: np.ndarray,
     np.add.at(rhs, sysm.anchors, sysm.weight ** 2 * targets)
     new_skin = skin_cam.copy()                   # the held vertices (a cut cap) stay
     rhs = rhs[sysm.free] - sysm.coupling @ skin_cam[sysm.held]
-    new_skin[sysm.free] = np.column_stack([sysm.solve(rhs[:, c]) for c in range(3)])
+    new_skin[sysm.free] = solve_columns(sysm.factor, rhs)
     out[sysm.skin] = new_skin
     disp = new_skin - skin_cam
     out[sysm.attached] = cam[sysm.attached] + np.einsum("kj,kjd->kd", sysm.att_w, disp[sysm.att_nn])
