@@ -311,14 +311,34 @@ def eye_crossings(model, vertices: np.ndarray, side: str) -> int:
     return len(self_intersections(vertices, faces[near[faces].any(axis=1)]))
 
 
+def margin_depth(vertices: np.ndarray, upper: np.ndarray, edge: np.ndarray) -> np.ndarray:
+    """How far each upper margin vertex stands in front of the lower strip's front edge ``edge``
+    at its x (metres, + z)."""
+    order = np.argsort(vertices[edge, 0])
+    return vertices[upper, 2] - np.interp(vertices[upper, 0], vertices[edge[order], 0], vertices[edge[order], 2])
+
+
+def lower_edge(model, side: str) -> np.ndarray:
+    """Welded ids of the lower lid margin strip's front edge (its last row)."""
+    from toonface.templates.ict.rig import lid_system
+
+    lids = lid_system(model, side)
+    return lids.ids[lids.strips[-1][1]]
+
+
 @pytest.mark.parametrize("side", ("Left", "Right"))
-def test_fitted_blink_meets_the_lower_lid(built, side):
-    """Shut (weight 1) the upper margin rests on the lower one (LID_GAP_M above it at every x,
-    where the plain transfer left it up to 3.7 mm through), but within settle_shapes' corner
-    balls (SHAPE_CORNER, 5 mm), where both lids move alike and the gap stays under 1.5 mm; half
-    shut it is half way, and the lids do not cross (7 crossings per eye below the outer corner
-    before settle_shapes)."""
-    from toonface.templates.ict.rig import LID_GAP_M, lid_margins
+def test_fitted_blink_closes_over_the_lower_lid(built, side):
+    """Shut (weight 1) the upper lid closes over the lower one (blink_with_contact): outside
+    settle_shapes' corner balls (SHAPE_CORNER, 5 mm) its rim ends up to LID_OVERLAP_M below the
+    lower rim (the rows hold it at the rest x; measured at the shut x it is 0.74-1.0 mm on the
+    sample) and in front of the lower strip's front edge (1.0-1.4 mm), where the plain transfer
+    left it up to 3.7 mm through the lower lid; within the balls both lids move alike and the
+    height apart stays under 1.5 mm.  (Until the overlapping closure the upper rim rested 0.3 mm
+    above the lower one; stacked, every shape that narrows the eye further pushed one lid
+    through the other in a mix.)  Half shut it is half way; the lids do not cross (7 crossings
+    per eye below the outer corner before settle_shapes), and the held lower lid stays off the
+    eyeball (moved back by the solve it went 0.9 mm into it)."""
+    from toonface.templates.ict.rig import LID_FRONT_M, LID_OVERLAP_M, lid_margins
     from toonface.templates.makehuman.contacts import SHAPE_CORNER
 
     avatar, _, model = built
@@ -328,12 +348,18 @@ def test_fitted_blink_meets_the_lower_lid(built, side):
     gap_rest = margin_gap(rest, upper, lower)
     gap_shut = margin_gap(rest + blink, upper, lower)
     gap_half = margin_gap(rest + 0.5 * blink, upper, lower)
+    front = margin_depth(rest + blink, upper, lower_edge(model, side))
     near_corner = np.linalg.norm(rest[upper][:, None] - rest[corners][None], axis=2).min(axis=1) < SHAPE_CORNER["rim"] + 1e-3
     assert np.median(gap_rest) > 0.003, gap_rest
-    assert gap_shut.min() > 0 and gap_shut[~near_corner].max() < 2 * LID_GAP_M, gap_shut
-    assert gap_shut[near_corner].max(initial=0.0) < 0.0015, gap_shut
+    inner = gap_shut[~near_corner]
+    assert inner.min() > -LID_OVERLAP_M - 1e-4 and inner.max() < -0.5 * LID_OVERLAP_M, gap_shut
+    assert front[~near_corner].min() > 0.5 * LID_FRONT_M, front
+    assert np.abs(gap_shut[near_corner]).max(initial=0.0) < 0.0015, gap_shut
     assert 0.35 < np.median(gap_half) / np.median(gap_rest) < 0.65, (gap_half, gap_rest)
     assert eye_crossings(model, rest + blink, side) == 0
+    eye = next(e for e in avatar.eyeballs if e.side == side.lower())
+    shut = (rest + blink)[np.unique(np.concatenate(lid_margins(model, side)))]
+    assert np.linalg.norm(shut - eye.center, axis=1).min() > eye.radius
 
 
 @pytest.fixture(scope="module")
@@ -347,19 +373,61 @@ def mean_rig(built):
                           lip_pairs=lip_arcs(model)[:2])
 
 
-def test_mean_head_blinks_shut_without_crossing(mean_rig):
+@pytest.fixture(scope="module")
+def mean_bust(built):
+    """The neutral bust (pipeline.neutral_avatar): the face units as the template ships them
+    (units.py: rig_ict, then settle_shapes)."""
+    from toonface.pipeline import neutral_avatar
+
+    return built[2], neutral_avatar("bust")
+
+
+def test_mean_head_blinks_shut_without_crossing(mean_rig, mean_bust):
     """On MakeHuman's own mean head the sculpted blinks pass the upper lid through the lower
-    (70 crossings each); transferred with the contact rows, none."""
-    from toonface.templates.ict.rig import LID_GAP_M, lid_margins
+    (70 crossings each); transferred with the closure rows the upper rim ends exactly
+    LID_OVERLAP_M below the lower rim and LID_FRONT_M in front of the lower strip's front edge,
+    and the shipped blink (settle_shapes on top) does not cross.  The rows' solve alone crosses
+    about 20 times per eye within 3 mm of the outer corner, where the overlapped lids run into
+    the corner vertex (none when the lids were stacked 0.3 mm apart); settle_shapes' corner
+    balls, which make both lids move alike there, clear them."""
+    from toonface.templates.ict.rig import LID_FRONT_M, LID_OVERLAP_M, lid_margins
 
     model, rig = mean_rig
+    _, bust = mean_bust
+    n = len(model.vertices)
     for side in ("Left", "Right"):
         upper, lower, _ = lid_margins(model, side)
         shut = rig.neutral + rig.expressions[f"eyeBlink{side}"]
-        assert np.allclose(margin_gap(shut, upper, lower), LID_GAP_M, atol=1e-4), side
-        assert eye_crossings(model, shut, side) == 0, side
+        assert np.allclose(margin_gap(shut, upper, lower), -LID_OVERLAP_M, atol=1e-4), side
+        front = margin_depth(shut, upper, lower_edge(model, side))
+        assert np.median(front) > 0.8 * LID_FRONT_M, (side, front)
+        assert eye_crossings(model, bust.vertices[:n] + bust.expressions[f"eyeBlink{side}"][:n], side) == 0, side
         raw = model.vertices + model.expressions[f"eyeBlink{side}"]
         assert eye_crossings(model, raw, side) > 20, side      # what the constraint removes
+
+
+def test_mean_head_blink_mixes_keep_the_lids_apart(mean_bust):
+    """A shut blink plus a shape that narrows the eye further: with the upper lid closed over the
+    lower one, eyeLookDown's upper lid slides down in front of the lower lid and cheekSquint's
+    lower lid rises behind the upper one, so beyond 3 mm of the eye's corners the lids do not
+    cross (stacked 0.3 mm apart, blink + eyeLookDown crossed 43-44 times per eye there and
+    blink + cheekSquint 29-34; blink + eyeSquint still crosses 11-19 times, 45 stacked)."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.ict.rig import lid_margins
+    from toonface.templates.makehuman.lips import visible_faces
+
+    model, bust = mean_bust
+    n = len(model.vertices)
+    rest = bust.vertices[:n]
+    faces = visible_faces(model)
+    for side in ("Left", "Right"):
+        upper, lower, corners = lid_margins(model, side)
+        centre = rest[np.concatenate([upper, lower, corners])].mean(axis=0)
+        away = np.linalg.norm(rest[:, None] - rest[corners][None], axis=2).min(axis=1) > 0.003
+        near = faces[(np.linalg.norm(rest[faces] - centre, axis=2) < 0.015).any(axis=1) & away[faces].all(axis=1)]
+        shut = rest + bust.expressions[f"eyeBlink{side}"][:n]
+        for other in ("eyeLookDown", "cheekSquint"):
+            assert len(self_intersections(shut + bust.expressions[f"{other}{side}"][:n], near)) == 0, (side, other)
 
 
 def test_mean_head_mouths_keep_the_lips_from_passing_through(mean_rig):

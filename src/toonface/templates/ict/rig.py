@@ -247,7 +247,8 @@ def close_lids(model: FaceModel, sysm: "_IctRigSystem", rest: np.ndarray, shape:
 
 
 LID_STRIP_RINGS = 3       # hm08's lid margin is a flat strip three vertex rows deep (rim + 2 rings)
-LID_GAP_M = 3e-4          # the shut upper strip rests this far above the lower one
+LID_FRONT_M = 1.5e-3      # shut, the upper rim ends this far in front of the lower strip's front edge ...
+LID_OVERLAP_M = 1e-3      # ... and this far below the lower rim: the upper lid closes over the lower one
 
 
 def split_loop(model: FaceModel, part: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -355,35 +356,63 @@ def contact_rows(upper: np.ndarray, lower: np.ndarray, x_upper: np.ndarray, x_lo
 
 
 def blink_with_contact(model: FaceModel, lids: _LidSystem, rest: np.ndarray, source: np.ndarray,
-                       align) -> np.ndarray:
-    """The blink transferred with the lids' contact as equality rows of the solve (Eq. 16 with
-    constraints, :func:`toonface.geom.deformation_transfer.transfer_with_handles`): row ``r`` of
-    the upper margin strip comes straight down onto row ``r`` of the lower one (each pair, at
-    the upper vertex's rest x, keeps its rest offset in x and depth; in height it ends
-    :data:`LID_GAP_M` apart, plus what the upper row stood above the upper rim less what the
-    lower row stands above the lower rim, so a strip the fit turned upright stays upright);
-    the ring round the blink's support is still, and everything else (the lower lid included)
-    is the least-squares fit to the template blink's gradients (``source``: the template's
-    blinked positions, (n, 3)); ``align``: the transfer's similarity.  Returns (n, 3)."""
+                       align, plain: np.ndarray) -> np.ndarray:
+    """The blink transferred with the lids' closure as equality rows of the solve (Eq. 16 with
+    constraints, :func:`toonface.geom.deformation_transfer.transfer_with_handles`).
+
+    Shut, the upper lid closes *over* the lower one, as real lids do: row ``r`` of the upper
+    margin strip comes down in front of row ``r`` of the lower one (each pair at the upper
+    vertex's rest x), the upper rim ending :data:`LID_FRONT_M` in front of the lower strip's
+    front edge (its last row) and :data:`LID_OVERLAP_M` below the lower rim.  Each strip keeps
+    its rest shape: in depth, the upper row keeps what it stood in front of the upper rim and
+    the lower row what it stood behind the lower strip's front edge; in height, the upper row
+    keeps what it stood above the upper rim less what the lower row stands above the lower rim
+    (where positive), so a strip the fit turned upright stays upright.  Linear blend shapes add
+    other shapes' lid motion to the shut blink: with the lids stacked margin on margin (0.3 mm
+    apart, the rows' earlier form) eyeSquint's rising lower lid and eyeLookDown's falling upper
+    lid went straight through the other lid (blink + eyeSquint 124 surface crossings on the mean
+    head, blink + eyeLookDown 121); overlapping, the lower lid rises behind the upper one and the
+    upper slides down in front of the lower (71 and 12), and the closed lid shows no slit from
+    the front.  The overlap in height is what hides the eyeball: with the upper lid only moved
+    forward, a view from 30 degrees below looked between the margins onto the eyeball (5 times
+    the eyeball pixels).
+
+    The lower rim keeps ``plain``'s displacement (the plain transfer of the blink, (n, 3)), so
+    the upper lid makes the room: left free, the solve split the depth between the lids and
+    pushed the lower one back into the eyeball (0.9 mm on the sample photo).  The ring round the
+    blink's support is still; everything else is the least-squares fit to the template blink's
+    gradients (``source``: the template's blinked positions, (n, 3)); ``align``: the transfer's
+    similarity.  Returns (n, 3)."""
     ids = lids.ids
     r = rest[ids]
     x = r[:, 0]
+    m = len(ids)
     upper0, lower0 = lids.strips[0]
-    rows, rise = [], []
+    edge = lids.strips[-1][1]
+
+    def at(up, arc):
+        """Rows: each of ``up`` minus the point of polyline ``arc`` at its x."""
+        return contact_rows(up, arc, x[up], x[arc], m)
+
+    rows, shape = [], []
     for up, lo in lids.strips:
-        rows.append(contact_rows(up, lo, x[up], x[lo], len(ids)))
-        # at rest: how far the upper row stands above the upper rim, less how far the lower row
-        # stands above the lower rim (both at the upper vertex's x)
-        above_u = contact_rows(up, upper0, x[up], x[upper0], len(ids)) @ r[:, 1]
-        at_lo = (contact_rows(up, lo, x[up], x[lo], len(ids)) - contact_rows(up, lower0, x[up], x[lower0], len(ids))) @ r[:, 1]
-        rise.append(above_u + at_lo)
+        pair = at(up, lo)
+        rows.append(pair)
+        # at rest: the upper row less the upper rim, plus the lower strip's front edge less the
+        # lower row (both at the upper vertex's x); in height, the lower rim instead of the edge
+        depth = (at(up, upper0) + pair - at(up, edge)) @ r[:, 2]
+        rise = (at(up, upper0) + pair - at(up, lower0)) @ r[:, 1]
+        shape.append(np.column_stack([np.maximum(rise, 0.0), depth]))
     rows = sp.vstack(rows).tocsr()
+    shape = np.concatenate(shape)
     offsets = np.zeros((1, rows.shape[0], 3))
-    offsets[..., 1] = LID_GAP_M + np.maximum(np.concatenate(rise), 0.0)
-    offsets[..., 2] = rows @ r[:, 2]      # each pair keeps its depth apart at rest: the lid comes down
+    offsets[..., 1] = shape[:, 0] - LID_OVERLAP_M
+    offsets[..., 2] = shape[:, 1] + LID_FRONT_M
+    fixed = np.concatenate([lids.still, lower0])
+    fixed_disp = np.vstack([np.zeros((len(lids.still), 3)), plain[ids[lower0]]])
     out = np.zeros_like(rest)
-    out[ids] = transfer_with_handles(model.vertices[ids], source[ids][None], r, lids.faces, lids.still,
-                                     np.zeros((1, len(lids.still), 3)), rows, offsets, align=align)[0]
+    out[ids] = transfer_with_handles(model.vertices[ids], source[ids][None], r, lids.faces, fixed,
+                                     fixed_disp[None], rows, offsets, align=align)[0]
     return out
 
 
@@ -526,7 +555,7 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
         if lids is not None:
             source = model.vertices.copy()
             source[reg] = source[reg] + shapes[names.index(name)]
-            out[name] = blink_with_contact(model, lids, rest, source, system.align)
+            out[name] = blink_with_contact(model, lids, rest, source, system.align, out[name])
         else:
             out[name] = close_lids(model, sysm, rest, out[name], side)
 
