@@ -14,8 +14,9 @@ can never open; every seam copy takes its representative's displacement, ``D[wel
   solve spreads sub-millimetre drift otherwise).
 * **blinks with lid contact** (``lid_contact=True``, the MakeHuman template, whose hm08 lids have
   margin rims, :func:`lid_margins`): each eyeBlink is transferred again on its own support with
-  the lids' contact as equality rows of the solve (:func:`blink_with_contact`: the upper margin
-  strip comes down onto the lower one, the support's outer ring still), instead of
+  the lids' closure as equality rows of the solve (:func:`blink_with_contact`: the upper margin
+  strip comes down over the lower one, in front of it and overlapping it in height, the lower
+  rim held where the plain transfer puts it and the support's outer ring still), instead of
   :func:`close_lids` after the transfer.
 * **lips held in contact** (``lip_pairs``, the MakeHuman template, whose hm08 lips touch at
   rest): rows on the transfer's own factorisation keep every shape but jawOpen and mouthClose
@@ -372,10 +373,10 @@ def blink_with_contact(model: FaceModel, lids: _LidSystem, rest: np.ndarray, sou
     apart, the rows' earlier form) eyeSquint's rising lower lid and eyeLookDown's falling upper
     lid went straight through the other lid (blink + eyeSquint 124 surface crossings on the mean
     head, blink + eyeLookDown 121); overlapping, the lower lid rises behind the upper one and the
-    upper slides down in front of the lower (71 and 12), and the closed lid shows no slit from
-    the front.  The overlap in height is what hides the eyeball: with the upper lid only moved
-    forward, a view from 30 degrees below looked between the margins onto the eyeball (5 times
-    the eyeball pixels).
+    upper slides down in front of the lower (71 and 12).  The overlap in height is what hides the
+    eyeball: with the upper lid only moved forward (2.5 mm, stacked 0.3 mm above) the mixes
+    crossed less still, but a view from 30 degrees below looked between the margins onto the
+    eyeball (2.3-5.9 times the eyeball pixels of the stacked lids; overlapping, 0.86 times).
 
     The lower rim keeps ``plain``'s displacement (the plain transfer of the blink, (n, 3)), so
     the upper lid makes the room: left free, the solve split the depth between the lids and
