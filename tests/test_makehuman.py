@@ -385,21 +385,25 @@ def mean_bust(built):
 def test_mean_head_blinks_shut_without_crossing(mean_rig, mean_bust):
     """On MakeHuman's own mean head the sculpted blinks pass the upper lid through the lower
     (70 crossings each); transferred with the closure rows the upper rim ends exactly
-    LID_OVERLAP_M below the lower rim and LID_FRONT_M in front of the lower strip's front edge,
-    and the shipped blink (settle_shapes on top) does not cross.  The rows' solve alone crosses
-    about 20 times per eye within 3 mm of the outer corner, where the overlapped lids run into
-    the corner vertex (none when the lids were stacked 0.3 mm apart); settle_shapes' corner
-    balls, which make both lids move alike there, clear them."""
-    from toonface.templates.ict.rig import LID_FRONT_M, LID_OVERLAP_M, lid_margins
+    LID_OVERLAP_M below the lower rim and about LID_FRONT_M in front of the lower strip's front
+    edge beyond LID_CORNER_M's rim from the corners, and the shipped blink (settle_shapes on
+    top) does not cross.  The rows' solve alone crosses 11 times per eye 2-4 mm from the outer
+    corner, where the closure goes over from overlapping to stacked (none when the lids were
+    stacked everywhere); settle_shapes' corner balls, which make both lids move alike there,
+    clear them."""
+    from toonface.templates.ict.rig import LID_CORNER_M, LID_FRONT_M, LID_OVERLAP_M, lid_margins
 
     model, rig = mean_rig
     _, bust = mean_bust
     n = len(model.vertices)
     for side in ("Left", "Right"):
-        upper, lower, _ = lid_margins(model, side)
+        upper, lower, corners = lid_margins(model, side)
         shut = rig.neutral + rig.expressions[f"eyeBlink{side}"]
-        assert np.allclose(margin_gap(shut, upper, lower), -LID_OVERLAP_M, atol=1e-4), side
-        front = margin_depth(shut, upper, lower_edge(model, side))
+        rest = model.vertices
+        beyond = np.linalg.norm(rest[upper][:, None] - rest[corners][None], axis=2).min(axis=1) > LID_CORNER_M[1]
+        assert beyond.sum() >= 4, side
+        assert np.allclose(margin_gap(shut, upper, lower)[beyond], -LID_OVERLAP_M, atol=1e-4), side
+        front = margin_depth(shut, upper, lower_edge(model, side))[beyond]
         assert np.median(front) > 0.8 * LID_FRONT_M, (side, front)
         assert eye_crossings(model, bust.vertices[:n] + bust.expressions[f"eyeBlink{side}"][:n], side) == 0, side
         raw = model.vertices + model.expressions[f"eyeBlink{side}"]
@@ -408,10 +412,11 @@ def test_mean_head_blinks_shut_without_crossing(mean_rig, mean_bust):
 
 def test_mean_head_blink_mixes_keep_the_lids_apart(mean_bust):
     """A shut blink plus a shape that narrows the eye further: with the upper lid closed over the
-    lower one, eyeLookDown's upper lid slides down in front of the lower lid and cheekSquint's
-    lower lid rises behind the upper one, so beyond 3 mm of the eye's corners the lids do not
-    cross (stacked 0.3 mm apart, blink + eyeLookDown crossed 43-44 times per eye there and
-    blink + cheekSquint 29-34; blink + eyeSquint still crosses 11-19 times, 45 stacked)."""
+    lower one, eyeLookDown's and browDown's upper lid slides down in front of the lower lid and
+    cheekSquint's lower lid rises behind the upper one, so beyond 4 mm of the eye's corners
+    (where the closure goes over to the stacked one) the lids do not cross.  Stacked 0.3 mm
+    apart everywhere they crossed there 32-35 times per eye (blink + eyeLookDown), 25-27
+    (cheekSquint) and 24 (browDown); blink + eyeSquint still crosses 9 times (27 stacked)."""
     from toonface.geom.intersections import self_intersections
     from toonface.templates.ict.rig import lid_margins
     from toonface.templates.makehuman.lips import visible_faces
@@ -423,10 +428,10 @@ def test_mean_head_blink_mixes_keep_the_lids_apart(mean_bust):
     for side in ("Left", "Right"):
         upper, lower, corners = lid_margins(model, side)
         centre = rest[np.concatenate([upper, lower, corners])].mean(axis=0)
-        away = np.linalg.norm(rest[:, None] - rest[corners][None], axis=2).min(axis=1) > 0.003
+        away = np.linalg.norm(rest[:, None] - rest[corners][None], axis=2).min(axis=1) > 0.004
         near = faces[(np.linalg.norm(rest[faces] - centre, axis=2) < 0.015).any(axis=1) & away[faces].all(axis=1)]
         shut = rest + bust.expressions[f"eyeBlink{side}"][:n]
-        for other in ("eyeLookDown", "cheekSquint"):
+        for other in ("eyeLookDown", "cheekSquint", "browDown"):
             assert len(self_intersections(shut + bust.expressions[f"{other}{side}"][:n], near)) == 0, (side, other)
 
 

@@ -250,6 +250,9 @@ def close_lids(model: FaceModel, sysm: "_IctRigSystem", rest: np.ndarray, shape:
 LID_STRIP_RINGS = 3       # hm08's lid margin is a flat strip three vertex rows deep (rim + 2 rings)
 LID_FRONT_M = 1.5e-3      # shut, the upper rim ends this far in front of the lower strip's front edge ...
 LID_OVERLAP_M = 1e-3      # ... and this far below the lower rim: the upper lid closes over the lower one
+LID_GAP_M = 3e-4          # within LID_CORNER_M's core of a corner it rests this far above the lower rim
+LID_CORNER_M = (0.002, 0.005)   # stacked within 2 mm of an eye corner, overlapping beyond 5 mm (as
+                                # makehuman.contacts.SHAPE_CORNER, the blinks' corner balls)
 
 
 def split_loop(model: FaceModel, part: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -296,7 +299,8 @@ class _LidSystem:
     """One eye's blink solve, topology only: the welded skin the template's blink moves
     (its locality support, :func:`_locality`), with the ring outside it (held still), its
     triangles, and the lid margin strips (local ids): ``strips[r]`` = (upper, lower) skin
-    vertices ``r`` rings from the upper / lower margin arc and further from the other arc."""
+    vertices ``r`` rings from the upper / lower margin arc and further from the other arc;
+    ``corners``: the eye's two corner vertices (local ids)."""
 
     def __init__(self, model: FaceModel, sysm: _IctRigSystem, side: str, margins):
         n = len(model.vertices)
@@ -327,6 +331,7 @@ class _LidSystem:
             up = np.flatnonzero((du == r) & (dl > r))
             lo = np.flatnonzero((dl == r) & (du > r))
             self.strips.append((local[up], local[lo]))
+        self.corners = local[corners]
         self.ok = all(np.all(u >= 0) and np.all(lo >= 0) and len(u) and len(lo) >= 2 for u, lo in self.strips)
 
 
@@ -368,15 +373,22 @@ def blink_with_contact(model: FaceModel, lids: _LidSystem, rest: np.ndarray, sou
     its rest shape: in depth, the upper row keeps what it stood in front of the upper rim and
     the lower row what it stood behind the lower strip's front edge; in height, the upper row
     keeps what it stood above the upper rim less what the lower row stands above the lower rim
-    (where positive), so a strip the fit turned upright stays upright.  Linear blend shapes add
-    other shapes' lid motion to the shut blink: with the lids stacked margin on margin (0.3 mm
-    apart, the rows' earlier form) eyeSquint's rising lower lid and eyeLookDown's falling upper
-    lid went straight through the other lid (blink + eyeSquint 124 surface crossings on the mean
-    head, blink + eyeLookDown 121); overlapping, the lower lid rises behind the upper one and the
-    upper slides down in front of the lower (71 and 12).  The overlap in height is what hides the
-    eyeball: with the upper lid only moved forward (2.5 mm, stacked 0.3 mm above) the mixes
-    crossed less still, but a view from 30 degrees below looked between the margins onto the
-    eyeball (2.3-5.9 times the eyeball pixels of the stacked lids; overlapping, 0.86 times).
+    (where positive), so a strip the fit turned upright stays upright.  Towards the eye's
+    corners, where the two lids join, the pairs go over to the stacked closure (each pair's rest
+    depth apart, the upper rim :data:`LID_GAP_M` above the lower): stacked within the core of
+    :data:`LID_CORNER_M`, overlapping beyond its rim, linearly in the distance from the nearer
+    corner between (overlapped up to the corners, the outer corners of fitted faces folded: the
+    sample's toon avatar 6 crossings in the blink alone, 2 stacked).
+
+    Why: linear blend shapes add other shapes' lid motion to the shut blink.  With the lids
+    stacked margin on margin everywhere (the rows' earlier form) eyeSquint's rising lower lid
+    and eyeLookDown's falling upper lid went straight through the other lid (mean head: blink +
+    eyeSquint 124 surface crossings, + eyeLookDown 121, + cheekSquint 78, + browDown 48);
+    overlapping, the lower lid rises behind the upper one and the upper slides down in front of
+    the lower (101, 56, 22, 8).  The overlap in height is what hides the eyeball: with the upper
+    lid only moved forward (2.5 mm, stacked 0.3 mm above) a view from 30 degrees below looked
+    between the margins onto the eyeball (2.3-5.9 times the eyeball pixels of the stacked lids;
+    overlapping, 0.8-0.85 times).
 
     The lower rim keeps ``plain``'s displacement (the plain transfer of the blink, (n, 3)), so
     the upper lid makes the room: left free, the solve split the depth between the lids and
@@ -407,8 +419,13 @@ def blink_with_contact(model: FaceModel, lids: _LidSystem, rest: np.ndarray, sou
     rows = sp.vstack(rows).tocsr()
     shape = np.concatenate(shape)
     offsets = np.zeros((1, rows.shape[0], 3))
-    offsets[..., 1] = shape[:, 0] - LID_OVERLAP_M
-    offsets[..., 2] = shape[:, 1] + LID_FRONT_M
+    # 0 stacked (within the core of LID_CORNER_M of a corner) .. 1 overlapping (beyond its rim)
+    core, rim = LID_CORNER_M
+    ups = np.concatenate([up for up, _ in lids.strips])
+    near = np.linalg.norm(r[ups][:, None] - r[lids.corners][None], axis=2).min(axis=1)
+    over = np.clip((near - core) / (rim - core), 0.0, 1.0)
+    offsets[..., 1] = shape[:, 0] + over * -LID_OVERLAP_M + (1.0 - over) * LID_GAP_M
+    offsets[..., 2] = over * (shape[:, 1] + LID_FRONT_M) + (1.0 - over) * (rows @ r[:, 2])
     fixed = np.concatenate([lids.still, lower0])
     fixed_disp = np.vstack([np.zeros((len(lids.still), 3)), plain[ids[lower0]]])
     out = np.zeros_like(rest)
