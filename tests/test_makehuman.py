@@ -330,8 +330,8 @@ def lower_edge(model, side: str) -> np.ndarray:
 def test_fitted_blink_closes_over_the_lower_lid(built, side):
     """Shut (weight 1) the upper lid closes over the lower one (blink_with_contact): outside
     settle_shapes' corner balls (SHAPE_CORNER, 5 mm) its rim ends up to LID_OVERLAP_M below the
-    lower rim (the rows hold it at the rest x; measured at the shut x it is 0.74-1.0 mm on the
-    sample) and in front of the lower strip's front edge (1.0-1.4 mm), where the plain transfer
+    lower rim (the rows hold it at the rest x; measured at the shut x it is 0.75-1.0 mm on the
+    sample) and in front of the lower strip's front edge (1.1-1.4 mm), where the plain transfer
     left it up to 3.7 mm through the lower lid; within the balls both lids move alike and the
     height apart stays under 1.5 mm.  (Until the overlapping closure the upper rim rested 0.3 mm
     above the lower one; stacked, every shape that narrows the eye further pushed one lid
@@ -376,7 +376,7 @@ def mean_rig(built):
 @pytest.fixture(scope="module")
 def mean_bust(built):
     """The neutral bust (pipeline.neutral_avatar): the face units as the template ships them
-    (units.py: rig_ict, then settle_shapes)."""
+    (units.py: rig_ict, then settle_shapes and settle_mixes)."""
     from toonface.pipeline import neutral_avatar
 
     return built[2], neutral_avatar("bust")

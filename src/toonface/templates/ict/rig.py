@@ -389,7 +389,7 @@ def blink_with_contact(model: FaceModel, lids: _LidSystem, rest: np.ndarray, sou
     lid only moved forward (2.5 mm, stacked 0.3 mm above) a view from 30 degrees below looked
     between the margins onto the eyeball (2.3-5.9 times the eyeball pixels of the stacked lids;
     overlapping, 0.78-0.85 times; from the front the stacked lids showed it through slits on the
-    sample photo, 604 pixels, now 2).
+    sample photo, 615 pixels, now 2).
 
     The lower rim keeps ``plain``'s displacement (the plain transfer of the blink, (n, 3)), so
     the upper lid makes the room: left free, the solve split the depth between the lids and
