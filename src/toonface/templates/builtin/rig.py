@@ -630,12 +630,11 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
 
     known = {} if clean is None else clean
 
-    def known_clean(group, out) -> bool:
+    def mend(group, out):
+        """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean)."""
         seen = known.get(group)
-        return seen is not None and all(a is out[n] for a, n in zip(seen, group))
-
-    def pose(group, out):
-        """``group`` posed on ``out``, the triangles searched and the vertices that may move."""
+        if seen is not None and all(a is out[n] for a, n in zip(seen, group)):
+            return np.zeros_like(rest)
         posed = rest + sum(out[n] for n in group)
         wide = len(group) > 1 or group[0].startswith("jaw")
         faces, movable = searches[CHECK_RADIUS["wide" if wide else "mouth"]]
@@ -644,22 +643,7 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         near = faces_near(posed, faces, moved, 4 * edge)
         if len(near) < 0.7 * len(faces):
             faces = faces[near]
-        return posed, faces, movable | free
-
-    def check(group, out) -> None:
-        """Search ``group`` posed on ``out`` only, remembering it in ``known`` if clean (the
-        mixes are searched two at a time this way before they are mended in order)."""
-        if not known_clean(group, out):
-            posed, faces, movable = pose(group, out)
-            if len(untangle_start(posed, faces, movable)[3]) == 0:
-                known[group] = tuple(out[n] for n in group)
-
-    def mend(group, out):
-        """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean)."""
-        if known_clean(group, out):
-            return np.zeros_like(rest)
-        posed, faces, movable = pose(group, out)
-        delta = smooth_apart(posed, faces, movable, free, seam) - posed
+        delta = smooth_apart(posed, faces, movable | free, free, seam) - posed
         if not np.any(delta):
             known[group] = tuple(out[n] for n in group)
         return delta
@@ -681,7 +665,6 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         members = sorted({n for g in mixes for n in g if n in moves_lips and n not in UNFOLD_EXEMPT}, key=list(out).index)
 
         def mend_mixes() -> bool:
-            list(pool.map(lambda g: check(g, out), mixes))     # out does not change while they run
             changed, done = False, []
             for group in mixes:
                 delta = mend(group, out)
