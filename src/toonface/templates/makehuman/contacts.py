@@ -36,7 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from toonface.geom.intersections import self_intersections, unique_edges
+from toonface.geom.intersections import faces_near, self_intersections, unique_edges
 from toonface.geom.laplacian import cached_adjacency
 from toonface.geom.spatial_field import settle_in_balls
 from toonface.landmarks import topology as mpt
@@ -286,9 +286,9 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     points at one place alike there, as each of its shapes does.  On the evaluation set a smile
     (both sides) still pressed the lips' middles through each other on 8 of 66 faces (3-13
     crossings), and jawOpen+mouthFunnel crossed on caricature 20 (22).  Every pose is searched
-    once first (two at a time); a pose whose shapes an earlier one changed is searched again.
-    Returns the shapes and the record (per pose that crossed: crossings before and after), or
-    None when every pose was clean."""
+    once first (two at a time, each among the triangles near what it moves); a pose whose shapes
+    an earlier one changed is searched again.  Returns the shapes and the record (per pose that
+    crossed: crossings before and after), or None when every pose was clean."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     reps = np.unique(weld)
     faces = visible_faces(model)
@@ -298,17 +298,29 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
         if part in model.parts:
             rigid[model.parts[part]] = True
     base = np.asarray(rest, np.float64)
+    pad = 4.0 * float(np.median(np.linalg.norm(base[edges[:, 0]] - base[edges[:, 1]], axis=1)))
     out = dict(expressions)
     found = {}
+
+    def crossing(mix) -> tuple[int, np.ndarray]:
+        """The number of crossings of ``mix`` posed on ``out`` and their vertices: only the
+        triangles near what it moves are searched (the rest head is clean, so only what moves
+        can cross)."""
+        posed = base + sum(out[n] for n in mix)
+        near = faces[faces_near(posed, faces, np.abs(posed - base).max(axis=1) > MOVED_M, pad)]
+        hits = self_intersections(posed, near)
+        if len(hits) == 0:
+            return 0, np.zeros(0, np.int64)
+        return len(hits), np.unique(np.concatenate([unique_edges(near)[hits[:, 0]].ravel(), near[hits[:, 1]].ravel()]))
+
     mixes = [mix for mix in CHECKED_MIXES if all(n in out for n in mix)]
     with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
-        first = list(pool.map(lambda mix: self_intersections(base + sum(out[n] for n in mix), faces), mixes))
-    for mix, hits in zip(mixes, first):
+        first = list(pool.map(crossing, mixes))
+    for mix, (count, ids) in zip(mixes, first):
         if any(out[n] is not expressions[n] for n in mix):      # an earlier pose changed one of its shapes
-            hits = self_intersections(base + sum(out[n] for n in mix), faces)
-        before, rounds = len(hits), 0
-        while len(hits) and rounds < CROSSING_ROUNDS:
-            ids = np.unique(np.concatenate([edges[hits[:, 0]].ravel(), faces[hits[:, 1]].ravel()]))
+            count, ids = crossing(mix)
+        before, rounds = count, 0
+        while count and rounds < CROSSING_ROUNDS:
             grow = 1.5 ** rounds
             stack = np.stack([np.asarray(out[n], np.float64)[reps] for n in mix])
             settled = settle_in_balls(base[reps], stack, base[ids], CROSSING["core"] * grow, CROSSING["rim"] * grow,
@@ -318,7 +330,7 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
                 full[reps] = d
                 out[n] = full[weld]
             rounds += 1
-            hits = self_intersections(base + sum(out[n] for n in mix), faces)
+            count, ids = crossing(mix)
         if before:
-            found["+".join(mix)] = [before, len(hits)]
+            found["+".join(mix)] = [before, count]
     return out, ({"step": "settle_mixes", "mixes": found} if found else None)
