@@ -553,6 +553,21 @@ def test_fitted_shapes_do_not_pass_through_themselves(built):
     assert crossing <= KNOWN_CROSSING_SHAPES, sorted(crossing - KNOWN_CROSSING_SHAPES)
 
 
+def test_default_toon_avatar_shapes_do_not_pass_through_themselves():
+    """The default make (toon style) of the sample: the toon's drawn eyes fit the lids tighter,
+    and eyeWideRight lifted the lid through its fold (21 crossings), eyeWideLeft (8),
+    browDownRight pressed the brow into it (10) and mouthRollUpper crossed (34), until
+    contacts.settle_mixes checked them; every shape but mouthClose is now clean alone."""
+    _data_or_skip()
+    pytest.importorskip("mediapipe")
+    import toonface
+    from toonface.templates.registry import get_template
+
+    avatar = toonface.make_avatar(toonface.sample_portrait(512))
+    crossing = _shapes_crossing(get_template("makehuman").model, avatar)
+    assert crossing <= KNOWN_CROSSING_SHAPES, sorted(crossing - KNOWN_CROSSING_SHAPES)
+
+
 def test_mean_head_shapes_do_not_pass_through_themselves():
     """Every shape of the neutral bust but :data:`KNOWN_CROSSING_SHAPES` is free of surface
     crossings on its own (before contacts.settle_shapes, lips.ring_pairs and viseme_PP's smaller

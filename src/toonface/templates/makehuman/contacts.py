@@ -270,10 +270,17 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
 # rows: settling them near a crossing would part the shut lids): a smile, a smile spoken, a kiss
 # with raised brows, the "oo" of speech, closed lips on an open jaw (ARKit's mouthClose), and
 # the lips' rolls alone (the upper roll turned its front down through the lower lip: 20
-# crossings on the mean head)
+# crossings on the mean head), and the lids' and brows' shapes that lift a lid through its fold
+# or press the brow into it (the toon-styled sample: eyeWideRight 21, browDownRight 10)
 CHECKED_MIXES = (("mouthSmileLeft", "mouthSmileRight"), ("jawOpen", "mouthSmileLeft", "mouthSmileRight"),
                  ("mouthPucker", "browInnerUp"), ("jawOpen", "mouthFunnel"), ("jawOpen", "mouthClose"),
-                 ("mouthRollUpper",), ("mouthRollLower",))
+                 ("mouthRollUpper",), ("mouthRollLower",),
+                 ("eyeWideLeft",), ("eyeWideRight",), ("browDownLeft",), ("browDownRight",))
+# a shut blink with a shape that narrows the eye further: only the other shape is settled (the
+# blinks keep their contact rows), and only where that leaves fewer crossings (mean bust:
+# +eyeLookDown 56 -> 0, +eyeSquint 101 -> 49, +cheekSquint 22 -> 17; browDown's rose, 8 -> 10)
+BLINK = ("eyeBlinkLeft", "eyeBlinkRight")
+BLINK_MIXES = tuple(BLINK + (f"{s}Left", f"{s}Right") for s in ("eyeLookDown", "eyeSquint", "cheekSquint"))
 
 
 def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
@@ -285,7 +292,9 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     rigid.  The settling is linear, so settling each shape settles their sum: the mix moves
     points at one place alike there, as each of its shapes does.  On the evaluation set a smile
     (both sides) still pressed the lips' middles through each other on 8 of 66 faces (3-13
-    crossings), and jawOpen+mouthFunnel crossed on caricature 20 (22).  Every pose is searched
+    crossings), and jawOpen+mouthFunnel crossed on caricature 20 (22).  Then each of
+    :data:`BLINK_MIXES`, where only the shape that is not a blink is settled.  A pose whose
+    settling leaves as many crossings or more keeps its shapes as they were.  Every pose is searched
     once first (two at a time, each among the triangles near what it moves); a pose whose shapes
     an earlier one changed is searched again.  Returns the shapes and the record (per pose that
     crossed: crossings before and after), or None when every pose was clean."""
@@ -313,24 +322,28 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
             return 0, np.zeros(0, np.int64)
         return len(hits), np.unique(np.concatenate([unique_edges(near)[hits[:, 0]].ravel(), near[hits[:, 1]].ravel()]))
 
-    mixes = [mix for mix in CHECKED_MIXES if all(n in out for n in mix)]
+    mixes = [mix for mix in CHECKED_MIXES + BLINK_MIXES if all(n in out for n in mix)]
     with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
         first = list(pool.map(crossing, mixes))
     for mix, (count, ids) in zip(mixes, first):
         if any(out[n] is not expressions[n] for n in mix):      # an earlier pose changed one of its shapes
             count, ids = crossing(mix)
-        before, rounds = count, 0
-        while count and rounds < CROSSING_ROUNDS:
+        movers = [n for n in mix if n not in BLINK]
+        before, rounds, kept = count, 0, {n: out[n] for n in movers}
+        while count and rounds < (1 if len(movers) < len(mix) else CROSSING_ROUNDS):    # a blink mix: one round
             grow = 1.5 ** rounds
-            stack = np.stack([np.asarray(out[n], np.float64)[reps] for n in mix])
+            stack = np.stack([np.asarray(out[n], np.float64)[reps] for n in movers])
             settled = settle_in_balls(base[reps], stack, base[ids], CROSSING["core"] * grow, CROSSING["rim"] * grow,
                                       CROSSING["spacing"], where=~rigid[reps])
-            for n, d in zip(mix, settled):
+            for n, d in zip(movers, settled):
                 full = np.array(out[n], dtype=np.float64, copy=True)
                 full[reps] = d
                 out[n] = full[weld]
             rounds += 1
             count, ids = crossing(mix)
+        if count >= before:
+            out.update(kept)          # settling did not help (a blink mix can get worse): as it was
+            count = before
         if before:
             found["+".join(mix)] = [before, count]
     return out, ({"step": "settle_mixes", "mixes": found} if found else None)
