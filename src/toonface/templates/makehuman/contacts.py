@@ -171,6 +171,18 @@ def settle_contacts(model: FaceModel, base: np.ndarray, rest: np.ndarray, mouth:
     return out, record
 
 
+RIGID_PARTS = ("teeth", "gums_tongue")   # move as wholes in the shapes (jawOpen's lower teeth): left out
+
+
+def rigid_vertices(model: FaceModel) -> np.ndarray:
+    """(n,) bool: the vertices of :data:`RIGID_PARTS`, which the settling steps leave out."""
+    rigid = np.zeros(len(model.vertices), bool)
+    for part in RIGID_PARTS:
+        if part in model.parts:
+            rigid[model.parts[part]] = True
+    return rigid
+
+
 # balls about the vertices of the rest head's remaining crossings (growing by half each round)
 CROSSING = dict(core=0.003, rim=0.008, spacing=0.002)
 CROSSING_ROUNDS = 3
@@ -180,8 +192,9 @@ def settle_crossings(model: FaceModel, base: np.ndarray, rest: np.ndarray) -> tu
     """The rig's ``settle_crossings`` step: where the rest head's outer surface still passes
     through itself after ``settle_contacts``, its displacement is made a smooth field of space in
     balls about the crossings' vertices (:data:`CROSSING`, growing by half each round, at most
-    :data:`CROSSING_ROUNDS` rounds of search and settle).  The first round settles the fine
-    residual over ``base``, as ``settle_contacts`` does; the later ones the whole displacement
+    :data:`CROSSING_ROUNDS` rounds of search and settle; the teeth and tongue left out).  The
+    first round settles the fine residual over ``base``, as ``settle_contacts`` does; the later
+    ones the whole displacement
     from hm08's mean head (``model.vertices``), for a coarse fit that crosses itself (a strong
     caricature's identity: caricature 18 of the evaluation set, 46 crossings in ``base``).
 
@@ -194,17 +207,17 @@ def settle_crossings(model: FaceModel, base: np.ndarray, rest: np.ndarray) -> tu
     reps = np.unique(weld)
     faces = visible_faces(model)
     edges = unique_edges(faces)
+    rigid = rigid_vertices(model)[reps]
     out = np.array(rest, dtype=np.float64, copy=True)
     hits = self_intersections(out, faces)
     before, rounds = len(hits), 0
     while len(hits) and rounds < CROSSING_ROUNDS:
         ids = np.unique(np.concatenate([edges[hits[:, 0]].ravel(), faces[hits[:, 1]].ravel()]))
-        origin = np.asarray(base if rounds == 0 else model.vertices, np.float64)[reps]
+        reference = np.asarray(base if rounds == 0 else model.vertices, np.float64)
         grow = 1.5 ** rounds
-        origin_at = np.asarray(base if rounds == 0 else model.vertices, np.float64)[ids]
-        moved = settle_in_balls(origin, out[reps] - origin, origin_at, CROSSING["core"] * grow,
-                                CROSSING["rim"] * grow, CROSSING["spacing"])
-        out[reps] = origin + moved
+        moved = settle_in_balls(reference[reps], out[reps] - reference[reps], reference[ids], CROSSING["core"] * grow,
+                                CROSSING["rim"] * grow, CROSSING["spacing"], where=~rigid)
+        out[reps] = reference[reps] + moved
         out = out[weld]
         rounds += 1
         hits = self_intersections(out, faces)
@@ -216,7 +229,6 @@ def settle_crossings(model: FaceModel, base: np.ndarray, rest: np.ndarray) -> tu
                  "max_move_mm": round(float(shift.max()) * 1e3, 2)}
 
 
-RIGID_PARTS = ("teeth", "gums_tongue")   # move as wholes in the shapes (jawOpen's lower teeth): left out
 
 
 def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
@@ -237,11 +249,7 @@ def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.
     names = list(expressions)
     disp = np.stack([np.asarray(expressions[n], np.float64)[reps] for n in names])      # (k, m, 3)
     out = disp.copy()
-    rigid = np.zeros(len(model.vertices), bool)
-    for part in RIGID_PARTS:
-        if part in model.parts:
-            rigid[model.parts[part]] = True
-    rigid = rigid[reps]
+    rigid = rigid_vertices(model)[reps]
     blinks = np.array([n.startswith("eyeBlink") for n in names])
     # the blinks within the tight corner balls (they must shut beside the corners), every other
     # shape within the rest head's (EYE_CORNER: cheekSquint lifted the lower lid's skin into the
@@ -302,10 +310,7 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     reps = np.unique(weld)
     faces = visible_faces(model)
     edges = unique_edges(faces)
-    rigid = np.zeros(len(model.vertices), bool)
-    for part in RIGID_PARTS:
-        if part in model.parts:
-            rigid[model.parts[part]] = True
+    rigid = rigid_vertices(model)
     base = np.asarray(rest, np.float64)
     pad = 4.0 * float(np.median(np.linalg.norm(base[edges[:, 0]] - base[edges[:, 1]], axis=1)))
     out = dict(expressions)
