@@ -88,6 +88,20 @@ def cached_adjacency(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
     return _cached(("adj",) + topology_key(n_vertices, faces), lambda: adjacency(n_vertices, faces))
 
 
+def ring_weights(adjacency: sp.spmatrix, support: np.ndarray, full: int, fade: int) -> np.ndarray:
+    """(n,) or (n, k) weights, as ``support`` ((n,) or (n, k) bool: per column, the vertices a
+    shape moves): 1 on the support grown by ``full`` vertex rings of ``adjacency``, fading
+    linearly to 0 over ``fade`` rings more (ring ``full + j`` weighs ``1 - j / (fade + 1)``),
+    0 beyond.  All columns grow together: one sparse product per ring."""
+    reached = np.asarray(support, bool).copy()
+    weight = reached.astype(float)
+    for ring in range(1, full + fade + 1):
+        grown = reached | (adjacency @ reached.astype(np.float32) > 0)
+        weight[grown & ~reached] = 1.0 if ring <= full else 1.0 - (ring - full) / (fade + 1)
+        reached = grown
+    return weight
+
+
 def cached_laplacian(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
     """``uniform_laplacian``, built once per topology (do not modify the result)."""
     return _cached(("lap",) + topology_key(n_vertices, faces), lambda: uniform_laplacian(n_vertices, faces))

@@ -27,7 +27,12 @@ from toonface.geom.intersections import (
     untangle,
     untangle_start,
 )
-from toonface.geom.laplacian import cached_adjacency, cached_bilaplacian, cached_bilaplacian_solver
+from toonface.geom.laplacian import (
+    cached_adjacency,
+    cached_bilaplacian,
+    cached_bilaplacian_solver,
+    ring_weights,
+)
 from toonface.geom.spatial_field import settle_in_balls
 from toonface.io.files import cache_dir, load_npz_cache, save_npz_cache
 from toonface.landmarks import topology as mpt
@@ -243,22 +248,13 @@ LOCAL_RINGS = (3, 6)   # full weight within 3 rings of what the template moves, 
 def locality_masks(model: FaceModel, template_shapes: list[np.ndarray]) -> np.ndarray:
     """(k, n) weights keeping each transferred shape where its template moves: 1 on the
     template's support grown by ``LOCAL_RINGS[0]`` vertex rings, fading to 0 over
-    ``LOCAL_RINGS[1]`` more (a shape that moves everything keeps everything; one that moves
-    nothing keeps nothing).  The least-squares transfer spreads sub-millimetre drift over the
-    whole face otherwise.  All shapes grow together: one sparse product per ring."""
+    ``LOCAL_RINGS[1]`` more (geom.laplacian.ring_weights; a shape that moves everything keeps
+    everything, one that moves nothing keeps nothing).  The least-squares transfer spreads
+    sub-millimetre drift over the whole face otherwise."""
     if not template_shapes:
         return np.zeros((0, len(model.vertices)))
     support = np.stack([np.any(d != 0, axis=1) for d in template_shapes], axis=1)     # (n, k)
-    adj = _adjacency_cached(model)
-    reached = support.copy()
-    weight = support.astype(float)
-    full, fade = LOCAL_RINGS
-    for ring in range(1, full + fade + 1):
-        grown = reached | (adj @ reached.astype(np.float32) > 0)
-        weight[grown & ~reached] = 1.0 if ring <= full else 1.0 - (ring - full) / (fade + 1)
-        reached = grown
-    weight[:, support.all(axis=0)] = 1.0
-    return weight.T
+    return ring_weights(_adjacency_cached(model), support, *LOCAL_RINGS).T
 
 
 LIP_ORDER_EXEMPT = UNFOLD_EXEMPT + ("_detected",)

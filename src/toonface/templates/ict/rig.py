@@ -58,7 +58,7 @@ from scipy.spatial import cKDTree
 from toonface.fit.fine_head import head_system
 from toonface.geom.align import estimate_similarity_weighted
 from toonface.geom.deformation_transfer import EqualityRows, transfer, transfer_system, transfer_with_handles
-from toonface.geom.laplacian import adjacency, uniform_laplacian
+from toonface.geom.laplacian import adjacency, ring_weights, uniform_laplacian
 from toonface.landmarks import topology as mpt
 from toonface.templates.builtin.rig import LOCAL_RINGS, NEUTRALISED, RigResult, gaze_shapes
 from toonface.types import FaceModel
@@ -304,7 +304,7 @@ class _LidSystem:
 
     def __init__(self, model: FaceModel, sysm: _IctRigSystem, side: str, margins):
         n = len(model.vertices)
-        weight = _locality(sysm, model.expressions[f"eyeBlink{side}"])
+        weight = _locality(sysm, [model.expressions[f"eyeBlink{side}"]])[0]
         in_skin = np.zeros(n, bool)
         in_skin[sysm.head.skin] = True
         region = (weight > 0) & in_skin
@@ -491,20 +491,10 @@ def keep_lips_apart(system, rest: np.ndarray, disp: np.ndarray, upper: np.ndarra
     return disp, used
 
 
-def _locality(sysm: _IctRigSystem, template_shape: np.ndarray) -> np.ndarray:
-    """rig.locality_masks on the welded skin, with a magnitude threshold for the support."""
-    support = np.einsum("ij,ij->i", template_shape, template_shape) > (0.1 * SUPPORT_M) ** 2
-    if not support.any():
-        return np.zeros(len(support))
-    reached = support.copy()
-    weight = support.astype(float)
-    full, fade = LOCAL_RINGS
-    for ring in range(1, full + fade + 1):
-        grown = reached | (sysm.adj @ reached.astype(float) > 0)
-        new = grown & ~reached
-        weight[new] = 1.0 if ring <= full else 1.0 - (ring - full) / (fade + 1)
-        reached = grown
-    return weight
+def _locality(sysm: _IctRigSystem, template_shapes: list[np.ndarray]) -> np.ndarray:
+    """(k, n): rig.locality_masks on the welded skin, with a magnitude threshold for the support."""
+    support = np.stack([np.einsum("ij,ij->i", d, d) > (0.1 * SUPPORT_M) ** 2 for d in template_shapes], axis=1)
+    return ring_weights(sysm.adj, support, *LOCAL_RINGS).T
 
 
 def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, float],
@@ -548,10 +538,10 @@ def rig_ict(model: FaceModel, fitted_vertices: np.ndarray, scores: Mapping[str, 
     source = src0[None] + shapes
     system = transfer_system(rest[reg], faces, src0)
     disp = transfer(src0, source, rest[reg], faces, system)
-    for nm, d in zip(names, disp):
+    for nm, d, weight in zip(names, disp, _locality(sysm, [model.expressions[nm] for nm in names])):
         full = np.zeros((n, 3))
         full[reg] = d
-        out[nm] = full * _locality(sysm, model.expressions[nm])[:, None]
+        out[nm] = full * weight[:, None]
 
     # -- lips: no shape squeezes them through each other (rows on the same factorisation) -----
     if lip_pairs is not None:
