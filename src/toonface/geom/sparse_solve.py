@@ -17,13 +17,14 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 SOLVE_THREADS = max(1, min(2, os.cpu_count() or 1))
 COLUMNS_PER_THREAD = 6     # fewer columns than this per thread are solved in one call
 
 _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
+_BLAS: ThreadpoolController | None = None    # found once: threadpool_limits looks the libraries up per call (0.7 ms)
 
 
 def _forget_pool() -> None:
@@ -43,6 +44,14 @@ def _pool() -> ThreadPoolExecutor:
         return _POOL
 
 
+def _blas() -> ThreadpoolController:
+    global _BLAS
+    with _POOL_LOCK:
+        if _BLAS is None:
+            _BLAS = ThreadpoolController()
+        return _BLAS
+
+
 def factor_spd(matrix: sp.spmatrix):
     """SuperLU factorisation of a sparse symmetric positive definite matrix: a symmetric
     ordering (minimum degree on A^T + A) and no pivoting, which keeps the symmetric structure
@@ -58,7 +67,7 @@ def solve_columns(lu, rhs: np.ndarray) -> np.ndarray:
     are enough of them, one BLAS thread each.  Same result as one call (each column's solve is
     independent of the others)."""
     b = np.asarray(rhs, dtype=np.float64)
-    with threadpool_limits(1, user_api="blas"):
+    with _blas().limit(limits=1, user_api="blas"):
         if b.ndim == 1 or SOLVE_THREADS < 2 or b.shape[1] < SOLVE_THREADS * COLUMNS_PER_THREAD:
             return np.asarray(lu.solve(np.asfortranarray(b)))
         blocks = np.array_split(np.arange(b.shape[1]), SOLVE_THREADS)
