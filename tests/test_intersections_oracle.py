@@ -96,3 +96,22 @@ def test_dense_grid_matches_the_oracle_at_any_cell_width(seed):
     got = {(tuple(map(int, some[k // len(faces)])), int(k % len(faces))) for k in keys}
     assert got == {(tuple(map(int, edges[r])), t) for r, t in want}
     assert len(expected) > 10
+
+
+def test_crossing_vertices_names_the_oracles_crossings():
+    """intersections.crossing_vertices: the oracle's crossing count and exactly the vertices of
+    the edges and triangles in them (a crumpled sheet); none on a flat one."""
+    from toonface.geom.intersections import crossing_vertices
+
+    rng = np.random.default_rng(7)
+    n = 7
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    verts = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)]) + rng.normal(0, 0.35, (n * n, 3))
+    faces = grid_faces(n)
+    edges = unique_edges(faces)
+    expected = oracle(verts, faces)
+    count, ids = crossing_vertices(verts, faces)
+    assert count == len(expected) > 10
+    assert set(ids.tolist()) == {int(x) for e, t in expected for x in (*edges[e], *faces[t])}
+    flat = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)])
+    assert crossing_vertices(flat, faces)[0] == 0 and len(crossing_vertices(flat, faces)[1]) == 0

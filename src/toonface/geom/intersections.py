@@ -48,6 +48,17 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return _crossings(np.asarray(vertices, dtype=np.float64), unique_edges(f), f)
 
 
+def crossing_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[int, np.ndarray]:
+    """The number of (edge, triangle) crossings among ``faces`` (:func:`self_intersections`)
+    and the sorted vertex ids of the edges and triangles involved."""
+    f = np.asarray(faces, dtype=np.int64)
+    edges = unique_edges(f)
+    hits = _crossings(np.asarray(vertices, dtype=np.float64), edges, f)
+    if len(hits) == 0:
+        return 0, np.zeros(0, np.int64)
+    return len(hits), np.unique(np.concatenate([edges[hits[:, 0]].ravel(), f[hits[:, 1]].ravel()]))
+
+
 def smoothing_neighbours(n_vertices: int, faces: np.ndarray,
                          behind: np.ndarray | None = None) -> tuple[sp.csr_matrix, np.ndarray]:
     """The (n, n) 0/1 adjacency ``untangle`` smooths with, and each vertex's degree in it (at

@@ -36,7 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from toonface.geom.intersections import faces_near, self_intersections, unique_edges
+from toonface.geom.intersections import crossing_vertices, faces_near, unique_edges
 from toonface.geom.laplacian import cached_adjacency
 from toonface.geom.spatial_field import settle_in_balls
 from toonface.landmarks import topology as mpt
@@ -194,9 +194,9 @@ def settle_crossings(model: FaceModel, base: np.ndarray, rest: np.ndarray) -> tu
     balls about the crossings' vertices (:data:`CROSSING`, growing by half each round, at most
     :data:`CROSSING_ROUNDS` rounds of search and settle; the teeth and tongue left out).  The
     first round settles the fine residual over ``base``, as ``settle_contacts`` does; the later
-    ones the whole displacement
-    from hm08's mean head (``model.vertices``), for a coarse fit that crosses itself (a strong
-    caricature's identity: caricature 18 of the evaluation set, 46 crossings in ``base``).
+    ones the whole displacement from hm08's mean head (``model.vertices``), for a coarse fit
+    that crosses itself (a strong caricature's identity: caricature 18 of the evaluation set, 46
+    crossings in ``base``).
 
     These are the places no contact region foresees: on 11 of the 66 evaluation faces the fit
     pressed an upper lid's fold or a brow through the lid by more than the fold search sees
@@ -206,13 +206,11 @@ def settle_crossings(model: FaceModel, base: np.ndarray, rest: np.ndarray) -> tu
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     reps = np.unique(weld)
     faces = visible_faces(model)
-    edges = unique_edges(faces)
     rigid = rigid_vertices(model)[reps]
     out = np.array(rest, dtype=np.float64, copy=True)
-    hits = self_intersections(out, faces)
-    before, rounds = len(hits), 0
-    while len(hits) and rounds < CROSSING_ROUNDS:
-        ids = np.unique(np.concatenate([edges[hits[:, 0]].ravel(), faces[hits[:, 1]].ravel()]))
+    count, ids = crossing_vertices(out, faces)
+    before, rounds = count, 0
+    while count and rounds < CROSSING_ROUNDS:
         reference = np.asarray(base if rounds == 0 else model.vertices, np.float64)
         grow = 1.5 ** rounds
         moved = settle_in_balls(reference[reps], out[reps] - reference[reps], reference[ids], CROSSING["core"] * grow,
@@ -220,15 +218,13 @@ def settle_crossings(model: FaceModel, base: np.ndarray, rest: np.ndarray) -> tu
         out[reps] = reference[reps] + moved
         out = out[weld]
         rounds += 1
-        hits = self_intersections(out, faces)
+        count, ids = crossing_vertices(out, faces)
     if not before:
         return rest, None
     shift = np.linalg.norm(out - rest, axis=1)
-    return out, {"step": "settle_crossings", "crossings_before": before, "crossings_after": len(hits),
+    return out, {"step": "settle_crossings", "crossings_before": before, "crossings_after": count,
                  "rounds": rounds, "vertices_moved": int((shift[reps] > MOVED_M).sum()),
                  "max_move_mm": round(float(shift.max()) * 1e3, 2)}
-
-
 
 
 def settle_shapes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
@@ -321,11 +317,7 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
         triangles near what it moves are searched (the rest head is clean, so only what moves
         can cross)."""
         posed = base + sum(out[n] for n in mix)
-        near = faces[faces_near(posed, faces, np.abs(posed - base).max(axis=1) > MOVED_M, pad)]
-        hits = self_intersections(posed, near)
-        if len(hits) == 0:
-            return 0, np.zeros(0, np.int64)
-        return len(hits), np.unique(np.concatenate([unique_edges(near)[hits[:, 0]].ravel(), near[hits[:, 1]].ravel()]))
+        return crossing_vertices(posed, faces[faces_near(posed, faces, np.abs(posed - base).max(axis=1) > MOVED_M, pad)])
 
     mixes = [mix for mix in CHECKED_MIXES + BLINK_MIXES if all(n in out for n in mix)]
     with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
