@@ -81,8 +81,9 @@ def test_dense_grid_matches_the_oracle_at_any_cell_width(seed):
     edges = unique_edges(faces)
     expected = oracle(verts, faces)
     box = verts.min(axis=0), verts.max(axis=0)
-    searches = (lambda s: crossing_pairs_dense(verts, edges, faces, s, *box),
-                lambda s: crossing_pairs(verts, edges, faces, s))
+    everyone = np.zeros(0, bool)
+    searches = (lambda s: crossing_pairs_dense(verts, edges, faces, s, *box, everyone),
+                lambda s: crossing_pairs(verts, edges, faces, s, everyone))
     for search in searches:
         for size in (0.05, 0.3) if search is searches[0] else (1e-5, 0.05, 0.3):
             keys = np.unique(search(size))
@@ -90,12 +91,40 @@ def test_dense_grid_matches_the_oracle_at_any_cell_width(seed):
     # a few edges against every triangle (the untangling rounds' search): the grid covers only
     # the window where they can meet, and finds each of those edges' crossings
     some = edges[rng.choice(len(edges), 12, replace=False)]
-    keys = np.unique(crossing_pairs(verts, some, faces, 0.05))
+    keys = np.unique(crossing_pairs(verts, some, faces, 0.05, everyone))
     rows = {tuple(map(int, e)) for e in some}
     want = {(r, t) for r, t in expected if tuple(map(int, edges[r])) in rows}
     got = {(tuple(map(int, some[k // len(faces)])), int(k % len(faces))) for k in keys}
     assert got == {(tuple(map(int, edges[r])), t) for r, t in want}
     assert len(expected) > 10
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_search_of_what_moved_finds_every_crossing_that_involves_it(seed):
+    """With ``moving`` (a pose of a rest surface), the search finds exactly the oracle's
+    crossings whose edge or triangle has a moving vertex, at any cell width and in the
+    untangling rounds' search (``untangle_start``, ``untangle``): on a rest that crosses itself
+    too, the pairs among still vertices are left out, and on a clean rest that means nothing
+    is missed."""
+    from toonface.geom.intersections import _crossings, untangle_start
+
+    rng = np.random.default_rng(300 + seed)
+    n = 7
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    rest = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)]) + rng.normal(0, 0.4, (n * n, 3))
+    faces = grid_faces(n).astype(np.int64)
+    edges = unique_edges(faces)
+    moving = rng.random(n * n) < 0.3
+    posed = rest + np.where(moving[:, None], rng.normal(0, 0.3, rest.shape), 0.0)
+    expected = {(e, t) for e, t in oracle(posed, faces)
+                if moving[edges[e]].any() or moving[faces[t]].any()}
+    assert len(oracle(posed, faces)) > len(expected) > 5       # still pairs cross, and are left out
+    for size in (0.05, 0.3):
+        keys = np.unique(crossing_pairs(posed, edges, faces, size, moving))
+        assert {(int(k // len(faces)), int(k % len(faces))) for k in keys} == expected
+    assert {tuple(map(int, r)) for r in _crossings(posed, edges, faces, moving)} == expected
+    rows = untangle_start(posed, faces, np.ones(n * n, bool), moving)[3]
+    assert {tuple(map(int, r)) for r in rows} == {(*edges[e], *faces[t]) for e, t in expected}
 
 
 def test_crossing_vertices_names_the_oracles_crossings():

@@ -71,10 +71,12 @@ def search_window(v, edges, f):
 
 
 @njit(cache=True, nogil=True)
-def crossing_pairs(v, edges, f, size):
+def crossing_pairs(v, edges, f, size, moving):
     """(k,) int64 keys ``e * len(f) + t``, unsorted and each once, of every edge ``e`` of
     ``edges`` (m, 2) that passes strictly through a triangle ``t`` of ``f`` (t, 3) it does not
-    touch; ``v`` (n, 3) float64 positions, ``size`` the grid's cell width.  A pair is tested
+    touch; ``v`` (n, 3) float64 positions, ``size`` the grid's cell width.  ``moving`` (n,)
+    bool, or empty for all: only pairs where the edge or the triangle has a moving vertex are
+    tested (the caller knows the rest crosses nowhere else).  A pair is tested
     in the first grid cell both boxes touch, so it is tested once.  The grid covers only the
     box where edges and triangles can meet (``search_window``: a few moved edges against many
     triangles grid only the triangles near them), as a dense array of cells
@@ -91,17 +93,20 @@ def crossing_pairs(v, edges, f, size):
         cells = 1.0
         for ax in range(3):
             cells *= np.floor((hi[ax] - lo[ax]) / size) + 1.0
-    return crossing_pairs_dense(v, edges, f, size, lo, hi)
+    return crossing_pairs_dense(v, edges, f, size, lo, hi, moving)
 
 
 @njit(cache=True, nogil=True)
-def crossing_pairs_dense(v, edges, f, size, lo, hi):
+def crossing_pairs_dense(v, edges, f, size, lo, hi, moving):
     """``crossing_pairs`` on a dense grid over the box ``lo``..``hi`` (``search_window``, or
     any box holding every place an edge and a triangle can meet): the triangles listed per
     cell by a counting sort (cell ``c``'s are ``owners[start[c]:start[c + 1]]``), no sorting or
     lookup.  Triangles and edges outside the box are skipped; cell indices are clamped to it,
-    which leaves the first cell two overlapping boxes share where it was (it lies in the box)."""
+    which leaves the first cell two overlapping boxes share where it was (it lies in the box).
+    Each cell lists its moving triangles first (``owners[start[c]:split[c]]``), so a still
+    edge walks those only."""
     ne, nt = edges.shape[0], f.shape[0]
+    every = moving.shape[0] == 0
     dims = np.empty(3, np.int64)
     for ax in range(3):
         dims[ax] = np.int64(np.floor((hi[ax] - lo[ax]) / size)) + 1
@@ -134,15 +139,22 @@ def crossing_pairs_dense(v, edges, f, size, lo, hi):
         start[c + 1] += start[c]
     owners = np.empty(start[ncell], np.int64)
     fill = start[:ncell].copy()
+    tmoves = np.empty(nt, np.bool_)
     for t in range(nt):
-        if not inside[t]:
-            continue
-        for x in range(tlo[t, 0], thi[t, 0] + 1):
-            for y in range(tlo[t, 1], thi[t, 1] + 1):
-                for z in range(tlo[t, 2], thi[t, 2] + 1):
-                    c = (x * dims[1] + y) * dims[2] + z
-                    owners[fill[c]] = t
-                    fill[c] += 1
+        tmoves[t] = every or moving[f[t, 0]] or moving[f[t, 1]] or moving[f[t, 2]]
+    split = fill
+    for moved_pass in (True, False):
+        for t in range(nt):
+            if not inside[t] or tmoves[t] != moved_pass:
+                continue
+            for x in range(tlo[t, 0], thi[t, 0] + 1):
+                for y in range(tlo[t, 1], thi[t, 1] + 1):
+                    for z in range(tlo[t, 2], thi[t, 2] + 1):
+                        c = (x * dims[1] + y) * dims[2] + z
+                        owners[fill[c]] = t
+                        fill[c] += 1
+        if moved_pass:
+            split = fill.copy()
     out = np.empty(64, np.int64)
     count = 0
     elo = np.empty(3, np.int64)
@@ -161,11 +173,12 @@ def crossing_pairs_dense(v, edges, f, size, lo, hi):
             ehi[ax] = min(dims[ax] - 1, np.int64(np.floor((emax[ax] - lo[ax]) / size)))
         if outside:
             continue
+        emoves = every or moving[i] or moving[j]
         for x in range(elo[0], ehi[0] + 1):
             for y in range(elo[1], ehi[1] + 1):
                 for z in range(elo[2], ehi[2] + 1):
                     c = (x * dims[1] + y) * dims[2] + z
-                    for s in range(start[c], start[c + 1]):
+                    for s in range(start[c], start[c + 1] if emoves else split[c]):
                         t = owners[s]
                         # each pair once: in the first cell both boxes share
                         if x != max(elo[0], tlo[t, 0]) or y != max(elo[1], tlo[t, 1]) or z != max(elo[2], tlo[t, 2]):

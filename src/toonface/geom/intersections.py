@@ -28,15 +28,22 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     return np.column_stack([key // n, key % n])
 
 
-def _crossings(v: np.ndarray, edges: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(k, 2) (edge row, face row) crossings among ``edges`` (m, 2) and triangles ``f``, sorted."""
+NO_MASK = np.zeros(0, np.bool_)
+
+
+def _crossings(v: np.ndarray, edges: np.ndarray, f: np.ndarray, moving: np.ndarray | None = None) -> np.ndarray:
+    """(k, 2) (edge row, face row) crossings among ``edges`` (m, 2) and triangles ``f``, sorted.
+    ``moving`` (n,) bool: only pairs where the edge or the triangle has a moving vertex (the
+    others are known not to cross)."""
     if len(edges) == 0 or len(f) == 0:
         return np.zeros((0, 2), np.int64)
     v = np.ascontiguousarray(v, dtype=np.float64)
     lengths = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
     # cells one and a half typical edges wide: few triangles per cell; long edges span more
     size = max(1.5 * float(np.median(lengths)), 1e-9)
-    key = np.unique(crossing_pairs(v, np.ascontiguousarray(edges, np.int64), np.ascontiguousarray(f, np.int64), size))
+    mask = NO_MASK if moving is None else np.ascontiguousarray(moving, np.bool_)
+    key = np.unique(crossing_pairs(v, np.ascontiguousarray(edges, np.int64), np.ascontiguousarray(f, np.int64),
+                                   size, mask))
     return np.column_stack([key // len(f), key % len(f)])
 
 
@@ -48,12 +55,14 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return _crossings(np.asarray(vertices, dtype=np.float64), unique_edges(f), f)
 
 
-def crossing_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[int, np.ndarray]:
+def crossing_vertices(vertices: np.ndarray, faces: np.ndarray,
+                      moving: np.ndarray | None = None) -> tuple[int, np.ndarray]:
     """The number of (edge, triangle) crossings among ``faces`` (:func:`self_intersections`)
-    and the sorted vertex ids of the edges and triangles involved."""
+    and the sorted vertex ids of the edges and triangles involved; with ``moving`` (n,) bool,
+    only the crossings that involve a moving vertex (see ``untangle_start``)."""
     f = np.asarray(faces, dtype=np.int64)
     edges = unique_edges(f)
-    hits = _crossings(np.asarray(vertices, dtype=np.float64), edges, f)
+    hits = _crossings(np.asarray(vertices, dtype=np.float64), edges, f, moving)
     if len(hits) == 0:
         return 0, np.zeros(0, np.int64)
     return len(hits), np.unique(np.concatenate([edges[hits[:, 0]].ravel(), f[hits[:, 1]].ravel()]))
@@ -73,18 +82,22 @@ def smoothing_neighbours(n_vertices: int, faces: np.ndarray,
     return adj, np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
 
 
-def untangle_start(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray) -> tuple:
+def untangle_start(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray,
+                   moving: np.ndarray | None = None) -> tuple:
     """``untangle``'s first search: every triangle near the ``movable`` vertices (within four
     median edges of their box; movable or not, since a movable surface can cross a fixed one),
     their edges, that padding, and the crossings among them as (h, 5) vertex rows (edge,
-    triangle)."""
+    triangle).  ``moving`` (n,) bool: the vertices that are not where they were in a surface
+    known to cross nowhere among ``faces`` (a pose of a clean rest face: the vertices the pose
+    moves, and those of any crossing the rest has); only crossings involving them are searched
+    for, since the others cannot cross."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     edge_len = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
     pad = 4.0 * edge_len
     local = f[faces_near(v, f, movable, pad)]
     local_edges = unique_edges(local)
-    hits = _crossings(v, local_edges, local)
+    hits = _crossings(v, local_edges, local, moving)
     return local, local_edges, pad, np.concatenate([local_edges[hits[:, 0]], local[hits[:, 1]]], axis=1)
 
 
@@ -150,13 +163,8 @@ def _crossings_after_move(v: np.ndarray, faces: np.ndarray, edges: np.ndarray, b
     lo, hi = v[moved_ids].min(axis=0) - pad, v[moved_ids].max(axis=0) + pad
     near_f, near_e = rows_in_box(v, faces, lo, hi), rows_in_box(v, edges, lo, hi)
     f_near, e_near = faces[near_f], edges[near_e]
-    f_moved, e_moved = f_near[moved[f_near].any(axis=1)], e_near[moved[e_near].any(axis=1)]
-    found = [kept]
-    for e_set, f_set in ((e_moved, f_near), (e_near, f_moved)):
-        if len(e_set) and len(f_set):
-            h = _crossings(v, e_set, f_set)
-            found.append(np.concatenate([e_set[h[:, 0]], f_set[h[:, 1]]], axis=1))
-    rows = np.concatenate(found, axis=0)
+    h = _crossings(v, e_near, f_near, moved)
+    rows = np.concatenate([kept, np.concatenate([e_near[h[:, 0]], f_near[h[:, 1]]], axis=1)], axis=0)
     return np.unique(rows, axis=0) if len(rows) else rows.reshape(0, 5)
 
 

@@ -21,6 +21,7 @@ from toonface.geom.align import estimate_similarity_weighted
 from toonface.geom.deformation_transfer import SourceGradients, source_gradients, transfer, transfer_system
 from toonface.geom.folds import turned_over
 from toonface.geom.intersections import (
+    crossing_vertices,
     faces_near,
     patch_from_template,
     smoothing_neighbours,
@@ -625,6 +626,12 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
                   if np.linalg.norm(template_shapes[n][near_mouth & ~free], axis=1).max() > 1e-4}
 
     known = {} if clean is None else clean
+    # a pose can cross only where it moves something: the rest face crosses nowhere else (its
+    # own crossings, if any are left, are searched in every pose, as everything used to be)
+    if known.get("rest", (None,))[0] is not rest:
+        known["rest"] = (rest, crossing_vertices(rest, searches[CHECK_RADIUS["wide"]][0])[1])
+    rest_crossing = np.zeros(len(rest), bool)
+    rest_crossing[known["rest"][1]] = True
 
     def mend(group, out):
         """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean)."""
@@ -639,7 +646,8 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         near = faces_near(posed, faces, moved, 4 * edge)
         if len(near) < 0.7 * len(faces):
             faces = faces[near]
-        delta = smooth_apart(posed, faces, movable | free, free, seam) - posed
+        moving = np.any(posed != rest, axis=1) | rest_crossing
+        delta = smooth_apart(posed, faces, movable | free, free, seam, moving) - posed
         if not np.any(delta):
             known[group] = tuple(out[n] for n in group)
         return delta
@@ -688,7 +696,7 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
 
 
 def smooth_apart(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, hidden: np.ndarray,
-                 seam: np.ndarray) -> np.ndarray:
+                 seam: np.ndarray, moving: np.ndarray | None = None) -> np.ndarray:
     """A posed face's crossings among ``faces`` smoothed apart (intersections.untangle, steps of
     ``MEND_STEP``).  A route is two passes: first only the hidden vertices of the crossings that
     involve hidden ones move, then every ``movable`` vertex of what is left.  Three routes are
@@ -706,10 +714,13 @@ def smooth_apart(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, h
     Smoothing the lips among their own neighbours keeps them from being pulled into the cavity
     (which folded their rims); where that does not clear a pose, the plainer routes may.
     Measured on the 66 evaldata avatars (bench_intersections --all): the cavity-only route
-    alone left the cavity crossing the lips on 7-10 of them."""
+    alone left the cavity crossing the lips on 7-10 of them.
+
+    ``moving`` (n,) bool: the vertices the pose moves off a clean rest face
+    (``untangle_start``): the first search looks only at crossings that involve them."""
 
     neighbours: dict[bool, tuple] = {}     # the routes' two smoothing adjacencies, built once
-    start = untangle_start(vertices, faces, movable)    # and their first passes' first search
+    start = untangle_start(vertices, faces, movable, moving)    # and their first passes' first search
     if not movable.any() or len(start[3]) == 0:
         return np.array(vertices, dtype=np.float64)
 

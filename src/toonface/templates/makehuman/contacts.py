@@ -311,13 +311,19 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     pad = 4.0 * float(np.median(np.linalg.norm(base[edges[:, 0]] - base[edges[:, 1]], axis=1)))
     out = dict(expressions)
     found = {}
+    # the rest head's own crossings (none, once settle_crossings has cleared it) are searched
+    # in every pose; elsewhere only what a pose moves can cross
+    still_crossing = np.zeros(len(base), bool)
+    still_crossing[crossing_vertices(base, faces)[1]] = True
 
     def crossing(mix) -> tuple[int, np.ndarray]:
         """The number of crossings of ``mix`` posed on ``out`` and their vertices: only the
-        triangles near what it moves are searched (the rest head is clean, so only what moves
-        can cross)."""
+        triangles near what it moves are searched, and only the crossings that involve what it
+        moves."""
         posed = base + sum(out[n] for n in mix)
-        return crossing_vertices(posed, faces[faces_near(posed, faces, np.abs(posed - base).max(axis=1) > MOVED_M, pad)])
+        moving = np.any(posed != base, axis=1) | still_crossing
+        near = faces_near(posed, faces, np.abs(posed - base).max(axis=1) > MOVED_M, pad)
+        return crossing_vertices(posed, faces[near], moving)
 
     mixes = [mix for mix in CHECKED_MIXES + BLINK_MIXES if all(n in out for n in mix)]
     with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
