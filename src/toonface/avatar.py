@@ -13,6 +13,7 @@ import numpy as np
 
 from toonface.io.files import atomic_output_dir
 from toonface.io.gltf_write import write_glb
+from toonface.io.image import encode_png
 from toonface.io.obj_write import write_obj
 from toonface.render.gl import RenderUnavailable, make_preview
 from toonface.types import Eyeball, Hair, Pose, Skeleton, Skin, Texture
@@ -94,10 +95,7 @@ class Avatar:
             report = dict(self.report)
             if preview:
                 try:
-                    img = make_preview(self)
-                    from PIL import Image
-
-                    Image.fromarray(img).save(tmp / "preview.png")
+                    (tmp / "preview.png").write_bytes(encode_png(make_preview(self)))
                 except RenderUnavailable as exc:
                     report.setdefault("warnings", []).append(f"preview.png not written: {exc}")
             report["landmarks68"] = np.round(self.landmarks68, 3).tolist()

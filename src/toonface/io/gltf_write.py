@@ -39,7 +39,6 @@ Everything lives in the single binary chunk (textures as PNG), every bufferView 
 """
 from __future__ import annotations
 
-import io
 import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -50,6 +49,7 @@ from scipy.spatial.transform import Rotation
 
 from toonface.geom.mesh import PosedNormals, seam_weld, vertex_normals  # noqa: F401  (tests use vertex_normals from here)
 from toonface.io.files import atomic_write_bytes
+from toonface.io.image import encode_png
 from toonface.version import __version__
 
 FACE_ROUGHNESS = 0.8
@@ -71,8 +71,6 @@ def png_bytes(image: np.ndarray) -> bytes:
     atlas takes most of a second to encode."""
     import hashlib
 
-    from PIL import Image
-
     arr = np.asarray(image)
     if arr.dtype != np.uint8:
         arr = np.clip(arr, 0, 255).astype(np.uint8)
@@ -81,11 +79,10 @@ def png_bytes(image: np.ndarray) -> bytes:
     hit = _PNG_MEMO.get(key)
     if hit is not None:
         return hit
-    buf = io.BytesIO()
-    Image.fromarray(arr).save(buf, format="PNG")
+    encoded = encode_png(arr)
     while len(_PNG_MEMO) >= PNG_MEMO_ENTRIES:
         del _PNG_MEMO[next(iter(_PNG_MEMO))]     # the oldest (dicts keep insertion order)
-    _PNG_MEMO[key] = buf.getvalue()
+    _PNG_MEMO[key] = encoded
     return _PNG_MEMO[key]
 
 

@@ -25,7 +25,7 @@ from toonface.errors import InputNotFoundError, InvalidImageError
 from toonface.io.files import atomic_write_bytes
 from toonface.types import LoadedImage
 
-__all__ = ["load_image", "save_png_atomic", "MAX_PIXELS", "MIN_SIDE", "MAX_DECODED_BYTES"]
+__all__ = ["load_image", "encode_png", "save_png_atomic", "MAX_PIXELS", "MIN_SIDE", "MAX_DECODED_BYTES"]
 
 #: Images with more pixels than this are refused as possible decompression bombs.
 MAX_PIXELS = 200_000_000
@@ -82,6 +82,20 @@ def load_image(src: ImageSource, *, max_side: int = 2048) -> LoadedImage:
     return _finish(rgb, name, max_side, notes)
 
 
+# zlib level of every PNG written (textures, preview, stylized images): level 3 encodes the
+# 1552 x 772 preview in 0.10 s instead of 0.23 s (PIL's default 6) and MakeHuman's 2048 x 2048
+# atlas in 0.10 s instead of 0.17 s, for files 12 % and 44 % larger (527 -> 591 KiB, 195 ->
+# 281 KiB; measured on the sample)
+PNG_COMPRESS_LEVEL = 3
+
+
+def encode_png(pixels: np.ndarray) -> bytes:
+    """PNG bytes of an (h, w), (h, w, 3) or (h, w, 4) uint8 image, at :data:`PNG_COMPRESS_LEVEL`."""
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(pixels)).save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    return buf.getvalue()
+
+
 def save_png_atomic(path: Union[str, os.PathLike], rgb: np.ndarray) -> Path:
     """Write ``rgb`` ((h, w, 3) or (h, w) or (h, w, 4) ``uint8``) to ``path`` as a PNG atomically.
 
@@ -93,9 +107,7 @@ def save_png_atomic(path: Union[str, os.PathLike], rgb: np.ndarray) -> Path:
     arr = np.asarray(rgb)
     if arr.dtype != np.uint8 or not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] in (3, 4))):
         raise ValueError(f"{dest}: expected (h, w[, 3|4]) uint8 pixels, got {arr.shape} {arr.dtype}")
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(arr)).save(buf, format="PNG")
-    return atomic_write_bytes(dest, buf.getvalue())
+    return atomic_write_bytes(dest, encode_png(arr))
 
 
 # --------------------------------------------------------------------------- decoding
