@@ -498,6 +498,65 @@ def test_settle_mixes_keeps_a_strong_smile_from_pressing_the_lips_through(mean_r
         assert np.linalg.norm(model.vertices[moved] - mouth, axis=1).max() < 0.04, n
 
 
+def test_settle_mixes_unfolds_a_blink_alone_and_leaves_its_rims(mean_rig):
+    """The blink's raw solve folds the upper lid over itself beside the outer corner (11
+    crossings per eye on the mean head; on fitted faces 5-8 mm from the corner, where the
+    ``settle_shapes`` corner balls do not reach).  ``settle_mixes`` settles each blink alone,
+    its closing lid only: the blink comes out clean, the rims where the shut lids meet (the
+    contact rows' vertices) and the lower lid do not move."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.ict.rig import lid_system
+    from toonface.templates.makehuman.contacts import BLINK_LID_M, settle_mixes
+    from toonface.templates.makehuman.lips import visible_faces
+
+    model, rig = mean_rig
+    faces = visible_faces(model)
+    blinks = {n: rig.expressions[n] for n in ("eyeBlinkLeft", "eyeBlinkRight")}
+    settled, record = settle_mixes(model, rig.neutral, dict(blinks))
+    for name, side in (("eyeBlinkLeft", "Left"), ("eyeBlinkRight", "Right")):
+        before, after = record["mixes"][name]
+        assert before > 0 and after == 0, (name, before, after)
+        assert len(self_intersections(rig.neutral + settled[name], faces)) == 0, name
+        lids = lid_system(model, side)
+        rims = lids.ids[np.concatenate(lids.strips[0])]
+        assert np.array_equal(settled[name][rims], blinks[name][rims]), name
+        still = np.linalg.norm(blinks[name], axis=1) <= BLINK_LID_M
+        assert np.array_equal(settled[name][still], blinks[name][still]), name
+        assert np.abs(settled[name] - blinks[name]).max() > 1e-4, name      # the closing lid did move
+
+
+def test_settle_mixes_settles_a_smile_against_the_shut_lids(mean_bust):
+    """A shut blink with a smile: where the smile's raised cheeks push the lower lids through the
+    shut upper ones (here a smile given eyeSquint's lower-lid rise: the mix crosses at both
+    eyes), ``settle_mixes`` settles the smile in the space of the shut lids, so it moves the
+    lids alike where they lie side by side.  The mix comes out clean, the blinks are left as
+    they are, and the smile changes only about the eyes."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.makehuman.contacts import settle_mixes
+    from toonface.templates.makehuman.lips import visible_faces
+
+    model, bust = mean_bust
+    n = len(model.vertices)
+    rest = bust.vertices[:n]
+    faces = visible_faces(model)
+    e = {k: v[:n] for k, v in bust.expressions.items()}
+    shapes = {"eyeBlinkLeft": e["eyeBlinkLeft"], "eyeBlinkRight": e["eyeBlinkRight"],
+              "mouthSmileLeft": e["mouthSmileLeft"] + e["eyeSquintLeft"],
+              "mouthSmileRight": e["mouthSmileRight"] + e["eyeSquintRight"]}
+    mix = ("eyeBlinkLeft", "eyeBlinkRight", "mouthSmileLeft", "mouthSmileRight")
+    assert len(self_intersections(rest + sum(shapes[m] for m in mix), faces)) > 0      # the case crosses
+    settled, record = settle_mixes(model, rest, dict(shapes))
+    before, after = record["mixes"]["+".join(mix)]
+    assert before > 0 and after == 0
+    assert len(self_intersections(rest + sum(settled[m] for m in mix), faces)) == 0
+    for name in ("eyeBlinkLeft", "eyeBlinkRight"):
+        assert settled[name] is shapes[name]
+    eyes = np.stack([e.center for e in bust.eyeballs])
+    for name in ("mouthSmileLeft", "mouthSmileRight"):
+        moved = np.linalg.norm(settled[name] - shapes[name], axis=1) > 1e-6
+        assert moved.any() and np.linalg.norm(rest[moved][:, None] - eyes[None], axis=2).min(axis=1).max() < 0.03
+
+
 def test_lip_gap_shares_split_left_right_pairs():
     from toonface.templates.ict.rig import lip_gap_shares
 

@@ -40,6 +40,7 @@ from toonface.geom.intersections import crossing_vertices, faces_near, unique_ed
 from toonface.geom.laplacian import cached_adjacency
 from toonface.geom.spatial_field import settle_in_balls
 from toonface.landmarks import topology as mpt
+from toonface.templates.ict.rig import lid_system
 from toonface.templates.makehuman.lips import MOVED_M, lip_arcs, lip_gap, visible_faces
 from toonface.types import FaceModel
 
@@ -280,28 +281,51 @@ CHECKED_MIXES = (("mouthSmileLeft", "mouthSmileRight"), ("jawOpen", "mouthSmileL
                  ("mouthPucker", "browInnerUp"), ("jawOpen", "mouthFunnel"), ("jawOpen", "mouthClose"),
                  ("mouthRollUpper",), ("mouthRollLower",),
                  ("eyeWideLeft",), ("eyeWideRight",), ("browDownLeft",), ("browDownRight",))
-# a shut blink with a shape that narrows the eye further: only the other shape is settled (the
-# blinks keep their contact rows), and only where that leaves fewer crossings (mean bust:
-# +eyeLookDown 56 -> 0, +eyeSquint 101 -> 49, +cheekSquint 22 -> 17; browDown's rose, 8 -> 10)
 BLINK = ("eyeBlinkLeft", "eyeBlinkRight")
+# each blink alone, first: on fitted faces its upper lid folded over itself 5-8 mm from the outer
+# corner, past the corner balls of settle_shapes (breakingbad 17 crossings, HELEN 3248183827 6;
+# 14 over the mean bust and four fitted faces, now 0): only the closing lid (what the blink
+# moves farther than BLINK_LID_M) settles, so the lower lid it closes onto stays where it is,
+# and the rims stay where the contact rows put them
+BLINK_LID_M = 5e-4
+# a shut blink with a smile (laughing): the smile's raised cheeks pushed the lower lids through
+# the shut upper ones, 2-7 mm from the corners (the bench's blink+jawOpen+smile pose: 32 of 66
+# faces clean).  The smile settles in the space of the shut lids (the mix's blinked positions),
+# where the two lids lie side by side, so it moves them alike there: the mix keeps the blink's
+# clean closure.  (A smile hardly moves the lids, so this changes it little when the eyes are open.)
+BLINK_SMILE_MIXES = (BLINK + ("mouthSmileLeft", "mouthSmileRight"),
+                     BLINK + ("jawOpen", "mouthSmileLeft", "mouthSmileRight"))
+# a shut blink with a shape that narrows the eye further: only the other shape is settled, in the
+# rest head's space, one round, and only where that leaves fewer crossings (mean bust:
+# +eyeLookDown 56 -> 0, +eyeSquint 101 -> 49, +cheekSquint 22 -> 17; browDown's rose, 8 -> 10).
+# Settled in the shut lids' space instead, these mixes came out clean (15 faces: +eyeSquint 1510
+# -> 12 crossings), but the shapes lost what they do to an open eye: eyeSquint then raised the
+# upper lid with the lower one (the sample's eye narrowed 0.03 mm instead of 2.04), eyeLookDown's
+# lid followed the gaze 1.08 mm instead of 2.59.  A linear rig cannot have both; the shapes' own
+# motion is kept
 BLINK_MIXES = tuple(BLINK + (f"{s}Left", f"{s}Right") for s in ("eyeLookDown", "eyeSquint", "cheekSquint"))
 
 
 def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
                  ) -> tuple[dict[str, np.ndarray], dict | None]:
-    """The rig's ``settle_mixes`` step: each of :data:`CHECKED_MIXES` posed at weight 1 on
-    ``rest`` and searched; where its outer surface passes through itself, every shape of the mix
-    has its displacement settled in the balls :data:`CROSSING` about the crossings' vertices
-    (growing by half a round, at most :data:`CROSSING_ROUNDS` rounds), the teeth and tongue left
-    rigid.  The settling is linear, so settling each shape settles their sum: the mix moves
-    points at one place alike there, as each of its shapes does.  On the evaluation set a smile
-    (both sides) still pressed the lips' middles through each other on 8 of 66 faces (3-13
-    crossings), and jawOpen+mouthFunnel crossed on caricature 20 (22).  Then each of
-    :data:`BLINK_MIXES`, where only the shape that is not a blink is settled.  A pose whose
-    settling leaves as many crossings or more keeps its shapes as they were.  Every pose is searched
-    once first (two at a time, each among the triangles near what it moves); a pose whose shapes
-    an earlier one changed is searched again.  Returns the shapes and the record (per pose that
-    crossed: crossings before and after), or None when every pose was clean."""
+    """The rig's ``settle_mixes`` step: each pose posed at weight 1 on ``rest`` and searched; where
+    its outer surface passes through itself, shapes of the pose have their displacement settled
+    in the balls :data:`CROSSING` about the crossings' vertices (growing by half a round, at
+    most :data:`CROSSING_ROUNDS` rounds), the teeth and tongue left rigid.  The settling is
+    linear, so settling each shape settles their sum: the mix moves points at one place alike
+    there, as each of its shapes does.  The poses, in this order:
+
+    - each blink alone, its closing lid only (:data:`BLINK_LID_M`), the lids' rims held;
+    - :data:`CHECKED_MIXES`, every shape of the mix (on the evaluation set a smile still pressed
+      the lips' middles through each other on 8 of 66 faces, 3-13 crossings, and
+      jawOpen+mouthFunnel crossed on caricature 20, 22);
+    - :data:`BLINK_SMILE_MIXES`: the shapes that are not blinks, in the space of the shut lids;
+    - :data:`BLINK_MIXES`: the shapes that are not blinks, one round.
+
+    A pose whose settling leaves as many crossings or more keeps its shapes as they were.  Every
+    pose is searched once first (two at a time, each among the triangles near what it moves); a
+    pose whose shapes an earlier one changed is searched again.  Returns the shapes and the record
+    (per pose that crossed: crossings before and after), or None when every pose was clean."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     reps = np.unique(weld)
     faces = visible_faces(model)
@@ -325,19 +349,40 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
         near = faces_near(posed, faces, np.abs(posed - base).max(axis=1) > MOVED_M, pad)
         return crossing_vertices(posed, faces[near], moving)
 
-    mixes = [mix for mix in CHECKED_MIXES + BLINK_MIXES if all(n in out for n in mix)]
+    # the lids' rims, where a shut blink's lids meet: a blink's settling leaves them be (settled
+    # too, the closing lid's field lifted the rim at the corners: caricature 5 showed its eyeball
+    # through a slit at each inner corner from the front, 16 pixels where there were none)
+    rims = np.zeros(len(base), bool)
+    for side in ("Left", "Right"):
+        lids = lid_system(model, side)
+        if lids is not None:
+            up, lo = lids.strips[0]
+            rims[lids.ids[up]] = rims[lids.ids[lo]] = True
+    rims = rims[weld]
+    poses = [(b,) for b in BLINK] + list(CHECKED_MIXES) + list(BLINK_SMILE_MIXES) + list(BLINK_MIXES)
+    mixes = [mix for mix in poses if all(n in out for n in mix)]
     with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
         first = list(pool.map(crossing, mixes))
     for mix, (count, ids) in zip(mixes, first):
         if any(out[n] is not expressions[n] for n in mix):      # an earlier pose changed one of its shapes
             count, ids = crossing(mix)
-        movers = [n for n in mix if n not in BLINK]
+        if not count:
+            continue
+        movers, where, space, rounds_left = list(mix), ~rigid, base, CROSSING_ROUNDS
+        if mix in ((b,) for b in BLINK):
+            where = where & (np.linalg.norm(out[mix[0]], axis=1) > BLINK_LID_M) & ~rims
+        elif mix in BLINK_SMILE_MIXES or mix in BLINK_MIXES:
+            movers = [n for n in mix if n not in BLINK]
+            if mix in BLINK_SMILE_MIXES:
+                space = base + sum(out[n] for n in mix if n in BLINK)
+            else:
+                rounds_left = 1
         before, rounds, kept = count, 0, {n: out[n] for n in movers}
-        while count and rounds < (1 if len(movers) < len(mix) else CROSSING_ROUNDS):    # a blink mix: one round
+        while count and rounds < rounds_left:
             grow = 1.5 ** rounds
             stack = np.stack([np.asarray(out[n], np.float64)[reps] for n in movers])
-            settled = settle_in_balls(base[reps], stack, base[ids], CROSSING["core"] * grow, CROSSING["rim"] * grow,
-                                      CROSSING["spacing"], where=~rigid[reps])
+            settled = settle_in_balls(space[reps], stack, space[ids], CROSSING["core"] * grow, CROSSING["rim"] * grow,
+                                      CROSSING["spacing"], where=where[reps])
             for n, d in zip(movers, settled):
                 full = np.array(out[n], dtype=np.float64, copy=True)
                 full[reps] = d
@@ -347,6 +392,5 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
         if count >= before:
             out.update(kept)          # settling did not help (a blink mix can get worse): as it was
             count = before
-        if before:
-            found["+".join(mix)] = [before, count]
+        found["+".join(mix)] = [before, count]
     return out, ({"step": "settle_mixes", "mixes": found} if found else None)
