@@ -3,6 +3,7 @@
     PYTHONPATH=src python bench/bench_intersections.py          # sample + 3 evaldata faces
     PYTHONPATH=src python bench/bench_intersections.py --all    # every evaldata portrait
     PYTHONPATH=src python bench/bench_intersections.py --template makehuman   # the MakeHuman bust
+    PYTHONPATH=src python bench/bench_intersections.py --all --shapes         # also every shape alone
 
 Counts (edge, triangle) crossings found by ``toonface.geom.intersections.self_intersections`` on
 the sample portrait's avatar and on ../shared/evaldata faces when present, split into the
@@ -30,6 +31,10 @@ COMBOS = {
     "smile": {"mouthSmileLeft": 1, "mouthSmileRight": 1},
     "jawOpen": {"jawOpen": 1},
 }
+# the shut blink with each shape that narrows the eye further (a linear rig adds their lid
+# motion to the shut lids), printed with --shapes
+BLINK_MIXES = {f"blink+{name}": {"eyeBlinkLeft": 1, "eyeBlinkRight": 1, f"{name}Left": 1, f"{name}Right": 1}
+               for name in ("eyeSquint", "eyeLookDown", "cheekSquint", "browDown")}
 QUICK = ("real_300w_helen_test/296814969_3.jpg", "caricature_wu2018/Caricature_w_landmark/3.jpg",
          "caricature_wu2018/Caricature_w_landmark/12.jpg")
 
@@ -88,9 +93,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--all", action="store_true", help="every evaldata portrait (a few minutes)")
     ap.add_argument("--template", choices=tuple(INTERIOR_PARTS), default="builtin")
+    ap.add_argument("--shapes", action="store_true",
+                    help="also every morph target alone and the blink mixes: per input the shapes whose surface "
+                         "crosses, and per shape on how many inputs")
     args = ap.parse_args()
     model = get_template(args.template).model
-    rows = []
+    rows, shape_rows = [], []
     print(f"{args.template}: surface / interior crossings / folded visible triangles")
     print(f"{'input':<58} " + " ".join(f"{n:>20}" for n in COMBOS))
     if args.template == "makehuman":
@@ -106,6 +114,12 @@ def main() -> None:
         c = count(a, interior(args.template, model, len(a.vertices)), COMBOS)
         rows.append(c)
         print(f"{label:<58} " + " ".join(f"{f'{s} / {k} / {f}':>20}" for s, k, f in c.values()), flush=True)
+        if args.shapes:
+            alone = count(a, interior(args.template, model, len(a.vertices)),
+                          {**{n: {n: 1} for n in a.expressions}, **BLINK_MIXES})
+            crossing = {n: v[0] for n, v in alone.items() if v[0]}
+            shape_rows.append(crossing)
+            print(f"{'':<58} crossing alone / blink mixes: {crossing or 'none'}", flush=True)
     if args.all and rows:
         print(f"\nsummary over {len(rows)} avatars (surface / interior crossings, folded triangles):")
         for name in COMBOS:
@@ -113,6 +127,13 @@ def main() -> None:
             print(f"  {name:<22} clean surface {int((s == 0).sum())}/{len(rows)}, median {np.median(s):.0f}, max {s.max()};"
                   f"  clean interior {int((k == 0).sum())}/{len(rows)}, median {np.median(k):.0f}, max {k.max()};"
                   f"  no folds {int((f == 0).sum())}/{len(rows)}, median {np.median(f):.0f}, max {f.max()}")
+    if shape_rows:
+        names = sorted({n for r in shape_rows for n in r})
+        print(f"\nshapes alone and blink mixes with surface crossings, over {len(shape_rows)} avatars "
+              "(inputs crossing, worst count):")
+        for n in names:
+            counts = [r[n] for r in shape_rows if n in r]
+            print(f"  {n:<22} {len(counts)}/{len(shape_rows)}, worst {max(counts)}")
 
 
 if __name__ == "__main__":

@@ -248,7 +248,15 @@ def close_lids(model: FaceModel, sysm: "_IctRigSystem", rest: np.ndarray, shape:
 
 
 LID_STRIP_RINGS = 3       # hm08's lid margin is a flat strip three vertex rows deep (rim + 2 rings)
-LID_FRONT_M = 1.5e-3      # shut, the upper rim ends this far in front of the lower strip's front edge ...
+# shut, the upper rim ends LID_FRONT_M in front of the lower strip's front edge: room for what
+# eyeSquint, cheekSquint and eyeLookDown add to a shut blink (the lower lid rises 2-3 mm and comes
+# 1 mm forward, its front skin bulging below the rim).  3 mm rather than 1.5: surface crossings
+# over the sample, the mean bust and four fitted faces, blink + eyeSquint 637 -> 372, +
+# eyeLookDown 341 -> 189, + cheekSquint 201 -> 84, and from the front the squint's lower lid no
+# longer shows through the shut upper one; eyeball pixels seen between the shut lids from the
+# front the same, from 30 degrees below more (4 avatars, 512 px frames: 60 -> 140).  4.5 mm
+# crossed less still but drew a dark line under the lid; a deeper overlap (2 mm) crossed more
+LID_FRONT_M = 3e-3
 LID_OVERLAP_M = 1e-3      # ... and this far below the lower rim: the upper lid closes over the lower one
 LID_GAP_M = 3e-4          # within LID_CORNER_M's core of a corner it rests this far above the lower rim
 LID_CORNER_M = (0.002, 0.005)   # stacked within 2 mm of an eye corner, overlapping beyond 5 mm (as
