@@ -527,7 +527,7 @@ def test_settle_mixes_unfolds_a_blink_alone_and_leaves_its_rims(mean_rig):
 
 def test_settle_mixes_settles_a_smile_against_the_shut_lids(mean_bust):
     """A shut blink with a smile: where the smile's raised cheeks push the lower lids through the
-    shut upper ones (here a smile given eyeSquint's lower-lid rise: the mix crosses at both
+    shut upper ones (here a smile given twice eyeSquint's lower-lid rise: the mix crosses at both
     eyes), ``settle_mixes`` settles the smile in the space of the shut lids, so it moves the
     lids alike where they lie side by side.  The mix comes out clean, the blinks are left as
     they are, and the smile changes only about the eyes."""
@@ -541,8 +541,8 @@ def test_settle_mixes_settles_a_smile_against_the_shut_lids(mean_bust):
     faces = visible_faces(model)
     e = {k: v[:n] for k, v in bust.expressions.items()}
     shapes = {"eyeBlinkLeft": e["eyeBlinkLeft"], "eyeBlinkRight": e["eyeBlinkRight"],
-              "mouthSmileLeft": e["mouthSmileLeft"] + e["eyeSquintLeft"],
-              "mouthSmileRight": e["mouthSmileRight"] + e["eyeSquintRight"]}
+              "mouthSmileLeft": e["mouthSmileLeft"] + 2.0 * e["eyeSquintLeft"],
+              "mouthSmileRight": e["mouthSmileRight"] + 2.0 * e["eyeSquintRight"]}
     mix = ("eyeBlinkLeft", "eyeBlinkRight", "mouthSmileLeft", "mouthSmileRight")
     assert len(self_intersections(rest + sum(shapes[m] for m in mix), faces)) > 0      # the case crosses
     settled, record = settle_mixes(model, rest, dict(shapes))

@@ -288,22 +288,28 @@ BLINK = ("eyeBlinkLeft", "eyeBlinkRight")
 # moves farther than BLINK_LID_M) settles, so the lower lid it closes onto stays where it is,
 # and the rims stay where the contact rows put them
 BLINK_LID_M = 5e-4
-# a shut blink with a smile (laughing): the smile's raised cheeks pushed the lower lids through
-# the shut upper ones, 2-7 mm from the corners (the bench's blink+jawOpen+smile pose: 32 of 66
-# faces clean).  The smile settles in the space of the shut lids (the mix's blinked positions),
-# where the two lids lie side by side, so it moves them alike there: the mix keeps the blink's
-# clean closure.  (A smile hardly moves the lids, so this changes it little when the eyes are open.)
-BLINK_SMILE_MIXES = (BLINK + ("mouthSmileLeft", "mouthSmileRight"),
-                     BLINK + ("jawOpen", "mouthSmileLeft", "mouthSmileRight"))
-# a shut blink with a shape that narrows the eye further: only the other shape is settled, in the
-# rest head's space, one round, and only where that leaves fewer crossings (mean bust:
-# +eyeLookDown 56 -> 0, +eyeSquint 101 -> 49, +cheekSquint 22 -> 17; browDown's rose, 8 -> 10).
-# Settled in the shut lids' space instead, these mixes came out clean (15 faces: +eyeSquint 1510
-# -> 12 crossings), but the shapes lost what they do to an open eye: eyeSquint then raised the
-# upper lid with the lower one (the sample's eye narrowed 0.03 mm instead of 2.04), eyeLookDown's
-# lid followed the gaze 1.08 mm instead of 2.59.  A linear rig cannot have both; the shapes' own
-# motion is kept
-BLINK_MIXES = tuple(BLINK + (f"{s}Left", f"{s}Right") for s in ("eyeLookDown", "eyeSquint", "cheekSquint"))
+# a shut blink with a shape that moves the lower lid or the cheek below it: that shape settles in
+# the space of the shut lids (the mix's blinked positions), where the two lids lie side by side,
+# so it moves them alike there and the mix keeps the blink's clean closure.  A smile (laughing:
+# its raised cheeks pushed the lower lids through the shut upper ones 2-7 mm from the corners;
+# the bench's blink+jawOpen+smile pose was clean on 32 of 66 faces) hardly moves the lids, nor
+# does cheekSquint much (its lower lid rose 0.4-1 mm and crossed the shut lid 7-15 mm from the
+# corners: 66 crossings over the sample, the mean bust and four fitted faces -> 3), so this
+# changes them little with the eyes open
+BLINK_SHUT_MIXES = (BLINK + ("mouthSmileLeft", "mouthSmileRight"),
+                    BLINK + ("jawOpen", "mouthSmileLeft", "mouthSmileRight"),
+                    BLINK + ("cheekSquintLeft", "cheekSquintRight"))
+# a shut blink with a shape that narrows the open eye: the same, but only within BLINK_CORNER_M
+# of the eyes' corners, where the lids meet and the shut lids still crossed (overlapping beyond
+# LID_CORNER_M, the lower lid rises behind the upper one).  Settled in the shut lids' space
+# everywhere these mixes came out clean as well, but the shapes lost what they do to an open
+# eye (eyeSquint then raised the upper lid with the lower one: the sample's eye narrowed by
+# 0.03 mm instead of 2.04); within 8 mm of the corners the middle of the lid keeps its motion
+# (eyeSquint narrows the middle fifth by 4.08 mm as before, the fifths at the corners by 0.5 and
+# 0.3 mm instead of 1.9 and 1.4) and the mixes are nearly clean (+eyeSquint 372 -> 4,
+# +eyeLookDown 189 -> 0)
+BLINK_CORNER_MIXES = tuple(BLINK + (f"{s}Left", f"{s}Right") for s in ("eyeSquint", "eyeLookDown", "browDown"))
+BLINK_CORNER_M = 0.008
 
 
 def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
@@ -319,8 +325,8 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     - :data:`CHECKED_MIXES`, every shape of the mix (on the evaluation set a smile still pressed
       the lips' middles through each other on 8 of 66 faces, 3-13 crossings, and
       jawOpen+mouthFunnel crossed on caricature 20, 22);
-    - :data:`BLINK_SMILE_MIXES`: the shapes that are not blinks, in the space of the shut lids;
-    - :data:`BLINK_MIXES`: the shapes that are not blinks, one round.
+    - :data:`BLINK_SHUT_MIXES`: the shapes that are not blinks, in the space of the shut lids;
+    - :data:`BLINK_CORNER_MIXES`: the same within :data:`BLINK_CORNER_M` of the eyes' corners.
 
     A pose whose settling leaves as many crossings or more keeps its shapes as they were.  Every
     pose is searched once first (two at a time, each among the triangles near what it moves); a
@@ -353,13 +359,18 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     # too, the closing lid's field lifted the rim at the corners: caricature 5 showed its eyeball
     # through a slit at each inner corner from the front, 16 pixels where there were none)
     rims = np.zeros(len(base), bool)
+    corners = []
     for side in ("Left", "Right"):
         lids = lid_system(model, side)
         if lids is not None:
             up, lo = lids.strips[0]
             rims[lids.ids[up]] = rims[lids.ids[lo]] = True
+            corners.append(base[lids.ids[lids.corners]])
     rims = rims[weld]
-    poses = [(b,) for b in BLINK] + list(CHECKED_MIXES) + list(BLINK_SMILE_MIXES) + list(BLINK_MIXES)
+    near_corner = np.zeros(len(base), bool)
+    if corners:
+        near_corner = cKDTree(np.concatenate(corners)).query(base)[0] < BLINK_CORNER_M
+    poses = [(b,) for b in BLINK] + list(CHECKED_MIXES) + list(BLINK_SHUT_MIXES) + list(BLINK_CORNER_MIXES)
     mixes = [mix for mix in poses if all(n in out for n in mix)]
     with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
         first = list(pool.map(crossing, mixes))
@@ -368,17 +379,16 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
             count, ids = crossing(mix)
         if not count:
             continue
-        movers, where, space, rounds_left = list(mix), ~rigid, base, CROSSING_ROUNDS
+        movers, where, space = list(mix), ~rigid, base
         if mix in ((b,) for b in BLINK):
             where = where & (np.linalg.norm(out[mix[0]], axis=1) > BLINK_LID_M) & ~rims
-        elif mix in BLINK_SMILE_MIXES or mix in BLINK_MIXES:
+        elif mix in BLINK_SHUT_MIXES or mix in BLINK_CORNER_MIXES:
             movers = [n for n in mix if n not in BLINK]
-            if mix in BLINK_SMILE_MIXES:
-                space = base + sum(out[n] for n in mix if n in BLINK)
-            else:
-                rounds_left = 1
+            space = base + sum(out[n] for n in mix if n in BLINK)
+            if mix in BLINK_CORNER_MIXES:
+                where = where & near_corner
         before, rounds, kept = count, 0, {n: out[n] for n in movers}
-        while count and rounds < rounds_left:
+        while count and rounds < CROSSING_ROUNDS:
             grow = 1.5 ** rounds
             stack = np.stack([np.asarray(out[n], np.float64)[reps] for n in movers])
             settled = settle_in_balls(space[reps], stack, space[ids], CROSSING["core"] * grow, CROSSING["rim"] * grow,
