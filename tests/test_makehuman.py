@@ -435,6 +435,27 @@ def test_mean_head_blink_mixes_keep_the_lids_apart(mean_bust):
             assert len(self_intersections(shut + bust.expressions[f"{other}{side}"][:n], near)) == 0, (side, other)
 
 
+@pytest.mark.parametrize("which", ["mean bust", "sample photo"])
+def test_shut_blink_mixes_do_not_pass_through_themselves(which, mean_bust, built):
+    """Both eyes shut with both sides of each shape that narrows the eye or lifts the cheek
+    (eyeSquint, eyeLookDown, cheekSquint, browDown) or a smile, on the mean bust and the sample
+    photo's avatar: the whole visible surface is free of crossings.  Before the corner and
+    shut-lid settling in ``settle_mixes`` the mean bust crossed 83 times with eyeSquint, 38
+    with eyeLookDown, 13 with cheekSquint and 8 with browDown; the photo 124, 70, 25."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.makehuman.lips import visible_faces
+
+    model = mean_bust[0]
+    avatar = mean_bust[1] if which == "mean bust" else built[0]
+    n = len(model.vertices)
+    rest = avatar.vertices[:n]
+    faces = visible_faces(model)
+    shut = rest + avatar.expressions["eyeBlinkLeft"][:n] + avatar.expressions["eyeBlinkRight"][:n]
+    for other in ("eyeSquint", "eyeLookDown", "cheekSquint", "browDown", "mouthSmile"):
+        posed = shut + avatar.expressions[f"{other}Left"][:n] + avatar.expressions[f"{other}Right"][:n]
+        assert len(self_intersections(posed, faces)) == 0, other
+
+
 def test_mean_head_mouths_keep_the_lips_from_passing_through(mean_rig):
     """hm08's lips touch at rest, so MakeHuman's smile and pucker push one lip's roll through
     the other (21-34 crossings by the mouth); with the lips' rows none, no pair is squeezed past
