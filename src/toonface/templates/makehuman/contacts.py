@@ -346,11 +346,11 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     still_crossing = np.zeros(len(base), bool)
     still_crossing[crossing_vertices(base, faces)[1]] = True
 
-    def crossing(mix) -> tuple[int, np.ndarray]:
-        """The number of crossings of ``mix`` posed on ``out`` and their vertices: only the
-        triangles near what it moves are searched, and only the crossings that involve what it
-        moves."""
-        posed = base + sum(out[n] for n in mix)
+    def crossing(mix, shapes=None) -> tuple[int, np.ndarray]:
+        """The number of crossings of ``mix`` posed on ``out`` (or ``shapes``) and their
+        vertices: only the triangles near what it moves are searched, and only the crossings
+        that involve what it moves."""
+        posed = base + sum((out if shapes is None else shapes)[n] for n in mix)
         moving = np.any(posed != base, axis=1) | still_crossing
         near = faces_near(posed, faces, np.abs(posed - base).max(axis=1) > MOVED_M, pad)
         return crossing_vertices(posed, faces[near], moving)
@@ -399,6 +399,14 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
                 out[n] = full[weld]
             rounds += 1
             count, ids = crossing(mix)
+        if count < before and len(movers) < len(mix):
+            # settled against the shut lids, a shape must not cross where the eye is open: a
+            # shape that now crosses alone (eyeSquint at an eye's corner on 8 of 66 faces, when
+            # not checked) goes back to what it was, and the mix is counted again
+            back = [n for n in movers if crossing((n,))[0] > crossing((n,), kept)[0]]
+            if back:
+                out.update({n: kept[n] for n in back})
+                count = crossing(mix)[0]
         if count >= before:
             out.update(kept)          # settling did not help (a blink mix can get worse): as it was
             count = before
