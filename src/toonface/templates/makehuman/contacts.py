@@ -282,6 +282,10 @@ CHECKED_MIXES = (("mouthSmileLeft", "mouthSmileRight"), ("jawOpen", "mouthSmileL
                  ("mouthRollUpper",), ("mouthRollLower",),
                  ("eyeWideLeft",), ("eyeWideRight",), ("browDownLeft",), ("browDownRight",))
 BLINK = ("eyeBlinkLeft", "eyeBlinkRight")
+# every other shape alone too (on the 66 evaluation faces, before: mouthShrugLower crossed on 6,
+# mouthRollUpper 4, jawLeft 2, eyeLookUpRight 2 and eight more on one each, up to 22 crossings),
+# but mouthClose, which closes the lips that jawOpen parts and so crosses alone by ARKit's design
+CROSSING_BY_DESIGN = ("mouthClose",)
 # each blink alone, first: on fitted faces its upper lid folded over itself 5-8 mm from the outer
 # corner, past the corner balls of settle_shapes (breakingbad 17 crossings, HELEN 3248183827 6;
 # 14 over the mean bust and four fitted faces, now 0): only the closing lid (what the blink
@@ -322,6 +326,7 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     there, as each of its shapes does.  The poses, in this order:
 
     - each blink alone, its closing lid only (:data:`BLINK_LID_M`), the lids' rims held;
+    - every other shape alone but :data:`CROSSING_BY_DESIGN`;
     - :data:`CHECKED_MIXES`, every shape of the mix (on the evaluation set a smile still pressed
       the lips' middles through each other on 8 of 66 faces, 3-13 crossings, and
       jawOpen+mouthFunnel crossed on caricature 20, 22);
@@ -370,7 +375,8 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     near_corner = np.zeros(len(base), bool)
     if corners:
         near_corner = cKDTree(np.concatenate(corners)).query(base)[0] < BLINK_CORNER_M
-    poses = [(b,) for b in BLINK] + list(CHECKED_MIXES) + list(BLINK_SHUT_MIXES) + list(BLINK_CORNER_MIXES)
+    singles = [(n,) for n in mpt.ARKIT_NAMES if n not in BLINK + CROSSING_BY_DESIGN and (n,) not in CHECKED_MIXES]
+    poses = [(b,) for b in BLINK] + singles + list(CHECKED_MIXES) + list(BLINK_SHUT_MIXES) + list(BLINK_CORNER_MIXES)
     mixes = [mix for mix in poses if all(n in out for n in mix)]
     with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
         first = list(pool.map(crossing, mixes))
