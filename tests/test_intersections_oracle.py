@@ -36,14 +36,17 @@ def grid_faces(n: int) -> np.ndarray:
     return np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
 
 
+def crumpled_sheet(rng, noise: float, n: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """An n x n grid's vertices thrown about in 3D by ``noise``, and its triangles (int64)."""
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    verts = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)]) + rng.normal(0, noise, (n * n, 3))
+    return verts, grid_faces(n).astype(np.int64)
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_finder_matches_brute_force_on_crumpled_sheets(seed):
     """A 7 x 7 grid's vertices thrown about in 3D: dozens of crossings, each found, none extra."""
-    rng = np.random.default_rng(seed)
-    n = 7
-    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    verts = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)]) + rng.normal(0, 0.35, (n * n, 3))
-    faces = grid_faces(n)
+    verts, faces = crumpled_sheet(np.random.default_rng(seed), 0.35)
     expected = oracle(verts, faces)
     got = {tuple(map(int, r)) for r in self_intersections(verts, faces)}
     assert len(expected) > 10            # the case is not trivial
@@ -74,10 +77,7 @@ def test_dense_grid_matches_the_oracle_at_any_cell_width(seed):
     search window, and at a width so small that the grid would pass DENSE_CELLS (the cells are
     then widened)."""
     rng = np.random.default_rng(200 + seed)
-    n = 7
-    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    verts = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)]) + rng.normal(0, 0.35, (n * n, 3))
-    faces = grid_faces(n).astype(np.int64)
+    verts, faces = crumpled_sheet(rng, 0.35)
     edges = unique_edges(faces)
     expected = oracle(verts, faces)
     box = verts.min(axis=0), verts.max(axis=0)
@@ -106,13 +106,11 @@ def test_search_of_what_moved_finds_every_crossing_that_involves_it(seed):
     untangling rounds' search (``untangle_start``, ``untangle``): on a rest that crosses itself
     too, the pairs among still vertices are left out, and on a clean rest that means nothing
     is missed."""
-    from toonface.geom.intersections import _crossings, untangle_start
+    from toonface.geom.intersections import crossing_vertices, untangle_start
 
     rng = np.random.default_rng(300 + seed)
+    rest, faces = crumpled_sheet(rng, 0.4)
     n = 7
-    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    rest = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)]) + rng.normal(0, 0.4, (n * n, 3))
-    faces = grid_faces(n).astype(np.int64)
     edges = unique_edges(faces)
     moving = rng.random(n * n) < 0.3
     posed = rest + np.where(moving[:, None], rng.normal(0, 0.3, rest.shape), 0.0)
@@ -122,7 +120,9 @@ def test_search_of_what_moved_finds_every_crossing_that_involves_it(seed):
     for size in (0.05, 0.3):
         keys = np.unique(crossing_pairs(posed, edges, faces, size, moving))
         assert {(int(k // len(faces)), int(k % len(faces))) for k in keys} == expected
-    assert {tuple(map(int, r)) for r in _crossings(posed, edges, faces, moving)} == expected
+    count, ids = crossing_vertices(posed, faces, moving)
+    assert count == len(expected)
+    assert set(ids.tolist()) == {int(x) for e, t in expected for x in (*edges[e], *faces[t])}
     rows = untangle_start(posed, faces, np.ones(n * n, bool), moving)[3]
     assert {tuple(map(int, r)) for r in rows} == {(*edges[e], *faces[t]) for e, t in expected}
 
@@ -132,11 +132,9 @@ def test_crossing_vertices_names_the_oracles_crossings():
     the edges and triangles in them (a crumpled sheet); none on a flat one."""
     from toonface.geom.intersections import crossing_vertices
 
-    rng = np.random.default_rng(7)
+    verts, faces = crumpled_sheet(np.random.default_rng(7), 0.35)
     n = 7
     u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    verts = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)]) + rng.normal(0, 0.35, (n * n, 3))
-    faces = grid_faces(n)
     edges = unique_edges(faces)
     expected = oracle(verts, faces)
     count, ids = crossing_vertices(verts, faces)
