@@ -380,6 +380,23 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     mixes = [mix for mix in poses if all(n in out for n in mix)]
     with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
         first = list(pool.map(crossing, mixes))
+    def settle(mix, movers, where, space, count, ids) -> int:
+        """``movers`` of ``mix`` settled in ``space`` about its crossings (``count`` of them,
+        at ``ids``), round after round while it crosses; returns the crossings left."""
+        rounds = 0
+        while count and rounds < CROSSING_ROUNDS:
+            grow = 1.5 ** rounds
+            stack = np.stack([np.asarray(out[n], np.float64)[reps] for n in movers])
+            settled = settle_in_balls(space[reps], stack, space[ids], CROSSING["core"] * grow, CROSSING["rim"] * grow,
+                                      CROSSING["spacing"], where=where[reps])
+            for n, d in zip(movers, settled):
+                full = np.array(out[n], dtype=np.float64, copy=True)
+                full[reps] = d
+                out[n] = full[weld]
+            rounds += 1
+            count, ids = crossing(mix)
+        return count
+
     for mix, (count, ids) in zip(mixes, first):
         if any(out[n] is not expressions[n] for n in mix):      # an earlier pose changed one of its shapes
             count, ids = crossing(mix)
@@ -393,26 +410,19 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
             space = base + sum(out[n] for n in mix if n in BLINK)
             if mix in BLINK_CORNER_MIXES:
                 where = where & near_corner
-        before, rounds, kept = count, 0, {n: out[n] for n in movers}
-        while count and rounds < CROSSING_ROUNDS:
-            grow = 1.5 ** rounds
-            stack = np.stack([np.asarray(out[n], np.float64)[reps] for n in movers])
-            settled = settle_in_balls(space[reps], stack, space[ids], CROSSING["core"] * grow, CROSSING["rim"] * grow,
-                                      CROSSING["spacing"], where=where[reps])
-            for n, d in zip(movers, settled):
-                full = np.array(out[n], dtype=np.float64, copy=True)
-                full[reps] = d
-                out[n] = full[weld]
-            rounds += 1
-            count, ids = crossing(mix)
+        before, kept = count, {n: out[n] for n in movers}
+        count = settle(mix, movers, where, space, count, ids)
         if count < before and len(movers) < len(mix):
             # settled against the shut lids, a shape must not cross where the eye is open: a
             # shape that now crosses alone (eyeSquint at an eye's corner on 8 of 66 faces, when
-            # not checked) goes back to what it was, and the mix is counted again
-            back = [n for n in movers if crossing((n,))[0] > crossing((n,), kept)[0]]
-            if back:
-                out.update({n: kept[n] for n in back})
-                count = crossing(mix)[0]
+            # not checked) is settled alone in the rest head's space, and where that leaves it
+            # crossing more than it did, goes back to what it was; the mix is counted again
+            for n in movers:
+                alone, alone_ids = crossing((n,))
+                was = crossing((n,), kept)[0]
+                if alone > was and settle((n,), [n], ~rigid, base, alone, alone_ids) > was:
+                    out[n] = kept[n]
+            count = crossing(mix)[0]
         if count >= before:
             out.update(kept)          # settling did not help (a blink mix can get worse): as it was
             count = before
