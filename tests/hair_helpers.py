@@ -45,8 +45,9 @@ class HairBodyCrossings:
 
         v = np.ascontiguousarray(np.concatenate([body_v, hair_v]), dtype=np.float64)
         size = 1.5 * float(np.median(np.linalg.norm(v[self.he[:, 0]] - v[self.he[:, 1]], axis=1)))
-        return (len(np.unique(crossing_pairs(v, self.he, self.bf, size)))
-                + len(np.unique(crossing_pairs(v, self.be, self.hf, size))))
+        every = np.zeros(0, bool)      # no moving mask: every pair is tested
+        return (len(np.unique(crossing_pairs(v, self.he, self.bf, size, every)))
+                + len(np.unique(crossing_pairs(v, self.be, self.hf, size, every))))
 
 
 # hand-labelled by looking at each ../shared/evaldata portrait (tests/test_hair_segmentation.py)
