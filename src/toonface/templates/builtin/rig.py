@@ -597,7 +597,8 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     first check of every shape alone: the mixes only, and the shapes in them.
     ``clean`` (pass the same dict to several calls) remembers the poses found clean, with the
     shape arrays they were found clean with: a pose whose shapes are still those very arrays is
-    not searched again.
+    not searched again; under the key ``"rest"`` it also keeps the rest face's own crossing
+    vertices (searched once per ``rest``), which every pose's search includes.
 
     Smoothing, not the template's surface (``patch_from_template``, as for the rest face):
     the template's lips are 4-5 mm apart, and patches of it reopened the closed lips of a smile

@@ -333,7 +333,9 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     - :data:`BLINK_SHUT_MIXES`: the shapes that are not blinks, in the space of the shut lids;
     - :data:`BLINK_CORNER_MIXES`: the same within :data:`BLINK_CORNER_M` of the eyes' corners.
 
-    A pose whose settling leaves as many crossings or more keeps its shapes as they were.  Every
+    A pose whose settling leaves as many crossings or more keeps its shapes as they were; a shape
+    settled against the shut lids that then crosses alone is settled alone in the rest head's
+    space, and goes back to what it was where that leaves it crossing more.  Every
     pose is searched once first (two at a time, each among the triangles near what it moves); a
     pose whose shapes an earlier one changed is searched again.  Returns the shapes and the record
     (per pose that crossed: crossings before and after), or None when every pose was clean."""
@@ -378,8 +380,6 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     singles = [(n,) for n in mpt.ARKIT_NAMES if n not in BLINK + CROSSING_BY_DESIGN and (n,) not in CHECKED_MIXES]
     poses = [(b,) for b in BLINK] + singles + list(CHECKED_MIXES) + list(BLINK_SHUT_MIXES) + list(BLINK_CORNER_MIXES)
     mixes = [mix for mix in poses if all(n in out for n in mix)]
-    with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
-        first = list(pool.map(crossing, mixes))
     def settle(mix, movers, where, space, count, ids) -> int:
         """``movers`` of ``mix`` settled in ``space`` about its crossings (``count`` of them,
         at ``ids``), round after round while it crosses; returns the crossings left."""
@@ -397,13 +397,15 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
             count, ids = crossing(mix)
         return count
 
+    with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
+        first = list(pool.map(crossing, mixes))
     for mix, (count, ids) in zip(mixes, first):
         if any(out[n] is not expressions[n] for n in mix):      # an earlier pose changed one of its shapes
             count, ids = crossing(mix)
         if not count:
             continue
         movers, where, space = list(mix), ~rigid, base
-        if mix in ((b,) for b in BLINK):
+        if len(mix) == 1 and mix[0] in BLINK:
             where = where & (np.linalg.norm(out[mix[0]], axis=1) > BLINK_LID_M) & ~rims
         elif mix in BLINK_SHUT_MIXES or mix in BLINK_CORNER_MIXES:
             movers = [n for n in mix if n not in BLINK]
@@ -419,6 +421,8 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
             # crossing more than it did, goes back to what it was; the mix is counted again
             for n in movers:
                 alone, alone_ids = crossing((n,))
+                if not alone:
+                    continue
                 was = crossing((n,), kept)[0]
                 if alone > was and settle((n,), [n], ~rigid, base, alone, alone_ids) > was:
                     out[n] = kept[n]
