@@ -578,6 +578,62 @@ def test_settle_mixes_settles_a_smile_against_the_shut_lids(mean_bust):
         assert moved.any() and np.linalg.norm(rest[moved][:, None] - eyes[None], axis=2).min(axis=1).max() < 0.03
 
 
+def test_settle_mixes_poses_the_visemes_at_their_weights(mean_bust, monkeypatch):
+    """The visemes are morph targets too, each a weighted mix of ARKit shapes (fit/visemes.py):
+    ``settle_mixes`` poses each at its weights.  Here viseme_PP with a roll one and a half times
+    as strong (pressed lips and a strong upper roll: 56 crossings, though each shape alone is
+    clean) comes out clean, and so does each of its shapes alone."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.makehuman import contacts
+    from toonface.templates.makehuman.lips import visible_faces
+
+    model, bust = mean_bust
+    n = len(model.vertices)
+    rest = bust.vertices[:n]
+    faces = visible_faces(model)
+    weights = {"mouthPressLeft": 0.7, "mouthPressRight": 0.7, "mouthRollUpper": 1.5}
+    monkeypatch.setattr(contacts, "viseme_mixes", lambda: {"viseme_sil": {}, "viseme_PP": dict(weights)})
+    shapes = {k: bust.expressions[k][:n] for k in weights}
+
+    def crossings(d):
+        return len(self_intersections(rest + d, faces))
+
+    assert not any(crossings(d) for d in shapes.values())
+    assert crossings(sum(w * shapes[k] for k, w in weights.items())) > 0      # the case crosses
+    settled, record = contacts.settle_mixes(model, rest, dict(shapes))
+    before, after = record["mixes"]["viseme_PP"]
+    assert before > 0 and after == 0
+    assert crossings(sum(w * settled[k] for k, w in weights.items())) == 0
+    assert not any(crossings(d) for d in settled.values())
+
+
+def test_settle_mixes_damps_what_settling_leaves(mean_bust):
+    """Where five rounds of settling leave a pose crossing (the mean head's mouthRollUpper made
+    twice as strong: the upper lip rolls through the lower one, 93 crossings), ``settle_mixes``
+    damps the shapes' motion about what still crosses (:data:`MIX_DAMPING`) and says so in
+    its record, with the most it took off.  The shape comes out clean, changed only about the
+    mouth, and still rolls."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.makehuman.contacts import settle_mixes
+    from toonface.templates.makehuman.lips import visible_faces
+
+    model, bust = mean_bust
+    n = len(model.vertices)
+    rest = bust.vertices[:n]
+    faces = visible_faces(model)
+    strong = 2.0 * bust.expressions["mouthRollUpper"][:n]
+    assert len(self_intersections(rest + strong, faces)) > 0
+    settled, record = settle_mixes(model, rest, {"mouthRollUpper": strong})
+    assert record["mixes"]["mouthRollUpper"][1] == 0 and list(record["damped_mm"]) == ["mouthRollUpper"]
+    out = settled["mouthRollUpper"]
+    assert len(self_intersections(rest + out, faces)) == 0
+    assert 0 < record["damped_mm"]["mouthRollUpper"] <= 1e3 * np.linalg.norm(out - strong, axis=1).max() + 0.01
+    moved = np.linalg.norm(out - strong, axis=1) > 1e-6
+    mouth = rest[model.landmark_vertices[13]]
+    assert moved.any() and np.linalg.norm(rest[moved] - mouth, axis=1).max() < 0.04
+    assert np.linalg.norm(out, axis=1).max() > 0.5 * np.linalg.norm(strong, axis=1).max()
+
+
 def test_lip_gap_shares_split_left_right_pairs():
     from toonface.templates.ict.rig import lip_gap_shares
 

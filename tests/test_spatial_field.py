@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from toonface.geom.spatial_field import SpatialField, active_second_differences, trilinear_weights
+from toonface.geom.spatial_field import (
+    SpatialField,
+    active_second_differences,
+    damp_in_balls,
+    trilinear_weights,
+)
 from toonface.templates.makehuman.contacts import ContactRegion, settle_residual
 
 
@@ -84,3 +89,28 @@ def test_active_second_differences_match_the_full_grid_inside():
     act = active_second_differences(shape, np.ones(int(np.prod(shape)), bool))
     assert act.shape == full.shape
     assert np.allclose((act.T @ act).toarray(), (full.T @ full).toarray())
+
+
+def test_damp_in_balls_scales_the_core_and_leaves_beyond_the_rim():
+    """A displacement damped about a point: scaled by the factor within the core, its own past
+    the rim, in between a smooth blend (never outside the two); ``where`` points only, and
+    every field of a stack alike."""
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-0.02, 0.02, (4000, 3))
+    values = rng.normal(0.0, 1e-3, (2, 4000, 3))
+    centre = np.zeros(3)
+    where = p[:, 0] < 0.01
+    out = damp_in_balls(p, values, centre, 0.004, 0.012, 0.25, where=where)
+    d = np.linalg.norm(p, axis=1)
+    core, beyond, blend = (d < 0.004) & where, (d >= 0.012) | ~where, (d >= 0.004) & (d < 0.012) & where
+    assert core.sum() > 10 and blend.sum() > 100
+    assert np.allclose(out[:, core], 0.25 * values[:, core])
+    assert np.array_equal(out[:, beyond], values[:, beyond])
+    ratio = out[:, blend] / values[:, blend]
+    assert np.all((ratio > 0.25 - 1e-12) & (ratio < 1 + 1e-12))
+    assert np.allclose(ratio[0], ratio[1])              # one scale per point, every field alike
+    # nearer the centre, damped more
+    order = np.argsort(d[blend])
+    assert np.all(np.diff(ratio[0, order, 0]) >= -1e-12)
+    zero = damp_in_balls(p, values[0], centre, 0.004, 0.012, 0.0)
+    assert np.array_equal(zero[d < 0.004], np.zeros(((d < 0.004).sum(), 3)))

@@ -135,3 +135,23 @@ def settle_in_balls(points: np.ndarray, values: np.ndarray, centres: np.ndarray,
     smooth = smooth.reshape(len(inside), len(moving), 3).transpose(1, 0, 2)
     out[np.ix_(moving, inside)] = (1.0 - s[None, :, None]) * block + s[None, :, None] * smooth
     return out
+
+
+def damp_in_balls(points: np.ndarray, values: np.ndarray, centres: np.ndarray, core: float, rim: float,
+                  factor: float, where: np.ndarray | None = None) -> np.ndarray:
+    """``values`` ((n, d) at ``points`` (n, 3), or (k, n, d)) scaled by ``factor`` within ``core``
+    of the nearest of ``centres`` ((3,) or (c, 3)), blended back to their own by ``rim``
+    (smoothstep in the distance, as :func:`settle_in_balls`); ``where`` (n,) bool: the points
+    that take part.  A displacement damped to ``factor`` 0 leaves the points in the core where
+    they were."""
+    p = np.asarray(points, np.float64)
+    out = np.array(values, dtype=np.float64, copy=True)
+    c = np.asarray(centres, np.float64).reshape(-1, 3)
+    d = np.linalg.norm(p - c[0], axis=1) if len(c) == 1 else cKDTree(c).query(p)[0]
+    take = d < rim
+    if where is not None:
+        take &= np.asarray(where, bool)
+    inside = np.flatnonzero(take)
+    scale = 1.0 - (1.0 - factor) * smoothstep((rim - d[inside]) / (rim - core))
+    out[..., inside, :] *= scale[:, None]
+    return out

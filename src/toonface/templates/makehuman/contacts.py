@@ -36,9 +36,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from toonface.fit.visemes import viseme_mixes
 from toonface.geom.intersections import crossing_vertices, faces_near, unique_edges
 from toonface.geom.laplacian import cached_adjacency
-from toonface.geom.spatial_field import settle_in_balls
+from toonface.geom.spatial_field import damp_in_balls, settle_in_balls
 from toonface.landmarks import topology as mpt
 from toonface.templates.ict.rig import lid_system
 from toonface.templates.makehuman.lips import MOVED_M, lip_arcs, lip_gap, visible_faces
@@ -302,7 +303,8 @@ BLINK_LID_M = 5e-4
 # changes them little with the eyes open
 BLINK_SHUT_MIXES = (BLINK + ("mouthSmileLeft", "mouthSmileRight"),
                     BLINK + ("jawOpen", "mouthSmileLeft", "mouthSmileRight"),
-                    BLINK + ("cheekSquintLeft", "cheekSquintRight"))
+                    BLINK + ("cheekSquintLeft", "cheekSquintRight"),
+                    BLINK + ("browDownLeft", "browDownRight"))
 # a shut blink with a shape that narrows the open eye: the same, but only within BLINK_CORNER_M
 # of the eyes' corners, where the lids meet and the shut lids still crossed (overlapping beyond
 # LID_CORNER_M, the lower lid rises behind the upper one).  Settled in the shut lids' space
@@ -312,33 +314,47 @@ BLINK_SHUT_MIXES = (BLINK + ("mouthSmileLeft", "mouthSmileRight"),
 # (eyeSquint narrows the middle fifth by 4.08 mm as before, the fifths at the corners by 0.5 and
 # 0.3 mm instead of 1.9 and 1.4) and the mixes are nearly clean (+eyeSquint 372 -> 4,
 # +eyeLookDown 189 -> 0)
-BLINK_CORNER_MIXES = tuple(BLINK + (f"{s}Left", f"{s}Right") for s in ("eyeSquint", "eyeLookDown", "browDown"))
+BLINK_CORNER_MIXES = tuple(BLINK + (f"{s}Left", f"{s}Right") for s in ("eyeSquint", "eyeLookDown"))
 BLINK_CORNER_M = 0.008
+# a pose's settling rounds: balls growing by MIX_GROWTH a round for the first MIX_GROWN_AFTER
+# rounds, then about the new crossings at that size
+MIX_ROUNDS = 5
+MIX_GROWTH = 1.5
+MIX_GROWN_AFTER = 2
+MIX_ALTERNATIONS = 3
+MIX_DAMPING = (0.7, 0.4, 0.0, 0.0)
 
 
 def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
                  ) -> tuple[dict[str, np.ndarray], dict | None]:
-    """The rig's ``settle_mixes`` step: each pose posed at weight 1 on ``rest`` and searched; where
-    its outer surface passes through itself, shapes of the pose have their displacement settled
-    in the balls :data:`CROSSING` about the crossings' vertices (growing by half a round, at
-    most :data:`CROSSING_ROUNDS` rounds), the teeth and tongue left rigid.  The settling is
-    linear, so settling each shape settles their sum: the mix moves points at one place alike
-    there, as each of its shapes does.  The poses, in this order:
+    """The rig's ``settle_mixes`` step: each pose posed on ``rest`` and searched; where its outer
+    surface passes through itself, shapes of the pose have their displacement settled in the
+    balls :data:`CROSSING` about the crossings' vertices (growing by :data:`MIX_GROWTH` a round
+    for :data:`MIX_GROWN_AFTER` rounds, at most :data:`MIX_ROUNDS` rounds), the teeth and tongue
+    left rigid.  The settling is linear, so settling each shape settles any weighted sum: the
+    mix moves points at one place alike there, as each of its shapes does.  The poses, in this
+    order:
 
     - each blink alone, its closing lid only (:data:`BLINK_LID_M`), the lids' rims held;
     - every other shape alone but :data:`CROSSING_BY_DESIGN`;
     - :data:`CHECKED_MIXES`, every shape of the mix (on the evaluation set a smile still pressed
       the lips' middles through each other on 8 of 66 faces, 3-13 crossings, and
       jawOpen+mouthFunnel crossed on caricature 20, 22);
+    - the visemes (fit/visemes.py), each at its weights, as the glb's morph targets play them
+      (viseme_PP crossed on 3 of 66 faces, up to 17 times);
     - :data:`BLINK_SHUT_MIXES`: the shapes that are not blinks, in the space of the shut lids;
     - :data:`BLINK_CORNER_MIXES`: the same within :data:`BLINK_CORNER_M` of the eyes' corners.
 
-    A pose whose settling leaves as many crossings or more keeps its shapes as they were; a shape
-    settled against the shut lids that then crosses alone is settled alone in the rest head's
-    space, and goes back to what it was where that leaves it crossing more.  Every
-    pose is searched once first (two at a time, each among the triangles near what it moves); a
-    pose whose shapes an earlier one changed is searched again.  Returns the shapes and the record
-    (per pose that crossed: crossings before and after), or None when every pose was clean."""
+    Where settling leaves a pose crossing, its shapes' motion is damped about what still crosses
+    (:data:`MIX_DAMPING`, the factors in turn; never a blink's), and the record's ``damped_mm``
+    names the pose with the most the damping took off a vertex's motion (mm).  A mix's shape that then crosses alone more than it did is settled alone in
+    the rest head's space, and the mix settled again, at most :data:`MIX_ALTERNATIONS` times;
+    kept is the state with the fewest mix crossings whose shapes cross alone no more than they
+    did (if none, those that do go back to what they were).  A pose whose settling leaves as
+    many crossings or more keeps its shapes as they were.  Every pose is searched once first
+    (two at a time, each among the triangles near what it moves); a pose whose shapes an earlier
+    one changed is searched again.  Returns the shapes and the record (per pose that crossed:
+    crossings before and after; ``damped_mm``), or None when every pose was clean."""
     weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     reps = np.unique(weld)
     faces = visible_faces(model)
@@ -347,17 +363,17 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     base = np.asarray(rest, np.float64)
     pad = 4.0 * float(np.median(np.linalg.norm(base[edges[:, 0]] - base[edges[:, 1]], axis=1)))
     out = dict(expressions)
-    found = {}
+    found, damped = {}, {}
     # the rest head's own crossings (none, once settle_crossings has cleared it) are searched
     # in every pose; elsewhere only what a pose moves can cross
     still_crossing = np.zeros(len(base), bool)
     still_crossing[crossing_vertices(base, faces)[1]] = True
 
     def crossing(mix, shapes=None) -> tuple[int, np.ndarray]:
-        """The number of crossings of ``mix`` posed on ``out`` (or ``shapes``) and their
-        vertices: only the triangles near what it moves are searched, and only the crossings
-        that involve what it moves."""
-        posed = base + sum((out if shapes is None else shapes)[n] for n in mix)
+        """The number of crossings of ``mix`` (name -> weight) posed on ``out`` (or ``shapes``)
+        and their vertices: only the triangles near what it moves are searched, and only the
+        crossings that involve what it moves."""
+        posed = base + sum(w * (out if shapes is None else shapes)[n] for n, w in mix.items())
         moving = np.any(posed != base, axis=1) | still_crossing
         near = faces_near(posed, faces, np.abs(posed - base).max(axis=1) > MOVED_M, pad)
         return crossing_vertices(posed, faces[near], moving)
@@ -378,57 +394,115 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     if corners:
         near_corner = cKDTree(np.concatenate(corners)).query(base)[0] < BLINK_CORNER_M
     singles = [(n,) for n in mpt.ARKIT_NAMES if n not in BLINK + CROSSING_BY_DESIGN and (n,) not in CHECKED_MIXES]
-    poses = [(b,) for b in BLINK] + singles + list(CHECKED_MIXES) + list(BLINK_SHUT_MIXES) + list(BLINK_CORNER_MIXES)
-    mixes = [mix for mix in poses if all(n in out for n in mix)]
-    def settle(mix, movers, where, space, count, ids) -> int:
+    # each pose: (label, ARKit name -> weight, kind); kind "shut"/"corner": settled against the
+    # shut lids (everywhere / near the corners); the visemes at weight 1, as morph targets
+    poses = ([("+".join(m), dict.fromkeys(m, 1.0), "plain") for m in [(b,) for b in BLINK] + singles + list(CHECKED_MIXES)]
+             + [(name, mix, "plain") for name, mix in viseme_mixes().items() if mix]
+             + [("+".join(m), dict.fromkeys(m, 1.0), "shut") for m in BLINK_SHUT_MIXES]
+             + [("+".join(m), dict.fromkeys(m, 1.0), "corner") for m in BLINK_CORNER_MIXES])
+    poses = [pose for pose in poses if all(n in out for n in pose[1])]
+    def settle(mix, movers, where, space, count, ids, label=None) -> int:
         """``movers`` of ``mix`` settled in ``space`` about its crossings (``count`` of them,
-        at ``ids``), round after round while it crosses; returns the crossings left."""
+        at ``ids``), round after round while it crosses, then damped (:data:`MIX_DAMPING`)
+        where it still does (noted in ``damped`` under ``label``, else the shapes' names
+        joined: the most it took off a vertex's motion, mm); returns the crossings left."""
         rounds = 0
-        while count and rounds < CROSSING_ROUNDS:
-            grow = 1.5 ** rounds
+        while count and rounds < MIX_ROUNDS:
+            grow = MIX_GROWTH ** min(rounds, MIX_GROWN_AFTER)
             stack = np.stack([np.asarray(out[n], np.float64)[reps] for n in movers])
             settled = settle_in_balls(space[reps], stack, space[ids], CROSSING["core"] * grow, CROSSING["rim"] * grow,
                                       CROSSING["spacing"], where=where[reps])
-            for n, d in zip(movers, settled):
-                full = np.array(out[n], dtype=np.float64, copy=True)
-                full[reps] = d
-                out[n] = full[weld]
+            put(movers, settled)
             rounds += 1
             count, ids = crossing(mix)
+        if count and not any(n in BLINK for n in movers):
+            # what settling leaves is damped: the movers' motion scaled down about the crossings,
+            # wherever they are (a corner mix's too: blink + eyeLookDown still crossed 6-11 mm
+            # from caricature 21's outer corner); a blink is never damped, its lids must shut
+            undamped = np.stack([np.asarray(out[n], np.float64)[reps] for n in movers])
+            stack = undamped
+            for factor in MIX_DAMPING:
+                stack = damp_in_balls(space[reps], stack, space[ids], CROSSING["core"], CROSSING["rim"], factor,
+                                      where=~rigid[reps])
+                put(movers, stack)
+                count, ids = crossing(mix)
+                if not count:
+                    break
+            key = label or "+".join(mix)
+            took = float(np.linalg.norm(stack - undamped, axis=2).max()) * 1e3
+            damped[key] = round(max(damped.get(key, 0.0), took), 2)
         return count
 
+    def put(movers, stack) -> None:
+        """The (k, m, 3) welded displacements ``stack`` of ``movers`` written back to ``out``."""
+        for n, d in zip(movers, stack):
+            full = np.array(out[n], dtype=np.float64, copy=True)
+            full[reps] = d
+            out[n] = full[weld]
+
+    def worse_alone(movers, kept, was) -> list:
+        """(name, count, ids) of each of ``movers`` that crosses alone more than it did as
+        ``kept`` (``was``: name -> that count, filled as needed)."""
+        worse = []
+        for n in movers:
+            alone, alone_ids = crossing({n: 1.0})
+            if alone and n not in was:
+                was[n] = crossing({n: 1.0}, kept)[0]
+            if alone > was.get(n, 0):
+                worse.append((n, alone, alone_ids))
+        return worse
+
     with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
-        first = list(pool.map(crossing, mixes))
-    for mix, (count, ids) in zip(mixes, first):
+        first = list(pool.map(crossing, [mix for _, mix, _ in poses]))
+    for (label, mix, kind), (count, ids) in zip(poses, first):
         if any(out[n] is not expressions[n] for n in mix):      # an earlier pose changed one of its shapes
             count, ids = crossing(mix)
         if not count:
             continue
         movers, where, space = list(mix), ~rigid, base
-        if len(mix) == 1 and mix[0] in BLINK:
-            where = where & (np.linalg.norm(out[mix[0]], axis=1) > BLINK_LID_M) & ~rims
-        elif mix in BLINK_SHUT_MIXES or mix in BLINK_CORNER_MIXES:
+        if len(mix) == 1 and label in BLINK:
+            where = where & (np.linalg.norm(out[label], axis=1) > BLINK_LID_M) & ~rims
+        elif kind in ("shut", "corner"):
             movers = [n for n in mix if n not in BLINK]
             space = base + sum(out[n] for n in mix if n in BLINK)
-            if mix in BLINK_CORNER_MIXES:
+            if kind == "corner":
                 where = where & near_corner
         before, kept = count, {n: out[n] for n in movers}
-        count = settle(mix, movers, where, space, count, ids)
-        if count < before and len(movers) < len(mix):
-            # settled against the shut lids, a shape must not cross where the eye is open: a
-            # shape that now crosses alone (eyeSquint at an eye's corner on 8 of 66 faces, when
-            # not checked) is settled alone in the rest head's space, and where that leaves it
-            # crossing more than it did, goes back to what it was; the mix is counted again
-            for n in movers:
-                alone, alone_ids = crossing((n,))
-                if not alone:
-                    continue
-                was = crossing((n,), kept)[0]
-                if alone > was and settle((n,), [n], ~rigid, base, alone, alone_ids) > was:
+        count = settle(mix, movers, where, space, count, ids, label)
+        if count < before and len(mix) > 1:
+            # settled for a mix (against the shut lids, say), a shape must not cross alone: a
+            # shape that now does (eyeSquint at an eye's corner on 8 of 66 faces, when not
+            # checked) is settled alone in the rest head's space, and the mix settled again
+            # (clearing one undid the other at caricature 15's inner corner: eyeSquintLeft
+            # alone 6 -> 0, then the mix 0 -> 11), at most MIX_ALTERNATIONS times.  Kept: the
+            # state with the fewest mix crossings whose shapes cross alone no more than they
+            # did; if none, the shapes that cross alone more go back to what they were
+            was: dict = {}
+            best = None
+            for attempt in range(MIX_ALTERNATIONS + 1):
+                worse = worse_alone(movers, kept, was)
+                if not worse and (best is None or count < best[0]):
+                    best = (count, {n: out[n] for n in movers})
+                if not worse and not count or attempt == MIX_ALTERNATIONS:
+                    break
+                for n, alone, alone_ids in worse:
+                    settle({n: 1.0}, [n], ~rigid, base, alone, alone_ids)
+                count, ids = crossing(mix)
+                if count:
+                    count = settle(mix, movers, where, space, count, ids, label)
+            if best is not None:
+                count = best[0]
+                out.update(best[1])
+            else:
+                for n, _, _ in worse_alone(movers, kept, was):
                     out[n] = kept[n]
-            count = crossing(mix)[0]
+                    damped.pop(n, None)
+                count = crossing(mix)[0]
         if count >= before:
             out.update(kept)          # settling did not help (a blink mix can get worse): as it was
             count = before
-        found["+".join(mix)] = [before, count]
-    return out, ({"step": "settle_mixes", "mixes": found} if found else None)
+            damped.pop(label, None)
+        found[label] = [before, count]
+    if not found:
+        return out, None
+    return out, {"step": "settle_mixes", "mixes": found, **({"damped_mm": damped} if damped else {})}
