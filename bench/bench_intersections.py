@@ -4,6 +4,7 @@
     PYTHONPATH=src python bench/bench_intersections.py --all    # every evaldata portrait
     PYTHONPATH=src python bench/bench_intersections.py --template makehuman   # the MakeHuman bust
     PYTHONPATH=src python bench/bench_intersections.py --all --shapes         # also every shape alone
+                                                        # and the teeth or tongue through the skin
 
 Counts (edge, triangle) crossings found by ``toonface.geom.intersections.self_intersections`` on
 the sample portrait's avatar and on ../shared/evaldata faces when present, split into the
@@ -11,7 +12,11 @@ visible surface and the interior behind the lips and lids (builtin: the mouth ca
 tongue; makehuman: the mouth and eye cavities, teeth, gums, tongue and the lashes rooted in the lids).  ``--template
 makehuman`` also prints MakeHuman's own mean bust (no photo, ``pipeline.neutral_avatar``) for reference.  With ``--all`` it prints one
 line per portrait and a summary per pose: how many avatars are free of crossings, the median
-and the worst count.  Not a timed benchmark: a record of where the surface passes through itself.
+and the worst count.  With ``--shapes``, per portrait also the rigid mouth parts (makehuman: the
+teeth, the gums and tongue; builtin: the tongue) passing through the visible surface, in the
+poses, every shape alone and the blink mixes: they count as interior above, but the tongue
+through the lower lip shows.  Not a timed benchmark: a record of where the surface passes
+through itself.
 """
 from __future__ import annotations
 
@@ -67,8 +72,26 @@ def interior(template: str, model, n: int) -> np.ndarray:
     return mask
 
 
-def count(avatar, cavity: np.ndarray, poses) -> dict[str, tuple[int, int, int]]:
-    """pose name -> (surface crossings, interior crossings, folded visible triangles)."""
+# the parts that move as wholes (the teeth, the tongue): their crossings with the visible surface
+# are printed apart with --shapes (the tongue through the lips shows; they count as interior too)
+RIGID_PARTS = {"builtin": (), "makehuman": ("teeth", "gums_tongue")}
+
+
+def rigid(template: str, model, n: int) -> np.ndarray:
+    """(n,) bool: the avatar's rigid mouth parts (the builtin's tongue lies past the model's own
+    vertices)."""
+    mask = np.zeros(n, bool)
+    for part in RIGID_PARTS[template]:
+        mask[model.parts[part]] = True
+    if template == "builtin":
+        mask[len(model.vertices):] = True
+    return mask
+
+
+def count(avatar, cavity: np.ndarray, poses, hard: np.ndarray | None = None) -> dict[str, tuple[int, ...]]:
+    """pose name -> (surface crossings, interior crossings, folded visible triangles), and with
+    ``hard`` (n,) bool (the rigid parts) a fourth: the crossings of those with the visible
+    surface."""
     from toonface.geom.intersections import self_intersections, unique_edges
     from toonface.templates.builtin.rig import flipped_triangles
 
@@ -77,10 +100,16 @@ def count(avatar, cavity: np.ndarray, poses) -> dict[str, tuple[int, int, int]]:
     for name, w in poses.items():
         posed = avatar.pose(w)
         hits = self_intersections(posed, avatar.faces)
-        inner = cavity[edges[hits[:, 0]]].any(axis=1) | cavity[avatar.faces[hits[:, 1]]].any(axis=1)
+        e, t = edges[hits[:, 0]], avatar.faces[hits[:, 1]]
+        inner = cavity[e].any(axis=1) | cavity[t].any(axis=1)
         folds = flipped_triangles(avatar.vertices, posed, avatar.faces)
         folds = folds[~cavity[avatar.faces[folds]].any(axis=1)]
-        out[name] = (int((~inner).sum()), int(inner.sum()), len(folds))
+        row = (int((~inner).sum()), int(inner.sum()), len(folds))
+        if hard is not None:
+            seen = ~cavity           # the rigid parts are interior too
+            through = (hard[e].any(axis=1) & seen[t].all(axis=1)) | (hard[t].any(axis=1) & seen[e].all(axis=1))
+            row += (int(through.sum()),)
+        out[name] = row
     return out
 
 
@@ -98,7 +127,7 @@ def main() -> None:
                          "crosses, and per shape on how many inputs")
     args = ap.parse_args()
     model = get_template(args.template).model
-    rows, shape_rows = [], []
+    rows, shape_rows, rigid_rows = [], [], []
     print(f"{args.template}: surface / interior crossings / folded visible triangles")
     print(f"{'input':<58} " + " ".join(f"{n:>20}" for n in COMBOS))
     if args.template == "makehuman":
@@ -116,10 +145,14 @@ def main() -> None:
         print(f"{label:<58} " + " ".join(f"{f'{s} / {k} / {f}':>20}" for s, k, f in c.values()), flush=True)
         if args.shapes:
             alone = count(a, interior(args.template, model, len(a.vertices)),
-                          {**{n: {n: 1} for n in a.expressions}, **BLINK_MIXES})
-            crossing = {n: v[0] for n, v in alone.items() if v[0]}
+                          {**{k: v for k, v in COMBOS.items() if v}, **{n: {n: 1} for n in a.expressions}, **BLINK_MIXES},
+                          rigid(args.template, model, len(a.vertices)))
+            crossing = {n: v[0] for n, v in alone.items() if v[0] and n not in COMBOS}
+            through = {n: v[3] for n, v in alone.items() if v[3]}
             shape_rows.append(crossing)
+            rigid_rows.append(through)
             print(f"{'':<58} crossing alone / blink mixes: {crossing or 'none'}", flush=True)
+            print(f"{'':<58} teeth or tongue through the skin: {through or 'none'}", flush=True)
     if args.all and rows:
         print(f"\nsummary over {len(rows)} avatars (surface / interior crossings, folded triangles):")
         for name in COMBOS:
@@ -134,6 +167,11 @@ def main() -> None:
         for n in names:
             counts = [r[n] for r in shape_rows if n in r]
             print(f"  {n:<22} {len(counts)}/{len(shape_rows)}, worst {max(counts)}")
+        names = sorted({n for r in rigid_rows for n in r}, key=lambda n: -sum(n in r for r in rigid_rows))
+        print(f"\nteeth or tongue through the visible surface, over {len(rigid_rows)} avatars (inputs, worst count):")
+        for n in names:
+            counts = [r[n] for r in rigid_rows if n in r]
+            print(f"  {n:<22} {len(counts)}/{len(rigid_rows)}, worst {max(counts)}")
 
 
 if __name__ == "__main__":

@@ -634,6 +634,25 @@ def test_settle_mixes_damps_what_settling_leaves(mean_bust):
     assert np.linalg.norm(out, axis=1).max() > 0.5 * np.linalg.norm(strong, axis=1).max()
 
 
+def test_settle_mixes_damps_no_more_than_its_cap(mean_bust, monkeypatch):
+    """Damping is for what settling leaves, not for taking a shape away: where it would take
+    more than :data:`MIX_DAMP_MAX_M` off a vertex's motion, the pose keeps its settled shapes
+    (and its crossings), and nothing is named damped."""
+    from toonface.geom.intersections import self_intersections
+    from toonface.templates.makehuman import contacts
+    from toonface.templates.makehuman.lips import visible_faces
+
+    model, bust = mean_bust
+    n = len(model.vertices)
+    rest = bust.vertices[:n]
+    strong = 2.0 * bust.expressions["mouthRollUpper"][:n]
+    monkeypatch.setattr(contacts, "MIX_DAMP_MAX_M", 0.001)
+    settled, record = contacts.settle_mixes(model, rest, {"mouthRollUpper": strong})
+    before, after = record["mixes"]["mouthRollUpper"]
+    assert 0 < after < before and "damped_mm" not in record
+    assert len(self_intersections(rest + settled["mouthRollUpper"], visible_faces(model))) == after
+
+
 def test_lip_gap_shares_split_left_right_pairs():
     from toonface.templates.ict.rig import lip_gap_shares
 

@@ -323,6 +323,25 @@ MIX_GROWTH = 1.5
 MIX_GROWN_AFTER = 2
 MIX_ALTERNATIONS = 3
 MIX_DAMPING = (0.7, 0.4, 0.0, 0.0)
+# the most damping may take off a vertex's motion: a residual crossing, not the shape (on the 66
+# evaluation faces it took at most 1.94 mm; a trial that ran the mixes after another step would
+# have damped caricature 20's jawOpen + mouthClose by 47 mm, its mouth then barely opening)
+MIX_DAMP_MAX_M = 0.006
+
+
+def pose_list(shapes) -> list[tuple[str, dict[str, float], str]]:
+    """The poses ``settle_mixes`` checks, in its order, of the names in ``shapes``: (label, ARKit
+    name -> weight, kind).  Each blink alone, every other shape alone but
+    :data:`CROSSING_BY_DESIGN`, :data:`CHECKED_MIXES`, the visemes at their weights (as the glb's
+    morph targets play them), then :data:`BLINK_SHUT_MIXES` (kind ``"shut"``: settled against
+    the shut lids) and :data:`BLINK_CORNER_MIXES` (``"corner"``: the same near the eyes'
+    corners); the others are ``"plain"``."""
+    singles = [(n,) for n in mpt.ARKIT_NAMES if n not in BLINK + CROSSING_BY_DESIGN and (n,) not in CHECKED_MIXES]
+    poses = ([("+".join(m), dict.fromkeys(m, 1.0), "plain") for m in [(b,) for b in BLINK] + singles + list(CHECKED_MIXES)]
+             + [(name, mix, "plain") for name, mix in viseme_mixes().items() if mix]
+             + [("+".join(m), dict.fromkeys(m, 1.0), "shut") for m in BLINK_SHUT_MIXES]
+             + [("+".join(m), dict.fromkeys(m, 1.0), "corner") for m in BLINK_CORNER_MIXES])
+    return [pose for pose in poses if all(n in shapes for n in pose[1])]
 
 
 def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray]
@@ -346,7 +365,8 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     - :data:`BLINK_CORNER_MIXES`: the same within :data:`BLINK_CORNER_M` of the eyes' corners.
 
     Where settling leaves a pose crossing, its shapes' motion is damped about what still crosses
-    (:data:`MIX_DAMPING`, the factors in turn; never a blink's), and the record's ``damped_mm``
+    (:data:`MIX_DAMPING`, the factors in turn; never a blink's, and not where that would take
+    more than :data:`MIX_DAMP_MAX_M` off a vertex's motion), and the record's ``damped_mm``
     names the pose with the most the damping took off a vertex's motion (mm).  A mix's shape that then crosses alone more than it did is settled alone in
     the rest head's space, and the mix settled again, at most :data:`MIX_ALTERNATIONS` times;
     kept is the state with the fewest mix crossings whose shapes cross alone no more than they
@@ -393,14 +413,8 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
     near_corner = np.zeros(len(base), bool)
     if corners:
         near_corner = cKDTree(np.concatenate(corners)).query(base)[0] < BLINK_CORNER_M
-    singles = [(n,) for n in mpt.ARKIT_NAMES if n not in BLINK + CROSSING_BY_DESIGN and (n,) not in CHECKED_MIXES]
-    # each pose: (label, ARKit name -> weight, kind); kind "shut"/"corner": settled against the
-    # shut lids (everywhere / near the corners); the visemes at weight 1, as morph targets
-    poses = ([("+".join(m), dict.fromkeys(m, 1.0), "plain") for m in [(b,) for b in BLINK] + singles + list(CHECKED_MIXES)]
-             + [(name, mix, "plain") for name, mix in viseme_mixes().items() if mix]
-             + [("+".join(m), dict.fromkeys(m, 1.0), "shut") for m in BLINK_SHUT_MIXES]
-             + [("+".join(m), dict.fromkeys(m, 1.0), "corner") for m in BLINK_CORNER_MIXES])
-    poses = [pose for pose in poses if all(n in out for n in pose[1])]
+    poses = pose_list(out)
+
     def settle(mix, movers, where, space, count, ids, label=None) -> int:
         """``movers`` of ``mix`` settled in ``space`` about its crossings (``count`` of them,
         at ``ids``), round after round while it crosses, then damped (:data:`MIX_DAMPING`)
@@ -428,9 +442,13 @@ def settle_mixes(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.n
                 count, ids = crossing(mix)
                 if not count:
                     break
-            key = label or "+".join(mix)
-            took = float(np.linalg.norm(stack - undamped, axis=2).max()) * 1e3
-            damped[key] = round(max(damped.get(key, 0.0), took), 2)
+            took = float(np.linalg.norm(stack - undamped, axis=2).max())
+            if took > MIX_DAMP_MAX_M:
+                put(movers, undamped)      # it would take the shape away, not a residual: as settled
+                count, ids = crossing(mix)
+            else:
+                key = label or "+".join(mix)
+                damped[key] = round(max(damped.get(key, 0.0), took * 1e3), 2)
         return count
 
     def put(movers, stack) -> None:
