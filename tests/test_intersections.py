@@ -79,3 +79,25 @@ def test_patch_from_template_puts_the_clean_surface_back_where_it_crosses_only()
     far = np.linalg.norm(template[:, :2] - template[60, :2], axis=1) > 0.5
     assert np.allclose(out[far], fitted[far])
     assert out[60, 2] > 0.05
+
+
+def test_crossings_between_counts_two_sets_and_not_within_either():
+    """Two sheets, each folded through itself once, the second also through the first: only the
+    crossings between them count (the same as the whole mesh's minus each sheet's own)."""
+    from toonface.geom.intersections import crossings_between, unique_edges
+
+    rng = np.random.default_rng(3)
+    grid = np.stack(np.meshgrid(np.linspace(0, 1, 6), np.linspace(0, 1, 6)), -1).reshape(-1, 2)
+    quads = np.array([[i * 6 + j, i * 6 + j + 1, (i + 1) * 6 + j] for i in range(5) for j in range(5)]
+                     + [[i * 6 + j + 1, (i + 1) * 6 + j + 1, (i + 1) * 6 + j] for i in range(5) for j in range(5)])
+    a = np.column_stack([grid, 0.01 * rng.standard_normal(36)])
+    b = a[:, [0, 2, 1]] + [0, 0.5, 0]          # upright, through the middle of the first
+    v = np.concatenate([a, b])
+    fa, fb = quads, quads + 36
+    n = crossings_between(v, unique_edges(fa), fa, unique_edges(fb), fb)
+    whole = len(self_intersections(v, np.concatenate([fa, fb])))
+    own = len(self_intersections(v, fa)) + len(self_intersections(v, fb))
+    assert n > 0 and n == whole - own
+    apart = v.copy()
+    apart[36:, 0] += 3.0
+    assert crossings_between(apart, unique_edges(fa), fa, unique_edges(fb), fb) == 0

@@ -169,6 +169,10 @@ def test_keep_expression_keeps_the_fitted_mouth(built):
     assert "mouth" not in step["regions"] and sum("corner" in r for r in step["regions"]) == 4
     v = fit.fine.vertices
     moved = np.linalg.norm(rig.neutral - v, axis=1) > 1e-9
+    rigid = np.zeros(len(v), bool)           # the teeth and tongue: only seat_teeth moves them
+    rigid[np.concatenate([model.parts[p] for p in ("teeth", "gums_tongue")])] = True
+    assert not (moved & rigid).any() or any(c["step"] == "seat_teeth" for c in rig.corrections)
+    moved &= ~rigid
     mouth = v[np.concatenate(lip_arcs(model))].mean(axis=0)
     base = fit.coarse.vertices     # the regions are balls on the coarse head
     eyes = np.array([base[model.landmark_vertices[eye]].mean(axis=0) for eye in (mpt.LEFT_EYE, mpt.RIGHT_EYE)])
@@ -747,3 +751,78 @@ def test_ring_pairs_face_each_other_across_the_mouth():
     assert len(upper) >= 15 and len(set(zip(upper.tolist(), lower.tolist()))) == len(upper)
     assert (v[upper, 1] > v[lower, 1]).all()                        # upper above its partner
     assert np.abs(v[upper, 0] - v[lower, 0]).max() < 0.004          # and facing it
+
+
+def _rigid_through_skin(model, rest, shapes, poses) -> dict[str, int]:
+    """Pose label -> the teeth's and tongue's crossings with the visible skin (bench's count)."""
+    from toonface.geom.intersections import crossings_between, unique_edges
+    from toonface.templates.makehuman.lips import visible_faces
+    from toonface.templates.makehuman.teeth import ROWS
+
+    rigid = np.zeros(len(rest), bool)
+    for part in ROWS:
+        rigid[model.parts[part]] = True
+    faces = model.faces
+    hard = faces[rigid[faces].all(axis=1)]
+    skin = visible_faces(model)
+    out = {}
+    for label, mix in poses:
+        posed = rest + sum(w * shapes[name] for name, w in mix.items())
+        out[label] = crossings_between(posed, unique_edges(hard), hard, unique_edges(skin), skin)
+    return out
+
+
+def test_teeth_stay_off_the_skin_in_every_pose(built, mean_bust):
+    """Every pose settle_mixes checks but tongueOut (the tongue out through closed lips, as
+    MakeHuman's face unit has it): the teeth and the tongue do not pass through the visible skin,
+    on the sample's avatar and on the mean bust (MakeHuman's own units did: jawOpen with a smile
+    72 crossings, mouthRollUpper 52; caricature 20's lower molars came out of the jaw)."""
+    from toonface.templates.makehuman.contacts import pose_list
+
+    for avatar, model in ((built[0], built[2]), (mean_bust[1], mean_bust[0])):
+        n = len(model.vertices)
+        shapes = {k: np.asarray(d[:n], np.float64) for k, d in avatar.expressions.items()}
+        poses = [(label, mix) for label, mix, _ in pose_list(shapes) if "tongueOut" not in mix]
+        through = _rigid_through_skin(model, np.asarray(avatar.vertices[:n], np.float64), shapes, poses)
+        assert not any(through.values()), {k: c for k, c in through.items() if c}
+
+
+def test_rigid_motion_recovers_a_rotation_and_a_shift():
+    from scipy.spatial.transform import Rotation
+
+    from toonface.templates.makehuman.teeth import rigid_motion
+
+    rng = np.random.default_rng(0)
+    pts = rng.standard_normal((40, 3))
+    r = Rotation.from_rotvec([0.1, -0.3, 0.2]).as_matrix()
+    got_r, got_t = rigid_motion(pts, pts @ r.T + [0.01, 0.02, -0.03])
+    assert np.allclose(got_r, r, atol=1e-9) and np.allclose(got_t, [0.01, 0.02, -0.03], atol=1e-9)
+
+
+def test_seat_teeth_shrinks_teeth_a_shape_pushes_through_the_lip_and_keeps_their_motion(mean_bust):
+    """A shape that moves the lower teeth 8 mm forward (through the lower lip) alone: seat_teeth
+    scales the rigid parts down by the largest factor that clears it, reports it, and the lower
+    teeth still move 8 mm forward in it; a head whose poses are clear is left as it is."""
+    from toonface.templates.makehuman.teeth import ROWS, seat_teeth
+
+    model, bust = mean_bust
+    n = len(model.vertices)
+    rest = np.asarray(bust.vertices[:n], np.float64)
+    lower = model.parts["teeth_lower"]
+    push = np.zeros_like(rest)
+    push[lower, 2] = 0.008
+    poses = [("push", {"push": 1.0})]
+    assert _rigid_through_skin(model, rest, {"push": push}, poses)["push"] > 0
+    same_rest, same, none = seat_teeth(model, rest, {"push": 0.0 * push}, poses)
+    assert none is None and same_rest is rest
+    out_rest, shapes, record = seat_teeth(model, rest, {"push": push}, poses)
+    assert record["step"] == "seat_teeth" and record["scale"] < 1 and record["crossings_after"] == 0
+    assert record["poses_crossing"] == {"push": record["crossings_before"]}
+    assert _rigid_through_skin(model, out_rest, shapes, poses)["push"] == 0
+    assert np.allclose(shapes["push"][lower], [0, 0, 0.008], atol=1e-9)
+    rigid = np.zeros(n, bool)
+    for part in ROWS:
+        rigid[model.parts[part]] = True
+    assert np.array_equal(out_rest[~rigid], rest[~rigid])
+    size = np.ptp(out_rest[lower], axis=0) / np.ptp(rest[lower], axis=0)
+    assert np.allclose(size, record["scale"])

@@ -55,6 +55,16 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return _crossings(np.asarray(vertices, dtype=np.float64), unique_edges(f), f)
 
 
+def crossings_between(vertices: np.ndarray, edges_a: np.ndarray, faces_a: np.ndarray,
+                      edges_b: np.ndarray, faces_b: np.ndarray) -> int:
+    """The number of crossings between two sets of a mesh's triangles: edges of ``faces_a``
+    (``edges_a``, :func:`unique_edges` of them) through triangles of ``faces_b`` and edges of
+    ``faces_b`` through triangles of ``faces_a``, the crossings within either set left out."""
+    v = np.asarray(vertices, dtype=np.float64)
+    return len(_crossings(v, edges_a, np.asarray(faces_b, np.int64))) + \
+        len(_crossings(v, edges_b, np.asarray(faces_a, np.int64)))
+
+
 def crossing_vertices(vertices: np.ndarray, faces: np.ndarray,
                       moving: np.ndarray | None = None) -> tuple[int, np.ndarray]:
     """The number of (edge, triangle) crossings among ``faces`` (:func:`self_intersections`)

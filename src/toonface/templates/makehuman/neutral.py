@@ -49,12 +49,14 @@ def eye_texture(width: int = 256, height: int = 128) -> np.ndarray:
     return paint_eye(latlong_directions((width, height)), IRIS, IRIS_ANGLE)
 
 
-def mean_expressions(kind: str) -> dict[str, np.ndarray]:
-    """ARKit name -> (n, 3) metres: the face units on the template's mean head of ``kind`` as the
-    fitted avatars get them (units.py: the lids and lips meet rather than pass through each
-    other; MakeHuman's own blinks put the upper lid through the lower)."""
+def mean_rig(kind: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The template's mean head of ``kind`` rigged as the fitted avatars are (units.py: the lids
+    and lips meet rather than pass through each other, MakeHuman's own blinks put the upper lid
+    through the lower; the teeth sized to the head): the rest vertices (n, 3) and ARKit name ->
+    (n, 3) metres."""
     model = makehuman_template(kind)
-    return dict(transfer_units(model, model.vertices).expressions)
+    rigged = transfer_units(model, model.vertices)
+    return rigged.neutral, dict(rigged.expressions)
 
 
 def eyeballs_of(body: BodyMesh) -> tuple[Eyeball, ...]:
@@ -81,9 +83,9 @@ def neutral_parts(kind: str = "bust") -> AvatarParts:
     skeleton = build_skeleton(hm08_to_metres(base_mesh().vertices))
     skin_all = build_skin(full, skeleton)
     body, kept = submesh(full, ("eye_left", "eye_right", "eyes"))
-    expressions = mean_expressions(kind)     # the template's mesh is this body (mesh.py)
+    rest, expressions = mean_rig(kind)     # the template's mesh is this body (mesh.py)
     expressions.update(viseme_shapes(expressions))
-    return AvatarParts(vertices=body.vertices, faces=body.faces,
+    return AvatarParts(vertices=np.asarray(rest, body.vertices.dtype), faces=body.faces,
                        texture=Texture(uv=body.uv, image=outfit_texture(kind)), expressions=expressions,
                        eyeballs=eyeballs_of(full), skeleton=skeleton,
                        skin=Skin(joints=skin_all.joints[kept], weights=skin_all.weights[kept]))

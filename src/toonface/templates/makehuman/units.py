@@ -5,7 +5,8 @@ contact in every mouth shape (``lip_pairs``: lips.py's ``ring_pairs``, the 23 fa
 hm08's lip contact ring; MediaPipe's nine inner-lip pairs left mouthLeft / Right, cheekPuff
 and mouthShrugLower passing through between them), then their
 motion settled in space at the eyes' and the mouth's corners (contacts.py's ``settle_shapes``) and
-where a common mix still passes through itself (``settle_mixes``).
+where a common mix still passes through itself (``settle_mixes``), and the teeth and tongue sized
+to the head where a pose passes them through the skin (teeth.py's ``seat_teeth``).
 Used by the fitted avatars' rig (template.py) and by the neutral avatar (neutral.py) on the
 mean head."""
 from __future__ import annotations
@@ -16,8 +17,9 @@ import numpy as np
 
 from toonface.templates.builtin.rig import RigResult
 from toonface.templates.ict.rig import rig_ict
-from toonface.templates.makehuman.contacts import settle_mixes, settle_shapes
+from toonface.templates.makehuman.contacts import pose_list, settle_mixes, settle_shapes
 from toonface.templates.makehuman.lips import lip_arcs, ring_pairs
+from toonface.templates.makehuman.teeth import seat_teeth
 from toonface.types import FaceModel
 
 
@@ -30,5 +32,8 @@ def transfer_units(model: FaceModel, rest: np.ndarray) -> RigResult:
     rigged = rig_ict(model, rest, {}, keep_expression=True, lid_contact=True, lip_pairs=pairs)
     expressions, settled = settle_shapes(model, rigged.neutral, dict(rigged.expressions))
     expressions, mixed = settle_mixes(model, rigged.neutral, expressions)
-    steps = tuple(step for step in (settled, mixed) if step)
-    return replace(rigged, expressions=expressions, corrections=tuple(rigged.corrections) + steps)
+    neutral, expressions, seated = seat_teeth(model, rigged.neutral, expressions,
+                                              [(label, mix) for label, mix, _ in pose_list(expressions)])
+    steps = tuple(step for step in (settled, mixed, seated) if step)
+    return replace(rigged, neutral=neutral, expressions=expressions,
+                   corrections=tuple(rigged.corrections) + steps)

@@ -1,0 +1,124 @@
+"""The MakeHuman rig's ``seat_teeth`` step: the teeth and the tongue sized to the fitted head, so
+that no pose passes them through the skin.
+
+The teeth, the gums and the tongue are rigid parts: the fine fit places them by one similarity
+of the lips and the mouth's socket about them (fit/fine_head.py), and the face units move each
+row as a whole (the lower teeth and the tongue with the jaw).  On a head whose jaw the fit made
+narrower or shorter than MakeHuman's (a caricature's pointed chin), teeth of MakeHuman's size
+reach the skin once the jaw moves: on caricature 20 the lower molars came out through the jaw's
+sides with jawOpen (93 crossings), jawForward (51) and jawRight (48), and MakeHuman's own face
+units cross on its mean head too (jawOpen with a smile 72, mouthRollUpper 52).
+
+The step is a designed clearance: the rigid parts are scaled about their common centre by the
+largest factor of :data:`SCALES` whose poses (contacts.py's ``pose_list``, tongueOut and mouthClose
+left out: :data:`TONGUE_THROUGH_LIPS`) keep them off the visible skin, the smallest of them
+where none does.  Each row keeps its motion in every shape: the shape's best rigid motion of the
+row (``rigid_motion``) is applied to the scaled row, plus what of the shape's motion of the row
+was not rigid, scaled alike, so a factor of 1 changes nothing.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from toonface.geom.intersections import crossings_between, unique_edges
+from toonface.templates.makehuman.lips import visible_faces
+from toonface.types import FaceModel
+
+ROWS = ("teeth_upper", "teeth_lower", "gums_tongue")   # the rigid parts, each moving as a whole
+SCALES = (1.0, 0.95, 0.9, 0.85, 0.8, 0.75)              # the factors tried, largest first
+REGION_M = 0.03          # visible skin within this of the rigid parts (at rest) is searched
+# tongueOut moves the tongue out through the lips, which MakeHuman's face unit leaves closed
+# (ARKit reports it with the jaw open); mouthClose crosses the lips by design
+TONGUE_THROUGH_LIPS = ("tongueOut",)
+
+
+def rigid_motion(rest: np.ndarray, posed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation R (3, 3) and translation t (3,) best mapping the points ``rest`` (k, 3) onto
+    ``posed`` (least squares, Kabsch): ``posed ~ rest @ R.T + t``."""
+    ca, cb = rest.mean(axis=0), posed.mean(axis=0)
+    u, _, vt = np.linalg.svd((rest - ca).T @ (posed - cb))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return r, cb - r @ ca
+
+
+def scaled_rows(rest: np.ndarray, expressions: dict[str, np.ndarray], rows: list[np.ndarray],
+                centre: np.ndarray, scale: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``rest`` with the rows (vertex ids) scaled by ``scale`` about ``centre``, and each shape's
+    displacement of a row remade for it: its rigid motion of the row applied to the scaled row,
+    plus its non-rigid rest scaled alike."""
+    rest = np.array(rest, dtype=np.float64)
+    out = dict(expressions)
+    new_rows = [centre + scale * (rest[ids] - centre) for ids in rows]
+    for name, disp in expressions.items():
+        disp = np.asarray(disp, dtype=np.float64)
+        changed = None
+        for ids, new in zip(rows, new_rows):
+            d = disp[ids]
+            if not np.any(d):
+                continue
+            r, t = rigid_motion(rest[ids], rest[ids] + d)
+            rigid = rest[ids] @ r.T + t - rest[ids]
+            if changed is None:
+                changed = disp.copy()
+            changed[ids] = new @ r.T + t - new + scale * (d - rigid)
+        if changed is not None:
+            out[name] = changed.astype(np.asarray(expressions[name]).dtype)
+    for ids, new in zip(rows, new_rows):
+        rest[ids] = new
+    return rest, out
+
+
+def seat_teeth(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray], poses
+               ) -> tuple[np.ndarray, dict[str, np.ndarray], dict | None]:
+    """The rig's ``seat_teeth`` step (module docstring): ``rest`` (n, 3, welded) and the shapes
+    with the rigid parts scaled so that ``poses`` ((label, ARKit name -> weight) pairs) keep them
+    off the visible skin.  The record (None when the factor is 1): the factor, the rigid parts'
+    crossings with the visible skin summed over the poses before and after, and the poses that
+    crossed before."""
+    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+    # each row's vertices with their welded representatives (a seam's copies move alike)
+    rows = [np.unique(np.concatenate([model.parts[p], weld[model.parts[p]]])) for p in ROWS if p in model.parts]
+    if not rows:
+        return rest, expressions, None
+    rest = np.asarray(rest, dtype=np.float64)
+    rigid = np.zeros(len(rest), bool)
+    rigid[np.concatenate(rows)] = True
+    hard_faces = weld[model.faces]
+    hard_faces = hard_faces[rigid[hard_faces].all(axis=1)]
+    skin = visible_faces(model)
+    lo, hi = rest[rigid].min(axis=0) - REGION_M, rest[rigid].max(axis=0) + REGION_M
+    near = ((rest >= lo) & (rest <= hi)).all(axis=1) & ~rigid
+    skin = skin[near[skin].all(axis=1)]
+    hard_edges, skin_edges = unique_edges(hard_faces), unique_edges(skin)
+    poses = [(label, mix) for label, mix in poses if not set(mix) & set(TONGUE_THROUGH_LIPS)]
+    centre = rest[rigid].mean(axis=0)
+
+    def crossings(v: np.ndarray, shapes: dict[str, np.ndarray], mix: dict[str, float]) -> int:
+        posed = v + sum(w * np.asarray(shapes[n], np.float64) for n, w in mix.items())
+        return crossings_between(posed, hard_edges, hard_faces, skin_edges, skin)
+
+    before = {label: crossings(rest, expressions, mix) for label, mix in poses}
+    crossing = [(label, mix) for label, mix in poses if before[label]]
+    if not crossing:
+        return rest, expressions, None
+    best_before = sum(before.values())
+    best = (best_before, 1.0, rest, expressions)
+    for scale in SCALES[1:]:
+        v, shapes = scaled_rows(rest, expressions, rows, centre, scale)
+        left = sum(crossings(v, shapes, mix) for _, mix in crossing)
+        if left == 0:      # the poses that crossed are clear: every pose is checked
+            left = sum(crossings(v, shapes, mix) for _, mix in poses)
+        if left < best[0]:
+            best = (left, scale, v, shapes)
+        if left == 0:
+            break
+    left, scale, v, shapes = best
+    if scale == 1.0:
+        return rest, expressions, None
+    if left:               # no factor cleared them: the best one, counted over every pose
+        left = sum(crossings(v, shapes, mix) for _, mix in poses)
+        if left >= best_before:
+            return rest, expressions, None
+    return v, shapes, {"step": "seat_teeth", "scale": scale, "crossings_before": best_before,
+                       "crossings_after": left, "poses_crossing": {k: n for k, n in before.items() if n}}
