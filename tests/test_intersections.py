@@ -94,10 +94,13 @@ def test_crossings_between_counts_two_sets_and_not_within_either():
     b = a[:, [0, 2, 1]] + [0, 0.5, 0]          # upright, through the middle of the first
     v = np.concatenate([a, b])
     fa, fb = quads, quads + 36
-    n = crossings_between(v, unique_edges(fa), fa, unique_edges(fb), fb)
+    edges, tris = crossings_between(v, unique_edges(fa), fa, unique_edges(fb), fb)
+    n = len(edges)
+    # each pair is one edge of one sheet through a triangle of the other
+    assert len(tris) == n and all((e < 36).all() != (t < 36).all() for e, t in zip(edges, tris))
     whole = len(self_intersections(v, np.concatenate([fa, fb])))
     own = len(self_intersections(v, fa)) + len(self_intersections(v, fb))
     assert n > 0 and n == whole - own
     apart = v.copy()
     apart[36:, 0] += 3.0
-    assert crossings_between(apart, unique_edges(fa), fa, unique_edges(fb), fb) == 0
+    assert len(crossings_between(apart, unique_edges(fa), fa, unique_edges(fb), fb)[0]) == 0

@@ -768,7 +768,7 @@ def _rigid_through_skin(model, rest, shapes, poses) -> dict[str, int]:
     out = {}
     for label, mix in poses:
         posed = rest + sum(w * shapes[name] for name, w in mix.items())
-        out[label] = crossings_between(posed, unique_edges(hard), hard, unique_edges(skin), skin)
+        out[label] = len(crossings_between(posed, unique_edges(hard), hard, unique_edges(skin), skin)[0])
     return out
 
 

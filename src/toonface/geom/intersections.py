@@ -56,13 +56,16 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def crossings_between(vertices: np.ndarray, edges_a: np.ndarray, faces_a: np.ndarray,
-                      edges_b: np.ndarray, faces_b: np.ndarray) -> int:
-    """The number of crossings between two sets of a mesh's triangles: edges of ``faces_a``
-    (``edges_a``, :func:`unique_edges` of them) through triangles of ``faces_b`` and edges of
-    ``faces_b`` through triangles of ``faces_a``, the crossings within either set left out."""
+                      edges_b: np.ndarray, faces_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The crossings between two sets of a mesh's triangles, the crossings within either set
+    left out: edges of ``faces_a`` (``edges_a``, :func:`unique_edges` of them) through triangles
+    of ``faces_b``, then edges of ``faces_b`` through triangles of ``faces_a``, as vertex rows:
+    ((k, 2) edges, (k, 3) triangles)."""
     v = np.asarray(vertices, dtype=np.float64)
-    return len(_crossings(v, edges_a, np.asarray(faces_b, np.int64))) + \
-        len(_crossings(v, edges_b, np.asarray(faces_a, np.int64)))
+    fa, fb = np.asarray(faces_a, np.int64), np.asarray(faces_b, np.int64)
+    ab, ba = _crossings(v, edges_a, fb), _crossings(v, edges_b, fa)
+    return (np.concatenate([edges_a[ab[:, 0]], edges_b[ba[:, 0]]]).reshape(-1, 2),
+            np.concatenate([fb[ab[:, 1]], fa[ba[:, 1]]]).reshape(-1, 3))
 
 
 def crossing_vertices(vertices: np.ndarray, faces: np.ndarray,

@@ -96,7 +96,7 @@ def seat_teeth(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.nda
 
     def crossings(v: np.ndarray, shapes: dict[str, np.ndarray], mix: dict[str, float]) -> int:
         posed = v + sum(w * np.asarray(shapes[n], np.float64) for n, w in mix.items())
-        return crossings_between(posed, hard_edges, hard_faces, skin_edges, skin)
+        return len(crossings_between(posed, hard_edges, hard_faces, skin_edges, skin)[0])
 
     before = {label: crossings(rest, expressions, mix) for label, mix in poses}
     crossing = [(label, mix) for label, mix in poses if before[label]]
@@ -122,3 +122,4 @@ def seat_teeth(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.nda
             return rest, expressions, None
     return v, shapes, {"step": "seat_teeth", "scale": scale, "crossings_before": best_before,
                        "crossings_after": left, "poses_crossing": {k: n for k, n in before.items() if n}}
+
