@@ -98,7 +98,8 @@ class MakeHumanTemplate:
         expression only the corners, then lips.py's ``untangle_mouth`` step on the fitted mouth), and
         ``settle_crossings`` where the surface still passes through itself;
         the face units transferred onto it with the lids' and lips' contact in the solve
-        (units.py, then their motion settled in space at the eyes' and the mouth's corners), and
+        (units.py, then their motion settled in space at the eyes' and the mouth's corners and
+        where a common mix crosses, and the teeth and tongue sized to the head, teeth.py), and
         the visemes."""
         model = self._model
         removed: dict[str, float] = {}
