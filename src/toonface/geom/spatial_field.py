@@ -101,6 +101,20 @@ class SpatialField:
         return np.asarray(self.weights @ nodes).reshape(v.shape)
 
 
+def ball_weights(points: np.ndarray, centres: np.ndarray, core: float, rim: float,
+                 where: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The points (n, 3) within ``rim`` of the nearest of ``centres`` ((3,) or (c, 3)), and
+    ``where`` (n,) bool among them if given, as ids, and each one's weight: 1 within ``core``,
+    0 at ``rim``, smoothstep in the distance between."""
+    c = np.asarray(centres, np.float64).reshape(-1, 3)
+    d = np.linalg.norm(points - c[0], axis=1) if len(c) == 1 else cKDTree(c).query(points)[0]
+    take = d < rim
+    if where is not None:
+        take &= np.asarray(where, bool)
+    inside = np.flatnonzero(take)
+    return inside, smoothstep((rim - d[inside]) / (rim - core))
+
+
 def settle_in_balls(points: np.ndarray, values: np.ndarray, centres: np.ndarray, core: float, rim: float,
                     spacing: float, where: np.ndarray | None = None, still: float = 1e-5) -> np.ndarray:
     """``values`` ((n, d) at ``points`` (n, 3), or (k, n, 3): k displacement fields) with those
@@ -113,15 +127,9 @@ def settle_in_balls(points: np.ndarray, values: np.ndarray, centres: np.ndarray,
     displacements then agree there."""
     p = np.asarray(points, np.float64)
     out = np.array(values, dtype=np.float64, copy=True)
-    c = np.asarray(centres, np.float64).reshape(-1, 3)
-    d = np.linalg.norm(p - c[0], axis=1) if len(c) == 1 else cKDTree(c).query(p)[0]
-    take = d < rim
-    if where is not None:
-        take &= np.asarray(where, bool)
-    inside = np.flatnonzero(take)
+    inside, s = ball_weights(p, centres, core, rim, where)
     if len(inside) == 0:
         return out
-    s = smoothstep((rim - d[inside]) / (rim - core))
     if out.ndim == 2:
         field = SpatialField(p[inside], spacing)
         out[inside] = (1.0 - s[:, None]) * out[inside] + s[:, None] * field.fit(out[inside])
@@ -144,14 +152,7 @@ def damp_in_balls(points: np.ndarray, values: np.ndarray, centres: np.ndarray, c
     (smoothstep in the distance, as :func:`settle_in_balls`); ``where`` (n,) bool: the points
     that take part.  A displacement damped to ``factor`` 0 leaves the points in the core where
     they were."""
-    p = np.asarray(points, np.float64)
     out = np.array(values, dtype=np.float64, copy=True)
-    c = np.asarray(centres, np.float64).reshape(-1, 3)
-    d = np.linalg.norm(p - c[0], axis=1) if len(c) == 1 else cKDTree(c).query(p)[0]
-    take = d < rim
-    if where is not None:
-        take &= np.asarray(where, bool)
-    inside = np.flatnonzero(take)
-    scale = 1.0 - (1.0 - factor) * smoothstep((rim - d[inside]) / (rim - core))
-    out[..., inside, :] *= scale[:, None]
+    inside, s = ball_weights(np.asarray(points, np.float64), centres, core, rim, where)
+    out[..., inside, :] *= (1.0 - (1.0 - factor) * s)[:, None]
     return out
