@@ -6,13 +6,13 @@ of the lips and the mouth's socket about them (fit/fine_head.py), and the face u
 row as a whole (the lower teeth and the tongue with the jaw).  On a head whose jaw the fit made
 narrower or shorter than MakeHuman's (a caricature's pointed chin), teeth of MakeHuman's size
 reach the skin once the jaw moves: on caricature 20 the lower molars came out through the jaw's
-sides with jawOpen (93 crossings), jawForward (51) and jawRight (48), and MakeHuman's own face
+sides with jawOpen (96 crossings), jawForward (51) and jawRight (48), and MakeHuman's own face
 units cross on its mean head too (jawOpen with a smile 72, mouthRollUpper 52).
 
 The step is a designed clearance: the rigid parts are scaled about their common centre by the
-largest factor of :data:`SCALES` whose poses (contacts.py's ``pose_list``, tongueOut and mouthClose
-left out: :data:`TONGUE_THROUGH_LIPS`) keep them off the visible skin, the smallest of them
-where none does.  Each row keeps its motion in every shape: the shape's best rigid motion of the
+largest factor of :data:`SCALES` whose poses (contacts.py's ``pose_list``, tongueOut left out:
+:data:`TONGUE_THROUGH_LIPS`) keep them off the visible skin; where none does, the one that
+leaves the fewest crossings, if fewer than before.  Each row keeps its motion in every shape: the shape's best rigid motion of the
 row (``rigid_motion``) is applied to the scaled row, plus what of the shape's motion of the row
 was not rigid, scaled alike, so a factor of 1 changes nothing.
 """
@@ -28,7 +28,7 @@ ROWS = ("teeth_upper", "teeth_lower", "gums_tongue")   # the rigid parts, each m
 SCALES = (1.0, 0.95, 0.9, 0.85, 0.8, 0.75)              # the factors tried, largest first
 REGION_M = 0.03          # visible skin within this of the rigid parts (at rest) is searched
 # tongueOut moves the tongue out through the lips, which MakeHuman's face unit leaves closed
-# (ARKit reports it with the jaw open); mouthClose crosses the lips by design
+# (ARKit reports it with the jaw open): no factor keeps it off them
 TONGUE_THROUGH_LIPS = ("tongueOut",)
 
 
