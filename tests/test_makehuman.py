@@ -826,3 +826,29 @@ def test_seat_teeth_shrinks_teeth_a_shape_pushes_through_the_lip_and_keeps_their
     assert np.array_equal(out_rest[~rigid], rest[~rigid])
     size = np.ptp(out_rest[lower], axis=0) / np.ptp(rest[lower], axis=0)
     assert np.allclose(size, record["scale"])
+
+
+def test_a_narrow_jaw_keeps_its_teeth_inside():
+    """Caricature 20's pointed jaw (../shared/evaldata): MakeHuman-sized lower molars came out
+    through the jaw's sides once it moved (jawOpen 96 crossings, jawForward 51, jawRight 48,
+    white patches on the jaw in the renders).  seat_teeth scales the teeth and tongue down, and
+    no checked pose but tongueOut passes them through the skin."""
+    _data_or_skip()
+    pytest.importorskip("mediapipe")
+    from conftest import EVALDATA, require
+
+    import toonface
+    from toonface.pipeline import Options, make_avatar
+    from toonface.templates.makehuman.contacts import pose_list
+    from toonface.templates.registry import get_template
+
+    path = require(EVALDATA / "caricature_wu2018" / "Caricature_w_landmark" / "20.jpg")
+    avatar = make_avatar(toonface.load_image(path), options=Options(template="makehuman", style="none"))
+    model = get_template("makehuman").model
+    step = next(c for c in avatar.report["rig"]["corrections"] if c["step"] == "seat_teeth")
+    assert step["scale"] < 1 and step["crossings_after"] == 0 and "jawOpen" in step["poses_crossing"], step
+    n = len(model.vertices)
+    shapes = {k: np.asarray(d[:n], np.float64) for k, d in avatar.expressions.items()}
+    poses = [(label, mix) for label, mix, _ in pose_list(shapes) if "tongueOut" not in mix]
+    through = _rigid_through_skin(model, np.asarray(avatar.vertices[:n], np.float64), shapes, poses)
+    assert not any(through.values()), {k: c for k, c in through.items() if c}
