@@ -10,7 +10,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -65,17 +64,16 @@ def folder(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def first_run(folder, tmp_path_factory):
-    """One batch on 2 local workers; the worker given VICTIM is SIGKILLed 0.3 s later."""
+    """One batch on 2 local workers; the worker given VICTIM is SIGKILLed as it is handed the
+    item (0.3 s later, as this was, a quick machine made the item first, and nothing died)."""
     out = tmp_path_factory.mktemp("batch-out") / "avatars"
     events, killed = [], []
 
     def on_event(ev):
         events.append(ev)
         if ev["event"] == "start" and ev["item"] == VICTIM and ev["attempt"] == 1:
-            def kill():
-                os.kill(ev["pid"], signal.SIGKILL)
-                killed.append(ev["pid"])
-            threading.Timer(0.3, kill).start()
+            os.kill(ev["pid"], signal.SIGKILL)
+            killed.append(ev["pid"])
 
     summary = toonface.batch(folder, out, workers=2, retries=1, on_event=on_event, **FAST)
     return summary, out, events, killed
