@@ -133,12 +133,11 @@ def test_crossing_vertices_names_the_oracles_crossings():
     from toonface.geom.intersections import crossing_vertices
 
     verts, faces = crumpled_sheet(np.random.default_rng(7), 0.35)
-    n = 7
-    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
     edges = unique_edges(faces)
     expected = oracle(verts, faces)
     count, ids = crossing_vertices(verts, faces)
     assert count == len(expected) > 10
     assert set(ids.tolist()) == {int(x) for e, t in expected for x in (*edges[e], *faces[t])}
-    flat = np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)])
-    assert crossing_vertices(flat, faces)[0] == 0 and len(crossing_vertices(flat, faces)[1]) == 0
+    flat, _ = crumpled_sheet(np.random.default_rng(7), 0.0)
+    count, ids = crossing_vertices(flat, faces)
+    assert count == 0 and len(ids) == 0

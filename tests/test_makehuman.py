@@ -765,11 +765,24 @@ def _rigid_through_skin(model, rest, shapes, poses) -> dict[str, int]:
     faces = model.faces
     hard = faces[rigid[faces].all(axis=1)]
     skin = visible_faces(model)
+    hard_edges, skin_edges = unique_edges(hard), unique_edges(skin)
     out = {}
     for label, mix in poses:
         posed = rest + sum(w * shapes[name] for name, w in mix.items())
-        out[label] = len(crossings_between(posed, unique_edges(hard), hard, unique_edges(skin), skin)[0])
+        out[label] = len(crossings_between(posed, hard_edges, hard, skin_edges, skin)[0])
     return out
+
+
+def _teeth_through_skin(model, avatar) -> dict[str, int]:
+    """The poses settle_mixes checks but tongueOut's in which the avatar's teeth or tongue pass
+    through its visible skin, with their counts (empty: none)."""
+    from toonface.templates.makehuman.contacts import pose_list
+
+    n = len(model.vertices)
+    shapes = {k: np.asarray(d[:n], np.float64) for k, d in avatar.expressions.items()}
+    poses = [(label, mix) for label, mix, _ in pose_list(shapes) if "tongueOut" not in mix]
+    through = _rigid_through_skin(model, np.asarray(avatar.vertices[:n], np.float64), shapes, poses)
+    return {label: c for label, c in through.items() if c}
 
 
 def test_teeth_stay_off_the_skin_in_every_pose(built, mean_bust):
@@ -777,14 +790,8 @@ def test_teeth_stay_off_the_skin_in_every_pose(built, mean_bust):
     MakeHuman's face unit has it): the teeth and the tongue do not pass through the visible skin,
     on the sample's avatar and on the mean bust (MakeHuman's own units did: jawOpen with a smile
     72 crossings, mouthRollUpper 52; caricature 20's lower molars came out of the jaw)."""
-    from toonface.templates.makehuman.contacts import pose_list
-
     for avatar, model in ((built[0], built[2]), (mean_bust[1], mean_bust[0])):
-        n = len(model.vertices)
-        shapes = {k: np.asarray(d[:n], np.float64) for k, d in avatar.expressions.items()}
-        poses = [(label, mix) for label, mix, _ in pose_list(shapes) if "tongueOut" not in mix]
-        through = _rigid_through_skin(model, np.asarray(avatar.vertices[:n], np.float64), shapes, poses)
-        assert not any(through.values()), {k: c for k, c in through.items() if c}
+        assert _teeth_through_skin(model, avatar) == {}
 
 
 def test_rigid_motion_recovers_a_rotation_and_a_shift():
@@ -839,7 +846,6 @@ def test_a_narrow_jaw_keeps_its_teeth_inside():
 
     import toonface
     from toonface.pipeline import Options, make_avatar
-    from toonface.templates.makehuman.contacts import pose_list
     from toonface.templates.registry import get_template
 
     path = require(EVALDATA / "caricature_wu2018" / "Caricature_w_landmark" / "20.jpg")
@@ -847,8 +853,4 @@ def test_a_narrow_jaw_keeps_its_teeth_inside():
     model = get_template("makehuman").model
     step = next(c for c in avatar.report["rig"]["corrections"] if c["step"] == "seat_teeth")
     assert step["scale"] < 1 and step["crossings_after"] == 0 and "jawOpen" in step["poses_crossing"], step
-    n = len(model.vertices)
-    shapes = {k: np.asarray(d[:n], np.float64) for k, d in avatar.expressions.items()}
-    poses = [(label, mix) for label, mix, _ in pose_list(shapes) if "tongueOut" not in mix]
-    through = _rigid_through_skin(model, np.asarray(avatar.vertices[:n], np.float64), shapes, poses)
-    assert not any(through.values()), {k: c for k, c in through.items() if c}
+    assert _teeth_through_skin(model, avatar) == {}
