@@ -774,22 +774,23 @@ def _rigid_through_skin(model, rest, shapes, poses) -> dict[str, int]:
 
 
 def _teeth_through_skin(model, avatar) -> dict[str, int]:
-    """The poses settle_mixes checks but tongueOut's in which the avatar's teeth or tongue pass
-    through its visible skin, with their counts (empty: none)."""
+    """The poses settle_mixes checks (tongueOut and viseme_TH among them) in which the avatar's
+    teeth or tongue pass through its visible skin, with their counts (empty: none)."""
     from toonface.templates.makehuman.contacts import pose_list
 
     n = len(model.vertices)
     shapes = {k: np.asarray(d[:n], np.float64) for k, d in avatar.expressions.items()}
-    poses = [(label, mix) for label, mix, _ in pose_list(shapes) if "tongueOut" not in mix]
+    poses = [(label, mix) for label, mix, _ in pose_list(shapes)]
+    assert ("tongueOut", {"tongueOut": 1.0}) in poses
     through = _rigid_through_skin(model, np.asarray(avatar.vertices[:n], np.float64), shapes, poses)
     return {label: c for label, c in through.items() if c}
 
 
 def test_teeth_stay_off_the_skin_in_every_pose(built, mean_bust):
-    """Every pose settle_mixes checks but tongueOut (the tongue out through closed lips, as
-    MakeHuman's face unit has it): the teeth and the tongue do not pass through the visible skin,
-    on the sample's avatar and on the mean bust (MakeHuman's own units did: jawOpen with a smile
-    72 crossings, mouthRollUpper 52; caricature 20's lower molars came out of the jaw)."""
+    """Every pose settle_mixes checks, tongueOut included: the teeth and the tongue do not pass
+    through the visible skin, on the sample's avatar and on the mean bust (MakeHuman's own units
+    did: jawOpen with a smile 72 crossings, mouthRollUpper 52, tongueOut put the tongue out
+    through shut lips; caricature 20's lower molars came out of the jaw)."""
     for avatar, model in ((built[0], built[2]), (mean_bust[1], mean_bust[0])):
         assert _teeth_through_skin(model, avatar) == {}
 
@@ -835,11 +836,41 @@ def test_seat_teeth_shrinks_teeth_a_shape_pushes_through_the_lip_and_keeps_their
     assert np.allclose(size, record["scale"])
 
 
+def test_part_lips_opens_tongueOut_for_its_tongue(mean_rig):
+    """MakeHuman's tongueOut slides the tongue out through shut lips (the raw units on the mean
+    head: rig_ict alone).  part_lips adds the parting (lower lip down, jaw half open) at the
+    smallest factor that clears the tongue off the visible skin: tongueOut's lower lip then
+    moves down and its tongue crosses nothing, the other shapes stay the very same arrays, and
+    a tongueOut whose tongue crosses nothing is left as it is."""
+    from toonface.templates.makehuman.lips import lip_arcs
+    from toonface.templates.makehuman.tongue import PARTING, SCALES, part_lips, parting
+
+    model, rigged = mean_rig
+    rest = np.asarray(rigged.neutral, np.float64)
+    shapes = {k: np.asarray(d, np.float64) for k, d in rigged.expressions.items()}
+    tongue_out = [("tongueOut", {"tongueOut": 1.0})]
+    before = _rigid_through_skin(model, rest, shapes, tongue_out)["tongueOut"]
+    assert before > 0
+    out_rest, out, record = part_lips(model, rest, shapes)
+    assert record["step"] == "part_lips" and record["scale"] in SCALES and record["tongue_size"] == 1.0
+    assert out_rest is rest
+    assert record["tongue_crossings_before"] > 0 and record["tongue_crossings_after"] == 0
+    assert _rigid_through_skin(model, rest, out, tongue_out)["tongueOut"] == 0
+    assert np.allclose(out["tongueOut"], shapes["tongueOut"] + record["scale"] * parting(shapes))
+    upper, lower, _ = lip_arcs(model)
+    opened = out["tongueOut"][lower, 1] - out["tongueOut"][upper, 1]
+    assert opened[len(opened) // 2] < -0.003      # the lips part by more than 3 mm in the middle
+    assert all(out[k] is shapes[k] for k in shapes if k != "tongueOut") and set(PARTING) <= set(shapes)
+    still = dict(shapes, tongueOut=np.zeros_like(shapes["tongueOut"]))
+    same_rest, same, none = part_lips(model, rest, still)
+    assert none is None and same is still and same_rest is rest
+
+
 def test_a_narrow_jaw_keeps_its_teeth_inside():
     """Caricature 20's pointed jaw (../shared/evaldata): MakeHuman-sized lower molars came out
     through the jaw's sides once it moved (jawOpen 96 crossings, jawForward 51, jawRight 48,
     white patches on the jaw in the renders).  seat_teeth scales the teeth and tongue down, and
-    no checked pose but tongueOut passes them through the skin."""
+    no checked pose passes them through the skin (tongueOut's included: part_lips opens it)."""
     _data_or_skip()
     pytest.importorskip("mediapipe")
     from conftest import EVALDATA, require
@@ -854,3 +885,28 @@ def test_a_narrow_jaw_keeps_its_teeth_inside():
     step = next(c for c in avatar.report["rig"]["corrections"] if c["step"] == "seat_teeth")
     assert step["scale"] < 1 and step["crossings_after"] == 0 and "jawOpen" in step["poses_crossing"], step
     assert _teeth_through_skin(model, avatar) == {}
+
+
+def test_a_narrow_mouth_gets_a_smaller_tongue_not_smaller_teeth():
+    """Caricature 3's narrow mouth (../shared/evaldata): its tongue is as wide as the mouth, so
+    even the widest parting leaves tongueOut's tongue through the lips' corners (32 crossings).
+    part_lips sizes the tongue alone down until tongueOut clears; the teeth keep the size
+    seat_teeth gave them for the other poses (tongueOut is not among the poses it sized them for)."""
+    _data_or_skip()
+    pytest.importorskip("mediapipe")
+    from conftest import EVALDATA, require
+
+    import toonface
+    from toonface.pipeline import Options, make_avatar
+    from toonface.templates.makehuman.tongue import TONGUE_SIZES
+    from toonface.templates.registry import get_template
+
+    path = require(EVALDATA / "caricature_wu2018" / "Caricature_w_landmark" / "3.jpg")
+    avatar = make_avatar(toonface.load_image(path), options=Options(template="makehuman", style="none"))
+    model = get_template("makehuman").model
+    steps = {c["step"]: c for c in avatar.report["rig"]["corrections"]}
+    parted, seated = steps["part_lips"], steps.get("seat_teeth", {"poses_crossing": {}})
+    assert parted["scale"] == 1.0 and parted["tongue_size"] in TONGUE_SIZES, parted
+    assert parted["tongue_crossings_after"] == 0 and parted["skin_crossings_after"] == 0
+    assert not any("tongueOut" in label or "viseme_TH" in label for label in seated["poses_crossing"])
+    assert "tongueOut" not in _teeth_through_skin(model, avatar)

@@ -23,7 +23,8 @@ VISEMES: Mapping[str, tuple[Mapping[str, float], str]] = {
                   "f, v: the lower lip rolled in under the upper teeth, upper lip lifted off them"),
     "viseme_TH": ({"jawOpen": 0.3, "tongueOut": 0.45, "mouthUpperUpLeft": 0.15, "mouthUpperUpRight": 0.15},
                   "th: tongue tip out between slightly parted teeth (tongueOut at 0.55 pushed MakeHuman's tongue "
-                  "through the lower lip: 32-71 crossings on 9 of 10 faces, none at 0.45)"),
+                  "through the lower lip: 32-71 crossings on 9 of 10 faces, none at 0.45; MakeHuman's tongueOut "
+                  "now brings its own share of the lips' parting, templates/makehuman/tongue.py)"),
     "viseme_DD": ({"jawOpen": 0.35, "mouthStretchLeft": 0.2, "mouthStretchRight": 0.2, "mouthUpperUpLeft": 0.1,
                    "mouthUpperUpRight": 0.1},
                   "t, d: tongue on the ridge behind the teeth, jaw a little open, lips relaxed apart"),

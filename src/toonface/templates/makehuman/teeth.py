@@ -27,8 +27,9 @@ from toonface.types import FaceModel
 ROWS = ("teeth_upper", "teeth_lower", "gums_tongue")   # the rigid parts, each moving as a whole
 SCALES = (1.0, 0.95, 0.9, 0.85, 0.8, 0.75)              # the factors tried, largest first
 REGION_M = 0.03          # visible skin within this of the rigid parts (at rest) is searched
-# tongueOut moves the tongue out through the lips, which MakeHuman's face unit leaves closed
-# (ARKit reports it with the jaw open): no factor keeps it off them
+# tongueOut's tongue comes out through lips MakeHuman's unit leaves shut: tongue.py's part_lips,
+# run after this step, opens them and sizes the tongue alone where it must (sizing the teeth for
+# it shrank them on faces whose other poses kept them whole)
 TONGUE_THROUGH_LIPS = ("tongueOut",)
 
 
