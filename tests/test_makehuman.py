@@ -866,6 +866,35 @@ def test_part_lips_opens_tongueOut_for_its_tongue(mean_rig):
     assert none is None and same is still and same_rest is rest
 
 
+def test_retreat_teeth_moves_the_row_a_shape_alone_pushes_through_the_lip(mean_bust):
+    """A shape alone that pushes the upper teeth 8 mm forward into the upper lip (on the mean bust
+    they reach it past 6 mm): retreat_teeth moves that row back within that shape only, by the
+    smallest offset that clears it (less than the 2 mm they went past), and reports it; the rest head, the other rows and the other shapes are left
+    as they are, and a clear shape or a mix is not touched."""
+    from toonface.templates.makehuman.teeth import RETREATS_M, retreat_teeth
+
+    model, bust = mean_bust
+    n = len(model.vertices)
+    rest = np.asarray(bust.vertices[:n], np.float64)
+    upper = np.unique(np.concatenate([model.parts["teeth_upper"], model.weld[model.parts["teeth_upper"]]]))
+    push = np.zeros_like(rest)
+    push[upper, 2] = 0.008
+    shapes = {"push": push, "still": np.zeros_like(rest)}
+    before = _rigid_through_skin(model, rest, shapes, [("push", {"push": 1.0})])["push"]
+    assert before > 0
+    out, record = retreat_teeth(model, rest, shapes, [("push", {"push": 1.0}), ("still", {"still": 1.0})])
+    moved = record["shapes"]["push"]
+    assert record["step"] == "retreat_teeth" and set(record["shapes"]) == {"push"}
+    assert moved["rows"] == ["teeth_upper"] and moved["crossings_after"] == 0
+    assert moved["back_mm"] < 2.0 and round(moved["back_mm"] / 1e3, 6) in RETREATS_M
+    assert _rigid_through_skin(model, rest, out, [("push", {"push": 1.0})])["push"] == 0
+    changed = np.flatnonzero(np.any(out["push"] != push, axis=1))
+    assert set(changed) <= set(upper) and np.allclose(out["push"][upper, 2], 0.008 - moved["back_mm"] / 1e3)
+    assert out["still"] is shapes["still"]
+    same, none = retreat_teeth(model, rest, shapes, [("mix", {"push": 1.0, "still": 1.0})])
+    assert none is None and same is shapes
+
+
 def test_a_narrow_jaw_keeps_its_teeth_inside():
     """Caricature 20's pointed jaw (../shared/evaldata): MakeHuman-sized lower molars came out
     through the jaw's sides once it moved (jawOpen 96 crossings, jawForward 51, jawRight 48,

@@ -1,5 +1,6 @@
 """The MakeHuman rig's ``seat_teeth`` step: the teeth and the tongue sized to the fitted head, so
-that no pose passes them through the skin.
+that no pose passes them through the skin; and its ``retreat_teeth`` step: a row of teeth moved
+back within a shape alone that still pushes it into the lip.
 
 The teeth, the gums and the tongue are rigid parts: the fine fit places them by one similarity
 of the lips and the mouth's socket about them (fit/fine_head.py), and the face units move each
@@ -31,6 +32,7 @@ REGION_M = 0.03          # visible skin within this of the rigid parts (at rest)
 # run after this step, opens them and sizes the tongue alone where it must (sizing the teeth for
 # it shrank them on faces whose other poses kept them whole)
 TONGUE_THROUGH_LIPS = ("tongueOut",)
+RETREATS_M = (0.0005, 0.001, 0.0015, 0.002, 0.003)   # back offsets retreat_teeth tries, smallest first
 
 
 def rigid_motion(rest: np.ndarray, posed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -70,6 +72,39 @@ def scaled_rows(rest: np.ndarray, expressions: dict[str, np.ndarray], rows: list
     return rest, out
 
 
+class RigidSearch:
+    """The rigid parts' rows (vertex ids with their welded representatives: a seam's copies move
+    alike) and the search of their triangles against the visible skin within :data:`REGION_M`
+    of them at ``rest`` (``geom.intersections.crossings_between``), built once per head."""
+
+    def __init__(self, model: FaceModel, rest: np.ndarray):
+        weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
+        self.names = [p for p in ROWS if p in model.parts]
+        self.rows = [np.unique(np.concatenate([model.parts[p], weld[model.parts[p]]])) for p in self.names]
+        self.rigid = np.zeros(len(rest), bool)
+        if self.rows:
+            self.rigid[np.concatenate(self.rows)] = True
+        hard = weld[model.faces]
+        self.hard = hard[self.rigid[hard].all(axis=1)]
+        skin = visible_faces(model)
+        if self.rows:
+            lo, hi = rest[self.rigid].min(axis=0) - REGION_M, rest[self.rigid].max(axis=0) + REGION_M
+            near = ((rest >= lo) & (rest <= hi)).all(axis=1) & ~self.rigid
+            skin = skin[near[skin].all(axis=1)]
+        self.skin = skin
+        self.hard_edges, self.skin_edges = unique_edges(self.hard), unique_edges(skin)
+
+    def crossings(self, posed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The rigid parts' crossings with the visible skin on ``posed``: ((k, 2) edges, (k, 3)
+        triangles) vertex rows."""
+        return crossings_between(posed, self.hard_edges, self.hard, self.skin_edges, self.skin)
+
+    def count(self, rest: np.ndarray, shapes: dict[str, np.ndarray], mix: dict[str, float]) -> int:
+        """How many crossings the pose ``mix`` (ARKit name -> weight) has on ``rest``."""
+        posed = rest + sum(w * np.asarray(shapes[n], np.float64) for n, w in mix.items())
+        return len(self.crossings(posed)[0])
+
+
 def seat_teeth(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray], poses
                ) -> tuple[np.ndarray, dict[str, np.ndarray], dict | None]:
     """The rig's ``seat_teeth`` step (module docstring): ``rest`` (n, 3, welded) and the shapes
@@ -77,27 +112,13 @@ def seat_teeth(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.nda
     off the visible skin.  The record (None when the factor is 1): the factor, the rigid parts'
     crossings with the visible skin summed over the poses before and after, and the poses that
     crossed before."""
-    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
-    # each row's vertices with their welded representatives (a seam's copies move alike)
-    rows = [np.unique(np.concatenate([model.parts[p], weld[model.parts[p]]])) for p in ROWS if p in model.parts]
+    rest = np.asarray(rest, dtype=np.float64)
+    search = RigidSearch(model, rest)
+    rows, crossings = search.rows, search.count
     if not rows:
         return rest, expressions, None
-    rest = np.asarray(rest, dtype=np.float64)
-    rigid = np.zeros(len(rest), bool)
-    rigid[np.concatenate(rows)] = True
-    hard_faces = weld[model.faces]
-    hard_faces = hard_faces[rigid[hard_faces].all(axis=1)]
-    skin = visible_faces(model)
-    lo, hi = rest[rigid].min(axis=0) - REGION_M, rest[rigid].max(axis=0) + REGION_M
-    near = ((rest >= lo) & (rest <= hi)).all(axis=1) & ~rigid
-    skin = skin[near[skin].all(axis=1)]
-    hard_edges, skin_edges = unique_edges(hard_faces), unique_edges(skin)
     poses = [(label, mix) for label, mix in poses if not set(mix) & set(TONGUE_THROUGH_LIPS)]
-    centre = rest[rigid].mean(axis=0)
-
-    def crossings(v: np.ndarray, shapes: dict[str, np.ndarray], mix: dict[str, float]) -> int:
-        posed = v + sum(w * np.asarray(shapes[n], np.float64) for n, w in mix.items())
-        return len(crossings_between(posed, hard_edges, hard_faces, skin_edges, skin)[0])
+    centre = rest[search.rigid].mean(axis=0)
 
     before = {label: crossings(rest, expressions, mix) for label, mix in poses}
     crossing = [(label, mix) for label, mix in poses if before[label]]
@@ -124,3 +145,46 @@ def seat_teeth(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.nda
     return v, shapes, {"step": "seat_teeth", "scale": scale, "crossings_before": best_before,
                        "crossings_after": left, "poses_crossing": {k: n for k, n in before.items() if n}}
 
+
+
+def retreat_teeth(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray], poses
+                  ) -> tuple[dict[str, np.ndarray], dict | None]:
+    """The rig's ``retreat_teeth`` step: a shape alone (a pose of ``poses`` with one shape at
+    weight 1, tongueOut aside) that still passes a row of teeth through the visible skin after
+    ``seat_teeth`` moves that row back (-z) within the shape by the smallest of
+    :data:`RETREATS_M` that clears it.  mouthRollUpper rolls the upper lip's inside onto the
+    upper incisors' edge on a few narrow mouths (5 of the 66 evaluation faces, 8-26 crossings);
+    sizing every tooth down for it would shrink them in every pose, and the rolled lip hides the
+    row it moves.  The record (None where nothing moved): per shape the rows moved, the offset
+    in mm and the crossings before and after."""
+    rest = np.asarray(rest, dtype=np.float64)
+    search = RigidSearch(model, rest)
+    if not search.rows:
+        return expressions, None
+    out, moved = dict(expressions), {}
+    singles = [name for _, mix in poses if len(mix) == 1 for name, w in mix.items()
+               if w == 1.0 and name not in TONGUE_THROUGH_LIPS and name in expressions]
+    for name in dict.fromkeys(singles):
+        shape = np.asarray(expressions[name], np.float64)
+        edges, tris = search.crossings(rest + shape)
+        if not len(edges):
+            continue
+        involved = np.unique(np.concatenate([edges.ravel(), tris.ravel()]))
+        rows = [(p, ids) for p, ids in zip(search.names, search.rows) if np.isin(involved, ids).any()]
+        best = (len(edges), None, shape)
+        for offset in RETREATS_M:
+            disp = shape.copy()
+            for _, ids in rows:
+                disp[ids, 2] -= offset
+            left = len(search.crossings(rest + disp)[0])
+            if left < best[0]:
+                best = (left, offset, disp)
+            if left == 0:
+                break
+        left, offset, disp = best
+        if offset is None:
+            continue
+        out[name] = disp.astype(np.asarray(expressions[name]).dtype)
+        moved[name] = {"rows": [p for p, _ in rows], "back_mm": round(offset * 1e3, 2),
+                       "crossings_before": int(len(edges)), "crossings_after": int(left)}
+    return (out, {"step": "retreat_teeth", "shapes": moved}) if moved else (expressions, None)
