@@ -919,7 +919,8 @@ def test_a_narrow_jaw_keeps_its_teeth_inside():
 def test_a_narrow_mouth_gets_a_smaller_tongue_not_smaller_teeth():
     """Caricature 3's narrow mouth (../shared/evaldata): its tongue is as wide as the mouth, so
     even the widest parting leaves tongueOut's tongue through the lips' corners (32 crossings).
-    part_lips sizes the tongue alone down until tongueOut clears; the teeth keep the size
+    part_lips sizes the tongue alone down until tongueOut clears, its tip still out past the
+    lower lip; the teeth keep the size
     seat_teeth gave them for the other poses (tongueOut is not among the poses it sized them for)."""
     _data_or_skip()
     pytest.importorskip("mediapipe")
@@ -937,5 +938,6 @@ def test_a_narrow_mouth_gets_a_smaller_tongue_not_smaller_teeth():
     parted, seated = steps["part_lips"], steps.get("seat_teeth", {"poses_crossing": {}})
     assert parted["scale"] == 1.0 and parted["tongue_size"] in TONGUE_SIZES, parted
     assert parted["tongue_crossings_after"] == 0 and parted["skin_crossings_after"] == 0
+    assert parted["tongue_tip_out_mm"] >= 1.0           # still out past the lower lip, not hidden
     assert not any("tongueOut" in label or "viseme_TH" in label for label in seated["poses_crossing"])
     assert "tongueOut" not in _teeth_through_skin(model, avatar)

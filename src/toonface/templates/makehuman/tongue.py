@@ -14,14 +14,16 @@ teeth and the tongue move with the jaw in the parting as in jawOpen, so every mi
 tongueOut (viseme_TH) opens the mouth by its share.  Where even the widest parting leaves the
 tongue crossing (a tongue as wide as a caricature's narrow mouth, through its corners), the
 tongue alone is sized down, the largest of :data:`TONGUE_SIZES` that clears it (the teeth keep
-the size teeth.py's ``seat_teeth`` gave them; this step runs after it).
+the size teeth.py's ``seat_teeth`` gave them; this step runs after it), never so small that its
+tip falls back behind the lower lip (:data:`TIP_OUT_M`: a smaller tongue clears any lips by not
+coming out).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from toonface.geom.intersections import crossings_between, self_intersections, unique_edges
-from toonface.templates.makehuman.lips import visible_faces
+from toonface.templates.makehuman.lips import lip_arcs, visible_faces
 from toonface.templates.makehuman.teeth import scaled_rows
 from toonface.types import FaceModel
 
@@ -34,6 +36,7 @@ REGION_M = 0.03                    # visible skin within this of the tongue (pos
 # where the widest parting leaves a tongue as wide as the mouth through its corners: the tongue's
 # sizes tried, largest first (the teeth keep theirs)
 TONGUE_SIZES = (0.95, 0.9, 0.85, 0.8, 0.75)
+TIP_OUT_M = 0.001      # a sized tongue's tip still reaches this far past the lower lip's inner contour
 
 
 def parting(expressions: dict[str, np.ndarray]) -> np.ndarray:
@@ -93,17 +96,24 @@ def part_lips(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndar
     out = dict(expressions)
     out[SHAPE] = disp.astype(np.asarray(expressions[SHAPE]).dtype)
     size, out_rest = 1.0, rest
-    if left:
-        centre = rest[tongue].mean(axis=0)
+    arcs = lip_arcs(model)
+    if left and arcs is not None:
+        centre, lower = rest[tongue].mean(axis=0), arcs[1]
         for factor in TONGUE_SIZES:
             smaller_rest, smaller = scaled_rows(rest, out, [ids], centre, factor)
-            through = crossings(smaller_rest + np.asarray(smaller[SHAPE], np.float64))[0]
+            posed = smaller_rest + np.asarray(smaller[SHAPE], np.float64)
+            if posed[tongue, 2].max() - posed[lower, 2].max() < TIP_OUT_M:
+                break           # smaller would put the tongue back behind the lips: not tongue out
+            through = crossings(posed)[0]
             if through < left:
                 left, size, out_rest, best_shapes = through, factor, smaller_rest, smaller
             if through == 0:
                 break
         if size < 1.0:
             out = best_shapes
-    return out_rest, out, {"step": "part_lips", "shape": SHAPE, "scale": scale, "tongue_size": size,
-                           "tongue_crossings_before": before, "tongue_crossings_after": left,
-                           "skin_crossings_after": own}
+    record = {"step": "part_lips", "shape": SHAPE, "scale": scale, "tongue_size": size,
+              "tongue_crossings_before": before, "tongue_crossings_after": left, "skin_crossings_after": own}
+    if arcs is not None:
+        posed = out_rest + np.asarray(out[SHAPE], np.float64)
+        record["tongue_tip_out_mm"] = round(float(posed[tongue, 2].max() - posed[arcs[1], 2].max()) * 1e3, 2)
+    return out_rest, out, record
