@@ -141,3 +141,32 @@ def test_crossing_vertices_names_the_oracles_crossings():
     flat, _ = crumpled_sheet(np.random.default_rng(7), 0.0)
     count, ids = crossing_vertices(flat, faces)
     assert count == 0 and len(ids) == 0
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_search_split_in_two_halves_matches_the_oracle(seed, monkeypatch):
+    """A large search started while no other runs is split over two threads (intersections'
+    SPLIT_EDGES): the halves' pairs together are the oracle's, and a second search running at
+    the same time is left whole and finds the same."""
+    import threading
+
+    from toonface.geom import intersections
+
+    verts, faces = crumpled_sheet(np.random.default_rng(20 + seed), 0.35)
+    expected = oracle(verts, faces)
+    monkeypatch.setattr(intersections, "SEARCH_THREADS", 2)
+    monkeypatch.setattr(intersections, "SPLIT_EDGES", 10)       # every search here is "large"
+    calls = []
+    real = intersections.crossing_pairs
+    monkeypatch.setattr(intersections, "crossing_pairs", lambda v, e, *a: calls.append(len(e)) or real(v, e, *a))
+    got = {tuple(map(int, r)) for r in self_intersections(verts, faces)}
+    assert len(calls) == 2 and sum(calls) == len(unique_edges(faces))     # two halves, every edge once
+    assert got == expected and len(expected) > 10
+    results = []
+    threads = [threading.Thread(target=lambda: results.append(
+        {tuple(map(int, r)) for r in self_intersections(verts, faces)})) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert results == [expected] * 4

@@ -43,6 +43,38 @@ def test_sparse_right_hand_side_solves_as_the_dense_one():
     assert np.abs(sparse[0]).max() > 1e-3
 
 
+def test_reduced_operator_gives_the_same_changes_for_many_shapes(monkeypatch):
+    """solve_changes with the system's reduced operator (the fourth vertices eliminated from
+    the right-hand side once: taken from REDUCED_FROM shapes on) solves as the two-step product,
+    up to the translation rounding leaves in the null space."""
+    from toonface.geom import deformation_transfer
+
+    v, f = sphere()
+    rng = np.random.default_rng(5)
+    shapes = []
+    for k in range(10):
+        s = v.copy()
+        near = v @ rng.normal(size=3) > 0.3
+        s[near] += 0.05 * rng.normal(size=(near.sum(), 3))
+        shapes.append(s)
+    shapes = np.stack(shapes)
+    target = v * [1.2, 0.95, 1.05]
+    system = transfer_system(target, f, v)
+    grads = source_gradients(v, shapes, f)
+    monkeypatch.setattr(deformation_transfer, "REDUCED_FROM", 10 ** 9)
+    two_step = system.solve_changes(grads)
+    assert "reduced_operator" not in vars(system)
+    monkeypatch.setattr(deformation_transfer, "REDUCED_FROM", 8)
+    reduced = system.solve_changes(grads)
+    assert "reduced_operator" in vars(system)         # built on first use, kept for the next
+    assert np.abs(two_step).max() > 1e-3
+    # rounding moves each shape along the weakly regularised translation null space (which the
+    # transfer's anchoring removes): the two agree up to one tiny translation per shape
+    diff = reduced - two_step
+    assert np.abs(diff - diff.mean(axis=1, keepdims=True)).max() < 1e-9 * np.abs(two_step).max()
+    assert np.abs(diff).max() < 1e-6 * np.abs(two_step).max()
+
+
 def test_bilaplacian_solver_is_factored_once_per_fixed_set():
     v, f = sphere()
     fixed = np.flatnonzero(v[:, 2] < 0.2)

@@ -19,6 +19,7 @@ from toonface.geom.sparse_solve import factor_spd, solve_columns
 
 # V4 = V1 + (V2 - V1) x (V3 - V1) / sqrt(|(V2 - V1) x (V3 - V1)|)   (Eq. 14)
 REGULARISATION = 1e-8   # weight tying vertices to the target neutral (removes the translation null space)
+REDUCED_FROM = 8        # shapes from which solve_changes builds the system's reduced operator once
 
 
 def fourth_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -75,6 +76,15 @@ class TransferSystem:
         x = solve_columns(self.lu, reduced)
         return x.reshape(n, k, 3).transpose(1, 0, 2)
 
+    @cached_property
+    def reduced_operator(self) -> sp.csr_matrix:
+        """(n, 3f) ``A_v^T - N_v4 N_44^-1 A_4^T``: the right-hand side ``A^T b`` with the fourth
+        vertices eliminated in one sparse product, for a system solved for many shapes (the
+        (n + f, 3k) intermediate and the coupling product are not built per call)."""
+        n = self.n_vertices
+        at = self.matrix.T.tocsr()
+        return (at[:n] - self.coupling @ sp.diags(self.inv_diag4) @ at[n:]).tocsr()
+
     def solve_changes(self, gradients: "SourceGradients") -> np.ndarray:
         """(k, n, 3) displacements of the target's vertices from its rest (aligned frame) for
         source gradients that differ from the identity on ``gradients.triangles`` only.  The
@@ -87,8 +97,11 @@ class TransferSystem:
         out = np.zeros((k, n, 3))
         if len(moving) == 0:
             return out
-        rhs = (self.matrix.T @ gradients.change).toarray()
-        reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
+        if len(moving) >= REDUCED_FROM:
+            reduced = (self.reduced_operator @ gradients.change).toarray()
+        else:
+            rhs = (self.matrix.T @ gradients.change).toarray()
+            reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
         x = solve_columns(self.lu, reduced)
         out[moving] = x.reshape(n, len(moving), 3).transpose(1, 0, 2)   # shapes that move nothing stay 0
         return out

@@ -8,6 +8,10 @@ segment test is Moller-Trumbore.
 """
 from __future__ import annotations
 
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -29,6 +33,47 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
 
 
 NO_MASK = np.zeros(0, np.bool_)
+SEARCH_THREADS = max(1, min(2, os.cpu_count() or 1))
+# a search of more edges than this, started while no other search runs, is split in two halves
+# searched side by side (the compiled search lets go of the GIL); searches already running side
+# by side (the rig's shapes two at a time) are left whole
+SPLIT_EDGES = 4000
+_RUNNING = [0]
+_LOCK = threading.Lock()
+_HELPER: list[ThreadPoolExecutor | None] = [None]
+
+
+def _forget_helper() -> None:
+    """A forked child has none of the parent's threads: it starts its own helper when it needs one."""
+    global _LOCK
+    _LOCK = threading.Lock()
+    _RUNNING[0] = 0
+    _HELPER[0] = None
+
+
+os.register_at_fork(after_in_child=_forget_helper)
+
+
+def _pairs(v: np.ndarray, edges: np.ndarray, f: np.ndarray, size: float, mask: np.ndarray) -> np.ndarray:
+    """``crossing_pairs`` keys of ``edges`` against ``f``: in two halves side by side (a helper
+    thread and this one) when the search is large and no other search is running, else whole.
+    The same keys either way (each edge's pairs are found by its own walk of the grid)."""
+    with _LOCK:
+        alone = _RUNNING[0] == 0
+        _RUNNING[0] += 1
+        if alone and SEARCH_THREADS > 1 and len(edges) > SPLIT_EDGES and _HELPER[0] is None:
+            _HELPER[0] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="toonface-search")
+        helper = _HELPER[0]
+    try:
+        if not alone or SEARCH_THREADS < 2 or len(edges) <= SPLIT_EDGES:
+            return crossing_pairs(v, edges, f, size, mask)
+        half = len(edges) // 2
+        second = helper.submit(crossing_pairs, v, np.ascontiguousarray(edges[half:]), f, size, mask)
+        first = crossing_pairs(v, np.ascontiguousarray(edges[:half]), f, size, mask)
+        return np.concatenate([first, second.result() + half * len(f)])
+    finally:
+        with _LOCK:
+            _RUNNING[0] -= 1
 
 
 def _crossings(v: np.ndarray, edges: np.ndarray, f: np.ndarray, moving: np.ndarray | None = None) -> np.ndarray:
@@ -42,8 +87,7 @@ def _crossings(v: np.ndarray, edges: np.ndarray, f: np.ndarray, moving: np.ndarr
     # cells one and a half typical edges wide: few triangles per cell; long edges span more
     size = max(1.5 * float(np.median(lengths)), 1e-9)
     mask = NO_MASK if moving is None else np.ascontiguousarray(moving, np.bool_)
-    key = np.unique(crossing_pairs(v, np.ascontiguousarray(edges, np.int64), np.ascontiguousarray(f, np.int64),
-                                   size, mask))
+    key = np.unique(_pairs(v, np.ascontiguousarray(edges, np.int64), np.ascontiguousarray(f, np.int64), size, mask))
     return np.column_stack([key // len(f), key % len(f)])
 
 

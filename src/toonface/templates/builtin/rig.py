@@ -105,6 +105,7 @@ def shape_corrections(step: str, before: Mapping[str, np.ndarray], after: Mappin
 
 _TEMPLATE_SHAPES: OrderedDict = OrderedDict()    # cache key -> the template's shapes (last few templates)
 _GRADIENTS: OrderedDict = OrderedDict()          # the template side of the transfer, per set of shapes
+_MASKS: OrderedDict = OrderedDict()              # locality_masks of the template's own shapes
 
 
 def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
@@ -183,8 +184,9 @@ def unfold_shapes(model: FaceModel, rest: np.ndarray, shapes: Mapping[str, np.nd
     """``shapes`` with those in ``names`` unfolded (``unfold``, each on its own: two at a time);
     the others as they are."""
     _adjacency_cached(model)     # built here, once, not by two threads at once
+    valid = sizeable_triangles(normals)
     with ThreadPoolExecutor(max_workers=2) as pool:
-        done = dict(zip(names, pool.map(lambda n: unfold(model, rest, shapes[n], normals), names)))
+        done = dict(zip(names, pool.map(lambda n: unfold(model, rest, shapes[n], normals, valid), names)))
     return {n: done.get(n, d) for n, d in shapes.items()}
 
 
@@ -196,21 +198,30 @@ UNFOLD_EXEMPT = ("mouthClose", "mouthRollLower", "mouthRollUpper")
 UNFOLD_ROUNDS = 30
 
 
+def sizeable_triangles(rest_normals: np.ndarray) -> np.ndarray:
+    """(f,) bool: triangles of at least a tenth of the median area (``rest_normals``: their
+    unnormalised normals); a sliver's normal means nothing, so its turning over is not a fold."""
+    area = np.linalg.norm(rest_normals, axis=1)
+    return area > 0.1 * np.median(area)
+
+
 def flipped_triangles(rest: np.ndarray, posed: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Triangles whose normal turned over from ``rest`` to ``posed`` (slivers under a tenth of
     the median area are ignored: their normals mean nothing)."""
     e1, e2 = rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]]
     n0 = np.cross(e1, e2)
     n1 = np.cross(posed[faces[:, 1]] - posed[faces[:, 0]], posed[faces[:, 2]] - posed[faces[:, 0]])
-    area = np.linalg.norm(n0, axis=1)
-    return np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & (area > 0.1 * np.median(area)))
+    return np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & sizeable_triangles(n0))
 
 
-def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: np.ndarray | None = None) -> np.ndarray:
+def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: np.ndarray | None = None,
+           sizeable: np.ndarray | None = None) -> np.ndarray:
     """Smooth a shape's displacement where it folds triangles over (eye corners of extreme
     drawn eyes, mostly): the folded triangles' vertices and their neighbours that the shape
     moves take the mean displacement of their neighbours, round after round, until nothing is
-    folded (or ``UNFOLD_ROUNDS`` pass).  Only the triangles the shape moves are checked."""
+    folded (or ``UNFOLD_ROUNDS`` pass).  Only the triangles the shape moves are checked.
+    ``rest_normals`` and ``sizeable`` (``sizeable_triangles`` of them), when the caller has them
+    for many shapes."""
     moved = np.any(disp != 0, axis=1)
     tri = np.flatnonzero(moved[model.faces].any(axis=1))
     if len(tri) == 0:
@@ -219,9 +230,10 @@ def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: n
     if rest_normals is None:
         rest_normals = np.cross(rest[model.faces[:, 1]] - rest[model.faces[:, 0]],
                                 rest[model.faces[:, 2]] - rest[model.faces[:, 0]])
-    area = np.linalg.norm(rest_normals, axis=1)
+    if sizeable is None:
+        sizeable = sizeable_triangles(rest_normals)
     n0 = np.ascontiguousarray(rest_normals[tri])
-    valid = area[tri] > 0.1 * np.median(area)
+    valid = sizeable[tri]
 
     def folded(d):
         return turned_over(n0, valid, np.ascontiguousarray(rest + d), faces)
@@ -251,11 +263,24 @@ def locality_masks(model: FaceModel, template_shapes: list[np.ndarray]) -> np.nd
     template's support grown by ``LOCAL_RINGS[0]`` vertex rings, fading to 0 over
     ``LOCAL_RINGS[1]`` more (geom.laplacian.ring_weights; a shape that moves everything keeps
     everything, one that moves nothing keeps nothing).  The least-squares transfer spreads
-    sub-millimetre drift over the whole face otherwise."""
+    sub-millimetre drift over the whole face otherwise.  The template's own (read-only) shapes'
+    masks are computed once per process."""
     if not template_shapes:
         return np.zeros((0, len(model.vertices)))
+    key = (id(model.faces),) + tuple(id(d) for d in template_shapes)
+    hit = _MASKS.get(key)
+    if hit is not None:
+        return hit[1]
     support = np.stack([np.any(d != 0, axis=1) for d in template_shapes], axis=1)     # (n, k)
-    return ring_weights(_adjacency_cached(model), support, *LOCAL_RINGS).T
+    masks = ring_weights(_adjacency_cached(model), support, *LOCAL_RINGS).T
+    masks.setflags(write=False)
+    if all(not d.flags.writeable for d in template_shapes):
+        # the template's own read-only shapes (template_expressions): the same masks for every
+        # face; the arrays are kept with the entry, so their ids cannot be reused while it lives
+        _MASKS[key] = ((model.faces, list(template_shapes)), masks)
+        while len(_MASKS) > 2:
+            _MASKS.popitem(last=False)
+    return masks
 
 
 LIP_ORDER_EXEMPT = UNFOLD_EXEMPT + ("_detected",)
