@@ -154,7 +154,7 @@ class SourceGradients:
         return np.array([k for k, tri in enumerate(self.triangles) if len(tri)], dtype=np.int64)
 
     @cached_property
-    def change(self) -> sp.csc_matrix:
+    def change(self) -> sp.csr_matrix:
         """(3f, 3m) sparse ``b - b_I`` of the moving shapes: row (triangle j, column c), column
         (shape, coordinate d) holds ``Q_j[d, c] - I[d, c]``; built once (template side)."""
         rows, cols, vals = [], [], []
@@ -166,8 +166,9 @@ class SourceGradients:
             cols.append(np.broadcast_to(3 * s + d[None], (len(tri), 3, 3)).ravel())   # column (shape, d)
             vals.append(delta.transpose(0, 2, 1).ravel())                  # Q_j[d, c] at [(c, d)]
         if not rows:
-            return sp.csc_matrix((3 * self.n_faces, 0))
-        return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            return sp.csr_matrix((3 * self.n_faces, 0))
+        # rows-major: the product with the system's reduced operator (csr) takes it as it is
+        return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                              shape=(3 * self.n_faces, 3 * len(self.moving)))
 
     def dense(self) -> np.ndarray:
