@@ -19,6 +19,8 @@ was not rigid, scaled alike, so a factor of 1 changes nothing.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from toonface.geom.intersections import crossings_between, unique_edges
@@ -114,34 +116,39 @@ def seat_teeth(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.nda
     crossed before."""
     rest = np.asarray(rest, dtype=np.float64)
     search = RigidSearch(model, rest)
-    rows, crossings = search.rows, search.count
+    rows = search.rows
     if not rows:
         return rest, expressions, None
     poses = [(label, mix) for label, mix in poses if not set(mix) & set(TONGUE_THROUGH_LIPS)]
     centre = rest[search.rigid].mean(axis=0)
 
-    before = {label: crossings(rest, expressions, mix) for label, mix in poses}
-    crossing = [(label, mix) for label, mix in poses if before[label]]
-    if not crossing:
-        return rest, expressions, None
-    best_before = sum(before.values())
-    best = (best_before, 1.0, rest, expressions)
-    for scale in SCALES[1:]:
-        v, shapes = scaled_rows(rest, expressions, rows, centre, scale)
-        left = sum(crossings(v, shapes, mix) for _, mix in crossing)
-        if left == 0:      # the poses that crossed are clear: every pose is checked
-            left = sum(crossings(v, shapes, mix) for _, mix in poses)
-        if left < best[0]:
-            best = (left, scale, v, shapes)
-        if left == 0:
-            break
-    left, scale, v, shapes = best
-    if scale == 1.0:
-        return rest, expressions, None
-    if left:               # no factor cleared them: the best one, counted over every pose
-        left = sum(crossings(v, shapes, mix) for _, mix in poses)
-        if left >= best_before:
+    with ThreadPoolExecutor(max_workers=2) as pool:       # the search lets go of the GIL
+        def counts(v: np.ndarray, shapes: dict[str, np.ndarray], which) -> list[int]:
+            """Each pose of ``which``'s crossings on ``v``, two poses at a time."""
+            return list(pool.map(lambda mix: search.count(v, shapes, mix), [mix for _, mix in which]))
+
+        before = dict(zip([label for label, _ in poses], counts(rest, expressions, poses)))
+        crossing = [(label, mix) for label, mix in poses if before[label]]
+        if not crossing:
             return rest, expressions, None
+        best_before = sum(before.values())
+        best = (best_before, 1.0, rest, expressions)
+        for scale in SCALES[1:]:
+            v, shapes = scaled_rows(rest, expressions, rows, centre, scale)
+            left = sum(counts(v, shapes, crossing))
+            if left == 0:      # the poses that crossed are clear: every pose is checked
+                left = sum(counts(v, shapes, poses))
+            if left < best[0]:
+                best = (left, scale, v, shapes)
+            if left == 0:
+                break
+        left, scale, v, shapes = best
+        if scale == 1.0:
+            return rest, expressions, None
+        if left:               # no factor cleared them: the best one, counted over every pose
+            left = sum(counts(v, shapes, poses))
+            if left >= best_before:
+                return rest, expressions, None
     return v, shapes, {"step": "seat_teeth", "scale": scale, "crossings_before": best_before,
                        "crossings_after": left, "poses_crossing": {k: n for k, n in before.items() if n}}
 
