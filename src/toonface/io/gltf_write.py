@@ -40,6 +40,7 @@ Everything lives in the single binary chunk (textures as PNG), every bufferView 
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -277,12 +278,18 @@ def _add_morph_targets(
     base = np.asarray(vertices, dtype=np.float64)
     posed = PosedNormals(base, faces, weld)          # each shape's normals recomputed where it moves
     for name, disp in expressions.items():
-        disp = np.asarray(disp, dtype=np.float64)
-        if disp.shape != base.shape:
-            raise ValueError(f"expression {name!r}: displacement shape {disp.shape} != vertices {base.shape}")
-        dpos = disp.astype(np.float32)
-        dnrm = (posed.posed(disp) - normals).astype(np.float32)
+        if np.shape(disp) != base.shape:
+            raise ValueError(f"expression {name!r}: displacement shape {np.shape(disp)} != vertices {base.shape}")
+
+    def normal_delta(disp: np.ndarray) -> np.ndarray:
+        dnrm = (posed.posed(np.asarray(disp, dtype=np.float64)) - normals).astype(np.float32)
         dnrm[np.abs(dnrm) < _NORMAL_DELTA_EPS] = 0.0
+        return dnrm
+
+    with ThreadPoolExecutor(max_workers=2) as pool:    # numpy lets go of the GIL in the big products
+        deltas = list(pool.map(normal_delta, expressions.values()))
+    for (name, disp), dnrm in zip(expressions.items(), deltas):
+        dpos = np.asarray(disp, dtype=np.float64).astype(np.float32)
         prim.targets.append(
             gl.Attributes(
                 POSITION=b.delta_accessor(dpos, np.any(dpos != 0, axis=1), bounds=True),
