@@ -774,14 +774,16 @@ def _rigid_through_skin(model, rest, shapes, poses) -> dict[str, int]:
 
 
 def _teeth_through_skin(model, avatar) -> dict[str, int]:
-    """The poses settle_mixes checks (tongueOut and viseme_TH among them) in which the avatar's
-    teeth or tongue pass through its visible skin, with their counts (empty: none)."""
+    """The poses settle_mixes checks (tongueOut and viseme_TH among them), and tongueOut with the
+    jaw half open as ARKit tracks it, in which the avatar's teeth or tongue pass through its
+    visible skin, with their counts (empty: none)."""
     from toonface.templates.makehuman.contacts import pose_list
 
     n = len(model.vertices)
     shapes = {k: np.asarray(d[:n], np.float64) for k, d in avatar.expressions.items()}
     poses = [(label, mix) for label, mix, _ in pose_list(shapes)]
     assert ("tongueOut", {"tongueOut": 1.0}) in poses
+    poses.append(("tongueOut+jawOpen", {"tongueOut": 1.0, "jawOpen": 0.5}))   # ARKit's tongue out: the jaw open too
     through = _rigid_through_skin(model, np.asarray(avatar.vertices[:n], np.float64), shapes, poses)
     return {label: c for label, c in through.items() if c}
 
