@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from toonface.templates.makehuman.contacts import RIGID_PARTS as MAKEHUMAN_RIGID
 from toonface.templates.makehuman.lips import INTERIOR_PARTS as MAKEHUMAN_INTERIOR
 
 REPO = Path(__file__).resolve().parents[1]
@@ -74,7 +75,7 @@ def interior(template: str, model, n: int) -> np.ndarray:
 
 # the parts that move as wholes (the teeth, the tongue): their crossings with the visible surface
 # are printed apart with --shapes (the tongue through the lips shows; they count as interior too)
-RIGID_PARTS = {"builtin": (), "makehuman": ("teeth", "gums_tongue")}
+RIGID_PARTS = {"builtin": (), "makehuman": MAKEHUMAN_RIGID}
 
 
 def rigid(template: str, model, n: int) -> np.ndarray:

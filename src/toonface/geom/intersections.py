@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.sparse as sp
 
 from toonface.geom.crossing_search import crossing_pairs, rows_in_box
 from toonface.geom.laplacian import adjacency, solve_with_fixed
+from toonface.geom.threads import CORES, worker_pool
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
@@ -33,42 +33,38 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
 
 
 NO_MASK = np.zeros(0, np.bool_)
-SEARCH_THREADS = max(1, min(2, os.cpu_count() or 1))
+SEARCH_THREADS = CORES
 # a search of more edges than this, started while no other search runs, is split in two halves
 # searched side by side (the compiled search lets go of the GIL); searches already running side
 # by side (the rig's shapes two at a time) are left whole
 SPLIT_EDGES = 4000
-_RUNNING = [0]
+_RUNNING = [0]         # searches in progress in this process
 _LOCK = threading.Lock()
-_HELPER: list[ThreadPoolExecutor | None] = [None]
 
 
-def _forget_helper() -> None:
-    """A forked child has none of the parent's threads: it starts its own helper when it needs one."""
+def _forget_running() -> None:
+    """A forked child has none of the parent's threads, so none of its searches is running."""
     global _LOCK
     _LOCK = threading.Lock()
     _RUNNING[0] = 0
-    _HELPER[0] = None
 
 
-os.register_at_fork(after_in_child=_forget_helper)
+os.register_at_fork(after_in_child=_forget_running)
 
 
 def _pairs(v: np.ndarray, edges: np.ndarray, f: np.ndarray, size: float, mask: np.ndarray) -> np.ndarray:
-    """``crossing_pairs`` keys of ``edges`` against ``f``: in two halves side by side (a helper
-    thread and this one) when the search is large and no other search is running, else whole.
-    The same keys either way (each edge's pairs are found by its own walk of the grid)."""
+    """``crossing_pairs`` keys of ``edges`` against ``f``: in two halves side by side (one in
+    geom.threads' pool, one in this thread) when the search is large and no other search is
+    running, else whole.  The same keys either way (each edge's pairs are found by its own walk
+    of the grid)."""
     with _LOCK:
         alone = _RUNNING[0] == 0
         _RUNNING[0] += 1
-        if alone and SEARCH_THREADS > 1 and len(edges) > SPLIT_EDGES and _HELPER[0] is None:
-            _HELPER[0] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="toonface-search")
-        helper = _HELPER[0]
     try:
         if not alone or SEARCH_THREADS < 2 or len(edges) <= SPLIT_EDGES:
             return crossing_pairs(v, edges, f, size, mask)
         half = len(edges) // 2
-        second = helper.submit(crossing_pairs, v, np.ascontiguousarray(edges[half:]), f, size, mask)
+        second = worker_pool().submit(crossing_pairs, v, np.ascontiguousarray(edges[half:]), f, size, mask)
         first = crossing_pairs(v, np.ascontiguousarray(edges[:half]), f, size, mask)
         return np.concatenate([first, second.result() + half * len(f)])
     finally:

@@ -3,53 +3,30 @@
 Every factorisation in the geometry (deformation transfer, the bi-Laplacian fills, the spatial
 fields) is a SciPy ``SuperLU`` object, factored once and solved for many columns: a transfer's
 52 shapes times 3 coordinates, a lip fill's shapes.  ``SuperLU.solve`` lets go of the GIL, so
-the columns are split over the machine's cores in threads (on the 2-core machine a transfer's
+the columns are split over the machine's cores in threads (geom/threads.py's pool; on the 2-core machine a transfer's
 132 columns solved in two halves took 26 ms against 61 ms in one call).  BLAS stays at one
 thread meanwhile: SuperLU's triangular solves ran 4-10x slower with two OpenBLAS threads on a
 2-core machine that had other work.
 """
 from __future__ import annotations
 
-import os
-import threading
-from concurrent.futures import ThreadPoolExecutor
+from functools import lru_cache
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from threadpoolctl import ThreadpoolController
 
-SOLVE_THREADS = max(1, min(2, os.cpu_count() or 1))
+from toonface.geom.threads import CORES, worker_pool
+
+SOLVE_THREADS = CORES
 COLUMNS_PER_THREAD = 6     # fewer columns than this per thread are solved in one call
 
-_POOL: ThreadPoolExecutor | None = None
-_POOL_LOCK = threading.Lock()
-_BLAS: ThreadpoolController | None = None    # found once: threadpool_limits looks the libraries up per call (0.7 ms)
 
-
-def _forget_pool() -> None:
-    """A forked child has none of the parent's threads: it starts its own pool when it needs one."""
-    global _POOL, _POOL_LOCK
-    _POOL, _POOL_LOCK = None, threading.Lock()
-
-
-os.register_at_fork(after_in_child=_forget_pool)
-
-
-def _pool() -> ThreadPoolExecutor:
-    global _POOL
-    with _POOL_LOCK:
-        if _POOL is None:
-            _POOL = ThreadPoolExecutor(max_workers=SOLVE_THREADS, thread_name_prefix="toonface-solve")
-        return _POOL
-
-
+@lru_cache(maxsize=1)
 def _blas() -> ThreadpoolController:
-    global _BLAS
-    with _POOL_LOCK:
-        if _BLAS is None:
-            _BLAS = ThreadpoolController()
-        return _BLAS
+    """Found once: threadpool_limits looks the libraries up per call (0.7 ms)."""
+    return ThreadpoolController()
 
 
 def factor_spd(matrix: sp.spmatrix):
@@ -71,5 +48,5 @@ def solve_columns(lu, rhs: np.ndarray) -> np.ndarray:
         if b.ndim == 1 or SOLVE_THREADS < 2 or b.shape[1] < SOLVE_THREADS * COLUMNS_PER_THREAD:
             return np.asarray(lu.solve(np.asfortranarray(b)))
         blocks = np.array_split(np.arange(b.shape[1]), SOLVE_THREADS)
-        parts = list(_pool().map(lambda cols: lu.solve(np.asfortranarray(b[:, cols])), blocks))
+        parts = list(worker_pool().map(lambda cols: lu.solve(np.asfortranarray(b[:, cols])), blocks))
     return np.hstack(parts)

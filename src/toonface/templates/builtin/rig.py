@@ -108,6 +108,16 @@ _GRADIENTS: OrderedDict = OrderedDict()          # the template side of the tran
 _MASKS: OrderedDict = OrderedDict()              # locality_masks of the template's own shapes
 
 
+def _remember(cache: OrderedDict, key: tuple, arrays: list, value):
+    """``value`` kept in ``cache`` under ``key``, a key made of the ids of ``arrays``: the arrays
+    are kept with the entry, so their ids cannot be reused while it lives; the two newest
+    entries stay."""
+    cache[key] = (arrays, value)
+    while len(cache) > 2:
+        cache.popitem(last=False)
+    return value
+
+
 def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
     """The template's own shapes: ICT's sculpted ones, or the built-in's authored ones (cached
     on disk, and in this process once read: the same read-only arrays every call)."""
@@ -149,11 +159,7 @@ def template_gradients(model: FaceModel, shapes: Mapping[str, np.ndarray]) -> So
     if hit is not None:
         return hit[1]
     grads = source_gradients(model.vertices, np.stack([model.vertices + shapes[n] for n in names]), model.faces)
-    # the arrays are kept with the entry, so their ids cannot be reused while it lives
-    _GRADIENTS[key] = ((model.vertices, model.faces, [shapes[n] for n in names]), grads)
-    while len(_GRADIENTS) > 2:
-        _GRADIENTS.popitem(last=False)
-    return grads
+    return _remember(_GRADIENTS, key, [model.vertices, model.faces] + [shapes[n] for n in names], grads)
 
 
 def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[str, np.ndarray],
@@ -275,11 +281,8 @@ def locality_masks(model: FaceModel, template_shapes: list[np.ndarray]) -> np.nd
     masks = ring_weights(_adjacency_cached(model), support, *LOCAL_RINGS).T
     masks.setflags(write=False)
     if all(not d.flags.writeable for d in template_shapes):
-        # the template's own read-only shapes (template_expressions): the same masks for every
-        # face; the arrays are kept with the entry, so their ids cannot be reused while it lives
-        _MASKS[key] = ((model.faces, list(template_shapes)), masks)
-        while len(_MASKS) > 2:
-            _MASKS.popitem(last=False)
+        # the template's own read-only shapes (template_expressions): the same masks for every face
+        _remember(_MASKS, key, [model.faces] + list(template_shapes), masks)
     return masks
 
 

@@ -77,11 +77,14 @@ def scaled_rows(rest: np.ndarray, expressions: dict[str, np.ndarray], rows: list
 class RigidSearch:
     """The rigid parts' rows (vertex ids with their welded representatives: a seam's copies move
     alike) and the search of their triangles against the visible skin within :data:`REGION_M`
-    of them at ``rest`` (``geom.intersections.crossings_between``), built once per head."""
+    of them at ``rest`` (``geom.intersections.crossings_between``), built once per head.
+    ``parts``: the rows searched (default :data:`ROWS`); ``around``: where they are when the
+    skin about them is chosen (default ``rest``; the skin's own positions are ``rest``'s)."""
 
-    def __init__(self, model: FaceModel, rest: np.ndarray):
+    def __init__(self, model: FaceModel, rest: np.ndarray, parts: tuple[str, ...] = ROWS,
+                 around: np.ndarray | None = None):
         weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
-        self.names = [p for p in ROWS if p in model.parts]
+        self.names = [p for p in parts if p in model.parts]
         self.rows = [np.unique(np.concatenate([model.parts[p], weld[model.parts[p]]])) for p in self.names]
         self.rigid = np.zeros(len(rest), bool)
         if self.rows:
@@ -90,7 +93,8 @@ class RigidSearch:
         self.hard = hard[self.rigid[hard].all(axis=1)]
         skin = visible_faces(model)
         if self.rows:
-            lo, hi = rest[self.rigid].min(axis=0) - REGION_M, rest[self.rigid].max(axis=0) + REGION_M
+            at = rest if around is None else around
+            lo, hi = at[self.rigid].min(axis=0) - REGION_M, at[self.rigid].max(axis=0) + REGION_M
             near = ((rest >= lo) & (rest <= hi)).all(axis=1) & ~self.rigid
             skin = skin[near[skin].all(axis=1)]
         self.skin = skin
@@ -151,7 +155,6 @@ def seat_teeth(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.nda
                 return rest, expressions, None
     return v, shapes, {"step": "seat_teeth", "scale": scale, "crossings_before": best_before,
                        "crossings_after": left, "poses_crossing": {k: n for k, n in before.items() if n}}
-
 
 
 def retreat_teeth(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndarray], poses

@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from toonface.geom.intersections import crossings_between, self_intersections, unique_edges
-from toonface.templates.makehuman.lips import lip_arcs, visible_faces
-from toonface.templates.makehuman.teeth import scaled_rows
+from toonface.geom.intersections import self_intersections
+from toonface.templates.makehuman.lips import lip_arcs
+from toonface.templates.makehuman.teeth import RigidSearch, scaled_rows
 from toonface.types import FaceModel
 
 SHAPE = "tongueOut"
@@ -32,7 +32,6 @@ TONGUE = "gums_tongue"             # the tongue's part (named for its texture is
 # the lips' parting added to tongueOut at factor 1: the lower lip down, the jaw half open
 PARTING = {"mouthLowerDownLeft": 1.0, "mouthLowerDownRight": 1.0, "jawOpen": 0.5}
 SCALES = (0.25, 0.5, 0.75, 1.0)    # the factors tried, smallest first
-REGION_M = 0.03                    # visible skin within this of the tongue (posed) is searched
 # where the widest parting leaves a tongue as wide as the mouth through its corners: the tongue's
 # sizes tried, largest first (the teeth keep theirs)
 TONGUE_SIZES = (0.95, 0.9, 0.85, 0.8, 0.75)
@@ -55,27 +54,17 @@ def part_lips(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndar
     after."""
     if SHAPE not in expressions or TONGUE not in model.parts or any(n not in expressions for n in PARTING):
         return rest, expressions, None
-    weld = model.weld if model.weld is not None else np.arange(len(model.vertices))
     rest = np.asarray(rest, dtype=np.float64)
     shape = np.asarray(expressions[SHAPE], np.float64)
-    ids = np.unique(np.concatenate([model.parts[TONGUE], weld[model.parts[TONGUE]]]))
-    tongue = np.zeros(len(rest), bool)
-    tongue[ids] = True
-    tongue_faces = weld[model.faces]
-    tongue_faces = tongue_faces[tongue[tongue_faces].all(axis=1)]
     posed = rest + shape
-    lo, hi = posed[tongue].min(axis=0) - REGION_M, posed[tongue].max(axis=0) + REGION_M
-    near = ((rest >= lo) & (rest <= hi)).all(axis=1) & ~tongue
-    skin = visible_faces(model)
-    skin = skin[near[skin].all(axis=1)]
-    tongue_edges, skin_edges = unique_edges(tongue_faces), unique_edges(skin)
+    search = RigidSearch(model, rest, parts=(TONGUE,), around=posed)     # the skin about the tongue out
+    ids, tongue, skin = search.rows[0], search.rigid, search.skin
 
-    def crossings(v: np.ndarray) -> tuple[int, int]:
-        """(the tongue through the skin, the skin through itself) on the posed vertices ``v``."""
-        through = len(crossings_between(v, tongue_edges, tongue_faces, skin_edges, skin)[0])
-        return through, len(self_intersections(v, skin))
+    def through(v: np.ndarray) -> int:
+        """The tongue's crossings with the visible skin on the posed vertices ``v``."""
+        return len(search.crossings(v)[0])
 
-    before = crossings(posed)[0]
+    before = through(posed)
     if not before:
         return rest, expressions, None
     still = len(self_intersections(rest, skin))     # the rest head's own, if any: no parting adds to them
@@ -83,12 +72,13 @@ def part_lips(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndar
     best = (before, None, shape, 0)
     for scale in SCALES:
         disp = shape + scale * opening
-        through, own = crossings(rest + disp)
+        own = len(self_intersections(rest + disp, skin))
         if own > still:
             continue            # the parting crossed the skin through itself: not this factor
-        if through < best[0]:
-            best = (through, scale, disp, own)
-        if through == 0:
+        left = through(rest + disp)
+        if left < best[0]:
+            best = (left, scale, disp, own)
+        if left == 0:
             break
     left, scale, disp, own = best
     if scale is None:
@@ -104,10 +94,10 @@ def part_lips(model: FaceModel, rest: np.ndarray, expressions: dict[str, np.ndar
             posed = smaller_rest + np.asarray(smaller[SHAPE], np.float64)
             if posed[tongue, 2].max() - posed[lower, 2].max() < TIP_OUT_M:
                 break           # smaller would put the tongue back behind the lips: not tongue out
-            through = crossings(posed)[0]
-            if through < left:
-                left, size, out_rest, best_shapes = through, factor, smaller_rest, smaller
-            if through == 0:
+            crossing = through(posed)
+            if crossing < left:
+                left, size, out_rest, best_shapes = crossing, factor, smaller_rest, smaller
+            if crossing == 0:
                 break
         if size < 1.0:
             out = best_shapes
