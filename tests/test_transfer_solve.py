@@ -1,9 +1,18 @@
 """The rig's shared solves: the deformation transfer's sparse right-hand side against the
 dense one, and the topology cache's factorisations (built once, right answers)."""
 import numpy as np
+import scipy.sparse as sp
 import trimesh
 
-from toonface.geom.deformation_transfer import source_gradients, transfer_system
+from toonface.geom.deformation_transfer import (
+    REGULARISATION,
+    corner_maps,
+    gradient_operator,
+    schur_matrix,
+    source_gradients,
+    transfer_system,
+    triangle_terms,
+)
 from toonface.geom.folds import turned_over
 from toonface.geom.laplacian import (
     cached_bilaplacian,
@@ -43,12 +52,11 @@ def test_sparse_right_hand_side_solves_as_the_dense_one():
     assert np.abs(sparse[0]).max() > 1e-3
 
 
-def test_reduced_operator_gives_the_same_changes_for_many_shapes(monkeypatch):
-    """solve_changes with the system's reduced operator (the fourth vertices eliminated from
-    the right-hand side once: taken from REDUCED_FROM shapes on) solves as the two-step product,
-    up to the translation rounding leaves in the null space."""
-    from toonface.geom import deformation_transfer
-
+def test_triangle_by_triangle_right_hand_side_is_the_sparse_product():
+    """solve_changes' right-hand side (``reduced_rhs``: each moved triangle's block added on its
+    three vertices) equals the two-step sparse product ``A^T (b - b_I)`` with the fourth
+    vertices eliminated through the coupling block, for ten local shapes and one that moves
+    nothing."""
     v, f = sphere()
     rng = np.random.default_rng(5)
     shapes = []
@@ -57,22 +65,20 @@ def test_reduced_operator_gives_the_same_changes_for_many_shapes(monkeypatch):
         near = v @ rng.normal(size=3) > 0.3
         s[near] += 0.05 * rng.normal(size=(near.sum(), 3))
         shapes.append(s)
+    shapes.append(v.copy())
     shapes = np.stack(shapes)
     target = v * [1.2, 0.95, 1.05]
     system = transfer_system(target, f, v)
     grads = source_gradients(v, shapes, f)
-    monkeypatch.setattr(deformation_transfer, "REDUCED_FROM", 10 ** 9)
-    two_step = system.solve_changes(grads)
-    assert "reduced_operator" not in vars(system)
-    monkeypatch.setattr(deformation_transfer, "REDUCED_FROM", 8)
-    reduced = system.solve_changes(grads)
-    assert "reduced_operator" in vars(system)         # built on first use, kept for the next
-    assert np.abs(two_step).max() > 1e-3
-    # rounding moves each shape along the weakly regularised translation null space (which the
-    # transfer's anchoring removes): the two agree up to one tiny translation per shape
-    diff = reduced - two_step
-    assert np.abs(diff - diff.mean(axis=1, keepdims=True)).max() < 1e-9 * np.abs(two_step).max()
-    assert np.abs(diff).max() < 1e-6 * np.abs(two_step).max()
+    assert list(grads.moving) == list(range(10))
+    n = len(v)
+    rhs = (system.matrix.T @ grads.change).toarray()
+    two_step = rhs[:n] - system.coupling @ (system.inv_diag4[:, None] * rhs[n:])
+    blockwise = system.reduced_rhs(grads)
+    assert blockwise.shape == two_step.shape and np.abs(two_step).max() > 1.0
+    assert np.abs(blockwise - two_step).max() < 1e-10 * np.abs(two_step).max()
+    changes = system.solve_changes(grads)
+    assert np.abs(changes[10]).max() == 0 and np.abs(changes[:10]).max() > 1e-3
 
 
 def test_bilaplacian_solver_is_factored_once_per_fixed_set():
@@ -100,3 +106,34 @@ def test_turned_over_matches_numpy():
     want = np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & valid)
     assert len(want) > 5
     assert np.array_equal(turned_over(n0, valid, posed, f), want)
+
+
+def test_triangle_by_triangle_assembly_is_the_normal_equations():
+    """transfer_system assembles the Schur complement and the reduced operator per triangle on
+    a cached pattern: they equal the products of the gradient operator A built whole
+    (A^T A + eps I with the fourth vertices eliminated), on a squashed target."""
+    v, f = sphere()
+    target = v * [1.3, 0.9, 1.1] + np.random.default_rng(1).normal(scale=0.02, size=v.shape)
+    n = len(v)
+    a = gradient_operator(target, f)
+    normal = (a.T @ a + REGULARISATION * sp.identity(n + len(f))).tocsr()
+    n_v4, inv4 = normal[:n, n:], 1.0 / normal[n:, n:].diagonal()
+    schur = (normal[:n, :n] - n_v4 @ sp.diags(inv4) @ n_v4.T).toarray()
+    at = a.T.tocsr()
+    reduced = (at[:n] - n_v4 @ sp.diags(inv4) @ at[n:]).toarray()
+    blocks, reduced_blocks, inv4_t = triangle_terms(corner_maps(target, f))
+    scale = np.abs(schur).max()
+    assert np.abs(schur_matrix(blocks, f, n).toarray() - schur).max() < 1e-12 * scale
+    assert np.abs(inv4_t - inv4).max() < 1e-12 * np.abs(inv4).max()
+    system = transfer_system(target, f, target)           # aligned to itself: the same frame
+    # the reduced right-hand side operator, column by column of A^T's (triangle j, c) rows
+    cols = np.zeros((3 * len(f), 3))
+    probe = np.zeros((len(f), 3, 3))
+    probe[:, 0, 0] = 1.0                                 # (Q_j - I)[d=0, c=0] = 1 on every triangle
+    blocks_rhs = np.einsum("jac,jdc->jad", reduced_blocks, probe)
+    via_blocks = np.zeros(n)
+    np.add.at(via_blocks, f.ravel(), blocks_rhs[:, :, 0].ravel())
+    cols[0::3, 0] = 1.0
+    assert np.abs(via_blocks - (reduced @ cols)[:, 0]).max() < 1e-12 * np.abs(reduced).max()
+    assert np.abs(system.matrix.toarray() - a.toarray()).max() < 1e-12 * np.abs(a.toarray()).max()
+    assert np.abs(system.coupling.toarray() - n_v4.toarray()).max() < 1e-12 * np.abs(n_v4.toarray()).max()

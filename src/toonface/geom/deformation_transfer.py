@@ -13,13 +13,13 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 
 from toonface.geom.align import estimate_similarity_weighted
 from toonface.geom.sparse_solve import factor_spd, solve_columns
 
 # V4 = V1 + (V2 - V1) x (V3 - V1) / sqrt(|(V2 - V1) x (V3 - V1)|)   (Eq. 14)
 REGULARISATION = 1e-8   # weight tying vertices to the target neutral (removes the translation null space)
-REDUCED_FROM = 8        # shapes from which solve_changes builds the system's reduced operator once
 
 
 def fourth_vertices(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -54,16 +54,31 @@ class TransferSystem:
     Unknowns are the target's vertices and one fourth vertex per triangle.  Each triangle's
     target gradient ``T_j = X_j C V'_j^-1`` is linear in them (``C`` maps the four corners to
     edge vectors), so ``sum_j ||T_j - Q_j||_F^2`` is ``||A x - b||^2`` with one ``A`` for x, y, z.
+    Each fourth vertex is in one triangle only, so it is eliminated triangle by triangle
+    (``triangle_terms``): the factored matrix is the Schur complement on the n vertices.
     """
 
-    matrix: sp.csr_matrix          # A: (3f, n + f)
+    corner_map: np.ndarray         # (f, 4, 3) M_j: T_j = X_j M_j (the rows of A, triangle by triangle)
     lu: object                     # factorisation of the Schur complement on the n vertices
-    coupling: sp.csr_matrix        # N_v4: (n, f) block of A^T A + eps I
-    inv_diag4: np.ndarray          # (f,) inverse of the (diagonal) N_44 block
+    inv_diag4: np.ndarray          # (f,) inverse of the (diagonal) N_44 block of A^T A + eps I
+    reduced_blocks: np.ndarray     # (f, 3, 3) the reduced operator's entries, triangle by triangle
     n_vertices: int
     target_rest: np.ndarray        # (n + f, 3) target neutral with its fourth vertices (aligned frame)
     faces: np.ndarray
     align: tuple                   # (rotation, scale, translation) target -> source frame
+
+    @cached_property
+    def matrix(self) -> sp.csr_matrix:
+        """A: (3f, n + f), built on first use (the many-shape solves do without it)."""
+        return gradient_operator_from(self.corner_map, self.faces, self.n_vertices)
+
+    @cached_property
+    def coupling(self) -> sp.csr_matrix:
+        """N_v4: (n, f) block of A^T A + eps I (triangle j's vertices with its fourth vertex)."""
+        m, f = self.corner_map, len(self.faces)
+        k_v4 = np.einsum("jac,jc->ja", m[:, :3], m[:, 3])
+        return sp.csr_matrix((k_v4.ravel(), (self.faces.ravel(), np.repeat(np.arange(f), 3))),
+                             shape=(self.n_vertices, f))
 
     def solve(self, gradients: np.ndarray) -> np.ndarray:
         """(k, f, 3, 3) source gradients -> (k, n, 3) target vertices (aligned frame)."""
@@ -76,14 +91,14 @@ class TransferSystem:
         x = solve_columns(self.lu, reduced)
         return x.reshape(n, k, 3).transpose(1, 0, 2)
 
-    @cached_property
-    def reduced_operator(self) -> sp.csr_matrix:
-        """(n, 3f) ``A_v^T - N_v4 N_44^-1 A_4^T``: the right-hand side ``A^T b`` with the fourth
-        vertices eliminated in one sparse product, for a system solved for many shapes (the
-        (n + f, 3k) intermediate and the coupling product are not built per call)."""
-        n = self.n_vertices
-        at = self.matrix.T.tocsr()
-        return (at[:n] - self.coupling @ sp.diags(self.inv_diag4) @ at[n:]).tocsr()
+    def reduced_rhs(self, gradients: "SourceGradients") -> np.ndarray:
+        """(n, 3m) ``A^T (b - b_I)`` with the fourth vertices eliminated, for the m shapes of
+        ``gradients`` that move something (columns: shape, coordinate d), triangle by
+        triangle: the moved triangle j adds ``R_j (Q_j - I)^T`` (``reduced_blocks``) on its three
+        vertices (``_scatter_changes``, compiled).  The same sums as the sparse product of the
+        reduced operator ``A_v^T - N_v4 N_44^-1 A_4^T`` with ``gradients.change``."""
+        ptr, tri, change_t = gradients.moved_flat
+        return _scatter_changes(self.reduced_blocks, self.faces, ptr, tri, change_t, self.n_vertices)
 
     def solve_changes(self, gradients: "SourceGradients") -> np.ndarray:
         """(k, n, 3) displacements of the target's vertices from its rest (aligned frame) for
@@ -97,45 +112,129 @@ class TransferSystem:
         out = np.zeros((k, n, 3))
         if len(moving) == 0:
             return out
-        if len(moving) >= REDUCED_FROM:
-            reduced = (self.reduced_operator @ gradients.change).toarray()
-        else:
-            rhs = (self.matrix.T @ gradients.change).toarray()
-            reduced = rhs[:n] - self.coupling @ (self.inv_diag4[:, None] * rhs[n:])
-        x = solve_columns(self.lu, reduced)
+        x = solve_columns(self.lu, self.reduced_rhs(gradients))
         out[moving] = x.reshape(n, len(moving), 3).transpose(1, 0, 2)   # shapes that move nothing stay 0
         return out
+
+
+@njit(cache=True, nogil=True)
+def _scatter_changes(reduced_blocks, faces, ptr, tri, change_t, n):
+    """``TransferSystem.reduced_rhs``: column (s, d) of the (n, 3m) result gets, for each
+    triangle j that shape s moves, ``sum_c R_j[a, c] (Q_j - I)[d, c]`` on the triangle's vertex a."""
+    m = ptr.shape[0] - 1
+    out = np.zeros((3 * m, n))
+    for s in range(m):
+        for r in range(ptr[s], ptr[s + 1]):
+            j = tri[r]
+            for a in range(3):
+                vert = faces[j, a]
+                for d in range(3):
+                    acc = 0.0
+                    for c in range(3):
+                        acc += reduced_blocks[j, a, c] * change_t[r, c, d]
+                    out[3 * s + d, vert] += acc
+    return out.T
+
+
+def triangle_terms(corner_map: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq. 16's normal equations ``(A^T A + eps I) x = A^T b`` with each triangle's fourth vertex
+    eliminated (a Schur complement), triangle by triangle.  With ``K_j = M_j M_j^T`` (4 x 4,
+    ``corner_map`` M_j (4, 3)) and ``d_j = K_j[3, 3] + eps``, triangle j adds to the n x n
+    matrix ``K_j[:3, :3] - K_j[:3, 3] K_j[3, :3] / d_j`` on its three vertices, and to the
+    reduced right-hand side operator ``M_j[:3] - K_j[:3, 3] M_j[3] / d_j`` (3 vertices x 3
+    columns).  Returns those (f, 3, 3) blocks and the (f,) ``1 / d_j``."""
+    k = corner_map @ corner_map.transpose(0, 2, 1)
+    inv4 = 1.0 / (k[:, 3, 3] + REGULARISATION)
+    k_v4 = k[:, :3, 3] * inv4[:, None]
+    schur = k[:, :3, :3] - k_v4[:, :, None] * k[:, None, 3, :3]
+    reduced = corner_map[:, :3] - k_v4[:, :, None] * corner_map[:, None, 3]
+    return schur, reduced, inv4
+
+
+_PATTERNS: dict = {}
+
+
+def _remembered(kind: str, faces: np.ndarray, n: int, build):
+    """A pattern of ``faces`` (by identity) built once by ``build()`` and kept for the next faces
+    of the same mesh (a few meshes at most)."""
+    key = (kind, id(faces), n)
+    hit = _PATTERNS.get(key)
+    if hit is not None and hit[0] is faces:
+        return hit[1]
+    value = build()
+    if len(_PATTERNS) >= 8:
+        _PATTERNS.pop(next(iter(_PATTERNS)))
+    _PATTERNS[key] = (faces, value)
+    return value
+
+
+def _schur_pattern(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The n x n matrix's CSC pattern (``indptr``, ``indices``) for ``faces``, with each
+    triangle block entry's (9f,) and each diagonal's (n,) position in its data."""
+    def build():
+        f = np.asarray(faces, np.int64)
+        rows = np.concatenate([np.repeat(f, 3, axis=1).ravel(), np.arange(n)])
+        cols = np.concatenate([np.tile(f, (1, 3)).ravel(), np.arange(n)])
+        key = cols * n + rows                       # column-major order
+        uniq, slot = np.unique(key, return_inverse=True)
+        counts = np.bincount(uniq // n, minlength=n)
+        indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        return indptr, (uniq % n).astype(np.int32), slot[:9 * len(f)], slot[9 * len(f):]
+    return _remembered("schur", faces, n, build)
+
+
+def schur_matrix(blocks: np.ndarray, faces: np.ndarray, n: int) -> sp.csc_matrix:
+    """The n x n factored matrix from ``triangle_terms``' (f, 3, 3) blocks, plus eps I."""
+    indptr, indices, slot, diag = _schur_pattern(faces, n)
+    data = np.bincount(slot, weights=blocks.ravel(), minlength=len(indices))
+    data[diag] += REGULARISATION
+    return sp.csc_matrix((data, indices, indptr), shape=(n, n))
+
+
+def corner_maps(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(f, 4, 3) ``M_j = C V_j^-1``: triangle j's gradient ``T_j = X_j M_j`` from its four
+    corners ``X_j`` (its three vertices and its fourth, Eq. 14); ``C`` maps corners to edges."""
+    fr = frames(vertices, faces)
+    e1, e2, e3 = fr[:, :, 0], fr[:, :, 1], fr[:, :, 2]
+    # V^-1 by cofactors: its rows are e2 x e3, e3 x e1, e1 x e2 over det V (the same as
+    # np.linalg.inv to rounding, in half the time)
+    rows = np.stack([np.cross(e2, e3), np.cross(e3, e1), np.cross(e1, e2)], axis=1)
+    inv = rows / np.einsum("ij,ij->i", e1, rows[:, 0])[:, None, None]
+    m = np.empty((len(fr), 4, 3))
+    m[:, 1:] = inv                                                     # C = [-1 -1 -1; I]
+    m[:, 0] = -inv.sum(axis=1)
+    return m
+
+
+def gradient_operator_from(corner_map: np.ndarray, faces: np.ndarray, n: int) -> sp.csr_matrix:
+    """A (3f, n + f) from ``corner_maps``: per triangle ``j`` and column ``c``, the row giving
+    ``T_j[:, c]`` from the unknowns ``X`` (the n vertices, then one fourth vertex per triangle)."""
+    f = len(faces)
+    corners = np.column_stack([faces, n + np.arange(f)])                # (f, 4) unknown ids
+    rows = (3 * np.arange(f)[:, None, None] + np.arange(3)[None, None, :]).repeat(4, axis=1)
+    cols = np.broadcast_to(corners[:, :, None], (f, 4, 3))
+    return sp.csr_matrix((corner_map.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * f, n + f))
 
 
 def gradient_operator(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     """A (3f, n + f): per triangle ``j`` and column ``c``, the row giving ``T_j[:, c]`` of the
     gradient ``T_j = X_j C V_j^-1`` that takes ``vertices`` to the unknowns ``X`` (the n
     vertices, then one fourth vertex per triangle); ``C`` maps the four corners to edges."""
-    n, f = len(vertices), len(faces)
-    inv = np.linalg.inv(frames(vertices, faces))                       # (f, 3, 3)
-    c = np.array([[-1.0, -1.0, -1.0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])  # corners -> edges
-    m = c @ inv                                                         # (f, 4, 3): T_j = X_j M_j
-    corners = np.column_stack([faces, n + np.arange(f)])                # (f, 4) unknown ids
-    rows = (3 * np.arange(f)[:, None, None] + np.arange(3)[None, None, :]).repeat(4, axis=1)
-    cols = np.broadcast_to(corners[:, :, None], (f, 4, 3))
-    return sp.csr_matrix((m.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * f, n + f))
+    return gradient_operator_from(corner_maps(vertices, faces), faces, len(vertices))
 
 
 def transfer_system(target_neutral: np.ndarray, faces: np.ndarray, source_neutral: np.ndarray) -> TransferSystem:
-    """Factor Eq. 16 for ``target_neutral`` (n, 3) after aligning it to ``source_neutral``."""
+    """Factor Eq. 16 for ``target_neutral`` (n, 3) after aligning it to ``source_neutral``:
+    the normal equations assembled triangle by triangle (``triangle_terms``) on the mesh's
+    pattern, kept from one face to the next."""
     pose = estimate_similarity_weighted(target_neutral, source_neutral)
     aligned = pose.to_camera(target_neutral)
-    n, f = len(aligned), len(faces)
-    a = gradient_operator(aligned, faces)
-    normal = (a.T @ a + REGULARISATION * sp.identity(n + f)).tocsr()
-    # each fourth vertex belongs to one triangle only, so N_44 is diagonal and can be eliminated
-    # exactly (Schur complement): the factorised system is n x n instead of (n + f) x (n + f)
-    n_vv, n_v4 = normal[:n, :n], normal[:n, n:]
-    inv4 = 1.0 / normal[n:, n:].diagonal()
-    schur = (n_vv - n_v4 @ sp.diags(inv4) @ n_v4.T).tocsc()
-    lu = factor_spd(schur)
+    n = len(aligned)
+    m = corner_maps(aligned, faces)
+    schur_blocks, reduced_blocks, inv4 = triangle_terms(m)
+    lu = factor_spd(schur_matrix(schur_blocks, faces, n))
     rest = np.vstack([aligned, fourth_vertices(aligned, faces)])
-    return TransferSystem(a, lu, n_v4.tocsr(), inv4, n, rest, faces, (pose.rotation, pose.scale, pose.translation))
+    return TransferSystem(m, lu, inv4, reduced_blocks, n, rest, faces, (pose.rotation, pose.scale, pose.translation))
 
 
 @dataclass(frozen=True)
@@ -170,6 +269,17 @@ class SourceGradients:
         # rows-major: the product with the system's reduced operator (csr) takes it as it is
         return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                              shape=(3 * self.n_faces, 3 * len(self.moving)))
+
+    @cached_property
+    def moved_flat(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The moving shapes' triangles and ``(Q_j - I)^T`` ([j, c, d]) end to end: (m + 1,)
+        offsets, (T,) triangle rows, (T, 3, 3) blocks; built once (template side)."""
+        parts = [self.triangles[k] for k in self.moving]
+        ptr = np.concatenate([[0], np.cumsum([len(p) for p in parts])]).astype(np.int64)
+        tri = np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
+        blocks = [(self.gradients[k] - np.eye(3)).transpose(0, 2, 1) for k in self.moving]
+        change_t = np.ascontiguousarray(np.concatenate(blocks)) if blocks else np.zeros((0, 3, 3))
+        return ptr, tri, change_t
 
     def dense(self) -> np.ndarray:
         """(k, f, 3, 3) every triangle's gradient."""
@@ -207,12 +317,13 @@ def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutr
     # the solve fixes each shape up to a translation: anchor it where the source does not move
     # (zero displacement there on average), or by the source's mean motion for a global shape
     src_disp = source_shapes - source_neutral[None]
-    for k in range(len(disp)):
-        still = ~np.any(src_disp[k] != 0, axis=1)
-        if still.sum() >= 3:
-            disp[k] -= disp[k][still].mean(axis=0)
-        else:
-            disp[k] += (src_disp[k].mean(axis=0) @ rot) / scale - disp[k].mean(axis=0)
+    still = ~np.any(src_disp != 0, axis=2)                               # (k, n)
+    count = still.sum(axis=1)
+    anchored = count >= 3
+    shift = np.einsum("kn,knd->kd", still.astype(np.float64), disp) / np.maximum(count, 1)[:, None]
+    # a global shape (fewer than 3 still vertices) keeps the source's mean motion instead
+    shift[~anchored] = disp[~anchored].mean(axis=1) - (src_disp[~anchored].mean(axis=1) @ rot) / scale
+    disp -= shift[:, None, :]
     return disp
 
 
