@@ -623,9 +623,10 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     (UNFOLD_EXEMPT) are not checked alone (mouthClose crosses the lips without jawOpen), only in
     mixes.  ``template_shapes`` tell which shapes move the lips.  ``singles=False`` skips the
     first check of every shape alone: the mixes only, and the shapes in them.
-    ``clean`` (pass the same dict to several calls) remembers the poses found clean, with the
-    shape arrays they were found clean with: a pose whose shapes are still those very arrays is
-    not searched again; under the key ``"rest"`` it also keeps the rest face's own crossing
+    ``clean`` (pass the same dict to several calls) remembers the poses found clean, or left
+    clean by their correction (no crossing left in the search that smoothed them), with the
+    shape arrays they were clean with: a pose whose shapes are still those very arrays is not
+    searched again; under the key ``"rest"`` it also keeps the rest face's own crossing
     vertices (searched once per ``rest``), which every pose's search includes.
 
     Smoothing, not the template's surface (``patch_from_template``, as for the rest face):
@@ -663,10 +664,11 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     rest_crossing[known["rest"][1]] = True
 
     def mend(group, out):
-        """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean)."""
+        """The correction (n, 3) that clears ``group`` posed on ``out`` (zeros when clean), and
+        whether the pose is clean with it (no crossing left among the faces searched)."""
         seen = known.get(group)
         if seen is not None and all(a is out[n] for a, n in zip(seen, group)):
-            return np.zeros_like(rest)
+            return np.zeros_like(rest), True
         posed = rest + sum(out[n] for n in group)
         wide = len(group) > 1 or group[0].startswith("jaw")
         faces, movable = searches[CHECK_RADIUS["wide" if wide else "mouth"]]
@@ -676,20 +678,26 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         if len(near) < 0.7 * len(faces):
             faces = faces[near]
         moving = np.any(posed != rest, axis=1) | rest_crossing
-        delta = smooth_apart(posed, faces, movable | free, free, seam, moving) - posed
+        mended, left = smooth_apart(posed, faces, movable | free, free, seam, moving)
+        delta = mended - posed
         if not np.any(delta):
             known[group] = tuple(out[n] for n in group)
-        return delta
+        return delta, left == 0
+
+    def corrected(group, delta, cleared):
+        """After ``group``'s correction went into ``out``: a pose it cleared is known clean with
+        the shapes as they are now (the search that cleared it is the one a check would run)."""
+        if cleared:
+            known[group] = tuple(out[n] for n in group)
 
     out = dict(shapes)
     alone = [n for n in shapes if n in moves_lips and n not in UNFOLD_EXEMPT] if singles else []
     # the shapes alone are independent of each other: two at a time (numpy and the compiled
     # crossing search let go of the GIL)
     with ThreadPoolExecutor(max_workers=2) as pool:
-        for name, delta in zip(alone, pool.map(lambda n: mend((n,), shapes), alone)):
+        for name, (delta, cleared) in zip(alone, pool.map(lambda n: mend((n,), shapes), alone)):
             out[name] = out[name] + delta
-            if not np.any(delta):
-                known[(name,)] = (out[name],)
+            corrected((name,), delta, cleared)
         # the mixes in order, smallest first: each one's correction goes to the shapes it adds to
         # the mixes before it (those are clean already and stay so).  Then the shapes alone in the
         # mixes are checked again (a mix's correction may have undone one), and the mixes once more
@@ -700,13 +708,14 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         def mend_mixes() -> bool:
             changed, done = False, []
             for group in mixes:
-                delta = mend(group, out)
+                delta, cleared = mend(group, out)
                 if np.any(delta):
                     changed = True
                     inner = max((d for d in done if set(d) < set(group)), key=len, default=())
                     takers = [n for n in group if n not in inner and n in moves_lips] or list(group)
                     for n, w in zip(takers, _shares(out, takers)):
                         out[n] = out[n] + w[:, None] * delta
+                    corrected(group, delta, cleared)
                 done.append(group)
             return changed
 
@@ -715,9 +724,10 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
             changed = False
             # each shape alone again: independent of each other, two at a time too
             current = dict(out)
-            for name, delta in zip(members, pool.map(lambda n: mend((n,), current), members)):
+            for name, (delta, cleared) in zip(members, pool.map(lambda n: mend((n,), current), members)):
                 if np.any(delta):
                     out[name] = out[name] + delta
+                    corrected((name,), delta, cleared)
                     changed = True
             if not changed or not mend_mixes():
                 break
@@ -746,12 +756,13 @@ def smooth_apart(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, h
     alone left the cavity crossing the lips on 7-10 of them.
 
     ``moving`` (n,) bool: the vertices the pose moves off a clean rest face
-    (``untangle_start``): the first search looks only at crossings that involve them."""
+    (``untangle_start``): the first search looks only at crossings that involve them.
+    Returns the vertices and the number of crossings left among the triangles searched."""
 
     neighbours: dict[bool, tuple] = {}     # the routes' two smoothing adjacencies, built once
     start = untangle_start(vertices, faces, movable, moving)    # and their first passes' first search
     if not movable.any() or len(start[3]) == 0:
-        return np.array(vertices, dtype=np.float64)
+        return np.array(vertices, dtype=np.float64), 0
 
     def route(moves_first: np.ndarray, front_only: bool) -> tuple[np.ndarray, int]:
         behind = hidden if front_only else None
@@ -772,7 +783,7 @@ def smooth_apart(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, h
             best, best_left = out, left
         if not left:
             break
-    return best
+    return best, best_left
 
 
 def _shares(shapes: Mapping[str, np.ndarray], names: list[str]) -> np.ndarray:
