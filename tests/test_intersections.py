@@ -81,6 +81,35 @@ def test_patch_from_template_puts_the_clean_surface_back_where_it_crosses_only()
     assert out[60, 2] > 0.05
 
 
+def test_untangle_rows_hand_the_crossings_left_to_the_template_patch():
+    """untangle_rows leaves the crossings it could not smooth apart as vertex rows: they are
+    the rows the finder gives for the result, and patch_from_template given them repairs the
+    mesh exactly as when it searches for itself."""
+    from toonface.geom.intersections import patch_from_template, unique_edges, untangle_rows
+    from toonface.geom.laplacian import uniform_laplacian
+
+    top, f_top = _sheet(11, 0.1, 0)
+    top[:, :2] += (0.033, 0.027)
+    bottom, f_bottom = _sheet(11, 0.0, len(top))
+    template = np.vstack([top, bottom])
+    f = np.vstack([f_top, f_bottom])
+    dented = template.copy()
+    dented[[48, 49, 50, 59, 60, 61, 70, 71, 72], 2] = -0.3   # a patch of the top sheet deep through the bottom
+    movable = np.zeros(len(template), bool)
+    movable[:len(top)] = True
+    out, rows = untangle_rows(dented, f, movable, rounds=1)
+    hits = self_intersections(out, f)
+    edges = unique_edges(f)
+    found = np.concatenate([edges[hits[:, 0]], f[hits[:, 1]]], axis=1)
+    assert len(rows) > 0
+    assert {tuple(r) for r in rows} == {tuple(r) for r in found}
+    lap = (lambda m: (m.T @ m).tocsr())(uniform_laplacian(len(template), f))
+    searched = patch_from_template(out, f, template, lap)
+    handed = patch_from_template(out, f, template, lap, crossings=rows)
+    assert searched[1] == handed[1] == 0
+    assert np.array_equal(searched[0], handed[0])
+
+
 def test_crossings_between_counts_two_sets_and_not_within_either():
     """Two sheets, each folded through itself once, the second also through the first: only the
     crossings between them count (the same as the whole mesh's minus each sheet's own)."""

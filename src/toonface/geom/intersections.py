@@ -159,6 +159,16 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
              behind: np.ndarray | None = None, patience: int | None = None,
              neighbours: tuple[sp.csr_matrix, np.ndarray] | None = None,
              start: tuple | None = None) -> tuple[np.ndarray, int]:
+    """:func:`untangle_rows`, with the number of crossings left instead of their rows."""
+    out, rows = untangle_rows(vertices, faces, movable, rounds, step, hidden, behind, patience, neighbours, start)
+    return out, len(rows)
+
+
+def untangle_rows(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, rounds: int = 12,
+                  step: float = 0.8, hidden: np.ndarray | None = None,
+                  behind: np.ndarray | None = None, patience: int | None = None,
+                  neighbours: tuple[sp.csr_matrix, np.ndarray] | None = None,
+                  start: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Smooth a mesh where it passes through itself: the vertices of every crossing edge and
     triangle (those ``movable``, (n,) bool) move ``step`` of the way to their neighbours' mean,
     round after round, until nothing crosses.  The triangles near the movable vertices are
@@ -173,11 +183,12 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
     already (several calls on the same triangles share it); ``start``: what
     ``untangle_start(vertices, faces, movable)`` returns, likewise (calls from the same
     positions share the first search).
-    Returns the vertices and the number of crossings left among the triangles searched."""
+    Returns the vertices and the crossings left among the triangles searched, as (h, 5)
+    vertex rows (edge, triangle)."""
     v = np.asarray(vertices, dtype=np.float64).copy()
     f = np.asarray(faces, dtype=np.int64)
     if not movable.any():
-        return v, 0
+        return v, np.zeros((0, 5), np.int64)
     local, local_edges, pad, pair = start if start is not None else untangle_start(v, f, movable)
     adj, deg = neighbours if neighbours is not None else smoothing_neighbours(len(v), f, behind)
     fewest, since = len(pair), 0
@@ -201,7 +212,7 @@ def untangle(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray, round
         mean = (adj[involved] @ v) / deg[involved, None]
         v[involved] += step * (mean - v[involved])
         pair = _crossings_after_move(v, local, local_edges, pair, involved, pad)
-    return v, len(pair)
+    return v, pair
 
 
 def _crossings_after_move(v: np.ndarray, faces: np.ndarray, edges: np.ndarray, before: np.ndarray,
@@ -222,7 +233,8 @@ def _crossings_after_move(v: np.ndarray, faces: np.ndarray, edges: np.ndarray, b
 
 
 def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray, bilaplacian,
-                        rounds: int = 4, rings: int = 3, free: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+                        rounds: int = 4, rings: int = 3, free: np.ndarray | None = None,
+                        crossings: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Replace the parts of a mesh that pass through themselves by the template's own surface
     there, bent to fit what surrounds them.
 
@@ -235,14 +247,19 @@ def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.nd
     finds crossings; the result is the round with the fewest crossings (the input itself when
     no round had fewer).  ``free`` (n,) bool: vertices always solved for, never held (hidden
     parts not in ``faces`` that hang off the region).  Returns the vertices and the crossings
-    left."""
+    left.  ``crossings``: the crossings of ``vertices`` among ``faces`` as (h, 5) vertex rows
+    (what ``untangle_rows`` leaves), when the caller has them: the first search is skipped."""
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     t = np.asarray(template, dtype=np.float64)
     edges = unique_edges(f)
-    hits = _crossings(v, edges, f)
-    if len(hits) == 0:
+    if crossings is None:
+        hits = _crossings(v, edges, f)
+        rows = np.concatenate([edges[hits[:, 0]], f[hits[:, 1]]], axis=1)
+    else:
+        rows = np.asarray(crossings, np.int64).reshape(-1, 5)
+    if len(rows) == 0:
         return v, 0
     adj = adjacency(len(v), f)
     region = np.zeros(len(v), bool)
@@ -250,11 +267,9 @@ def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.nd
         region |= free
     held = ~region.copy()                # what the crossing search is about (not the free parts)
     pad = 4.0 * float(np.median(np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)))
-    e_cur, f_cur = edges, f
-    best, best_hits = v, len(hits)
+    best, best_hits = v, len(rows)
     for r in range(rounds):
-        region[e_cur[hits[:, 0]].ravel()] = True
-        region[f_cur[hits[:, 1]].ravel()] = True
+        region[rows.ravel()] = True
         for _ in range(rings + 2 * r):
             region |= (adj @ region.astype(float)) > 0
         fixed = np.flatnonzero(~region)
@@ -264,9 +279,10 @@ def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.nd
         f_cur = f[faces_near(v, f, region & held, pad)]
         e_cur = unique_edges(f_cur)
         hits = _crossings(v, e_cur, f_cur)
-        if len(hits) < best_hits:
-            best, best_hits = v, len(hits)
-        if len(hits) == 0:
+        rows = np.concatenate([e_cur[hits[:, 0]], f_cur[hits[:, 1]]], axis=1)
+        if len(rows) < best_hits:
+            best, best_hits = v, len(rows)
+        if len(rows) == 0:
             break
     return best, best_hits
 

@@ -26,6 +26,7 @@ from toonface.geom.intersections import (
     patch_from_template,
     smoothing_neighbours,
     untangle,
+    untangle_rows,
     untangle_start,
 )
 from toonface.geom.laplacian import (
@@ -819,9 +820,14 @@ def mend_crossings(vertices: np.ndarray, faces: np.ndarray, reference: np.ndarra
     (intersections.patch_from_template), so only where smoothing fails; what that leaves is
     smoothed once more."""
 
-    out, left = untangle(vertices, faces, movable)
+    start = untangle_start(vertices, faces, movable)
+    out, rows = untangle_rows(vertices, faces, movable, start=start)
+    left = len(rows)
     if left:
-        out, left = patch_from_template(out, faces, reference, bilaplacian, free=free)
+        # where untangle searched every one of ``faces`` (those near the movable vertices), what
+        # it leaves is every crossing among them: the patch's first search
+        every = len(start[0]) == len(faces)
+        out, left = patch_from_template(out, faces, reference, bilaplacian, free=free, crossings=rows if every else None)
     if left:
         out = untangle(out, faces, movable)[0]
     return out
