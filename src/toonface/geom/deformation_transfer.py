@@ -246,6 +246,8 @@ class SourceGradients:
     triangles: tuple[np.ndarray, ...]     # per shape: (t_k,) triangle rows it moves
     gradients: tuple[np.ndarray, ...]     # per shape: (t_k, 3, 3) Q_j on those triangles
     n_faces: int
+    still: np.ndarray                     # (k, n) bool: the vertices each shape leaves where they are
+    mean_motion: np.ndarray               # (k, 3) each shape's mean vertex displacement
 
     @cached_property
     def moving(self) -> np.ndarray:
@@ -292,23 +294,28 @@ class SourceGradients:
 def source_gradients(source_neutral: np.ndarray, source_shapes: np.ndarray, faces: np.ndarray) -> SourceGradients:
     """Paper Eq. 15 for (k, n, 3) source shapes (absolute positions) on ``source_neutral``."""
     inv = np.linalg.inv(frames(source_neutral, faces))
-    tris, grads = [], []
+    tris, grads, still, mean = [], [], [], []
     for shape in source_shapes:
         # triangles the shape does not move keep the identity gradient
         moved = np.any(shape != source_neutral, axis=1)
         tri = np.flatnonzero(moved[faces].any(axis=1))
         tris.append(tri)
         grads.append(frames(shape, faces[tri]) @ inv[tri] if len(tri) else np.zeros((0, 3, 3)))
-    return SourceGradients(tuple(tris), tuple(grads), len(faces))
+        still.append(~moved)
+        mean.append((shape - source_neutral).mean(axis=0))
+    n = len(source_neutral)
+    return SourceGradients(tuple(tris), tuple(grads), len(faces), np.array(still, bool).reshape(-1, n),
+                           np.array(mean, np.float64).reshape(-1, 3))
 
 
-def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutral: np.ndarray,
+def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray | None, target_neutral: np.ndarray,
              faces: np.ndarray, system: TransferSystem | None = None,
              gradients: SourceGradients | None = None) -> np.ndarray:
     """Deformation transfer of (k, n, 3) source shapes (absolute positions) onto
     ``target_neutral``; returns (k, n, 3) target displacements from ``target_neutral``.
     ``system``: ``transfer_system(target_neutral, faces, source_neutral)`` when the caller has
-    it; ``gradients``: ``source_gradients(source_neutral, source_shapes, faces)``, likewise."""
+    it; ``gradients``: ``source_gradients(source_neutral, source_shapes, faces)``, likewise
+    (``source_shapes`` is then not needed: None will do)."""
     system = system or transfer_system(target_neutral, faces, source_neutral)
     gradients = gradients or source_gradients(source_neutral, source_shapes, faces)
     rot, scale, trans = system.align
@@ -316,13 +323,11 @@ def transfer(source_neutral: np.ndarray, source_shapes: np.ndarray, target_neutr
     disp = (system.solve_changes(gradients) @ rot) / scale
     # the solve fixes each shape up to a translation: anchor it where the source does not move
     # (zero displacement there on average), or by the source's mean motion for a global shape
-    src_disp = source_shapes - source_neutral[None]
-    still = ~np.any(src_disp != 0, axis=2)                               # (k, n)
-    count = still.sum(axis=1)
+    count = gradients.still.sum(axis=1)
     anchored = count >= 3
-    shift = np.einsum("kn,knd->kd", still.astype(np.float64), disp) / np.maximum(count, 1)[:, None]
+    shift = np.einsum("kn,knd->kd", gradients.still.astype(np.float64), disp) / np.maximum(count, 1)[:, None]
     # a global shape (fewer than 3 still vertices) keeps the source's mean motion instead
-    shift[~anchored] = disp[~anchored].mean(axis=1) - (src_disp[~anchored].mean(axis=1) @ rot) / scale
+    shift[~anchored] = disp[~anchored].mean(axis=1) - (gradients.mean_motion[~anchored] @ rot) / scale
     disp -= shift[:, None, :]
     return disp
 

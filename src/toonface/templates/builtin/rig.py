@@ -170,7 +170,7 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
     built-in's contacts: the lids' (``enforce_contacts``), with ``corners`` the lips' corners
     (``settle_mouth_corners``), and the lips' order (``keep_lips_in_order``, last, so it holds)."""
     names = list(shapes)
-    source = np.stack([model.vertices + shapes[n] for n in names])
+    source = None if gradients is not None else np.stack([model.vertices + shapes[n] for n in names])
     system = transfer_system(neutral, model.faces, model.vertices)
     disp = transfer(model.vertices, source, neutral, model.faces, system, gradients)
     masks = locality_masks(model, [shapes[n] for n in names])
