@@ -13,7 +13,7 @@ from toonface.geom.deformation_transfer import (
     transfer_system,
     triangle_terms,
 )
-from toonface.geom.folds import turned_over
+from toonface.geom.folds import moved_turned_over, turned_over
 from toonface.geom.laplacian import (
     cached_bilaplacian,
     cached_bilaplacian_solver,
@@ -106,6 +106,24 @@ def test_turned_over_matches_numpy():
     want = np.flatnonzero((np.einsum("ij,ij->i", n0, n1) <= 0) & valid)
     assert len(want) > 5
     assert np.array_equal(turned_over(n0, valid, posed, f), want)
+
+
+def test_moved_turned_over_is_turned_over_on_the_moved_triangles():
+    """folds.moved_turned_over (the unfolding's first check) finds, among the triangles a
+    displacement moves, those turned_over finds on the moved subset; a displacement that moves
+    nothing turns nothing over, and a fold where nothing moves is not its concern."""
+    v, f = sphere()
+    rng = np.random.default_rng(7)
+    n0 = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    valid = rng.random(len(f)) > 0.1
+    disp = np.where((v[:, 2] > 0.3)[:, None], rng.normal(0, 0.2, v.shape), 0.0)
+    moved = np.flatnonzero(np.any(disp[f] != 0, axis=(1, 2)))
+    want = moved[turned_over(n0[moved], valid[moved], v + disp, f[moved])]
+    assert len(want) > 3 and len(moved) < len(f)
+    assert np.array_equal(moved_turned_over(n0, valid, v, disp, f), want)
+    assert len(moved_turned_over(n0, valid, v, np.zeros_like(v), f)) == 0
+    flipped = -n0                                            # every rest normal reversed
+    assert len(moved_turned_over(flipped, valid, v, np.zeros_like(v), f)) == 0
 
 
 def test_triangle_by_triangle_assembly_is_the_normal_equations():

@@ -19,7 +19,7 @@ from threadpoolctl import threadpool_limits
 
 from toonface.geom.align import estimate_similarity_weighted
 from toonface.geom.deformation_transfer import SourceGradients, source_gradients, transfer, transfer_system
-from toonface.geom.folds import turned_over
+from toonface.geom.folds import moved_turned_over, turned_over
 from toonface.geom.intersections import (
     crossing_vertices,
     faces_near,
@@ -229,16 +229,18 @@ def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: n
     folded (or ``UNFOLD_ROUNDS`` pass).  Only the triangles the shape moves are checked.
     ``rest_normals`` and ``sizeable`` (``sizeable_triangles`` of them), when the caller has them
     for many shapes."""
-    moved = np.any(disp != 0, axis=1)
-    tri = np.flatnonzero(moved[model.faces].any(axis=1))
-    if len(tri) == 0:
-        return disp
-    faces = model.faces[tri]
     if rest_normals is None:
         rest_normals = np.cross(rest[model.faces[:, 1]] - rest[model.faces[:, 0]],
                                 rest[model.faces[:, 2]] - rest[model.faces[:, 0]])
     if sizeable is None:
         sizeable = sizeable_triangles(rest_normals)
+    # most shapes fold nothing: one compiled pass over the triangles they move tells
+    if len(moved_turned_over(np.ascontiguousarray(rest_normals), sizeable, np.ascontiguousarray(rest, np.float64),
+                             np.ascontiguousarray(disp, np.float64), model.faces)) == 0:
+        return disp
+    moved = np.any(disp != 0, axis=1)
+    tri = np.flatnonzero(moved[model.faces].any(axis=1))
+    faces = model.faces[tri]
     n0 = np.ascontiguousarray(rest_normals[tri])
     valid = sizeable[tri]
 
@@ -246,8 +248,6 @@ def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: n
         return turned_over(n0, valid, np.ascontiguousarray(rest + d), faces)
 
     bad = folded(disp)
-    if len(bad) == 0:
-        return disp
     adj = _adjacency_cached(model)
     deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
     disp = disp.copy()
