@@ -260,3 +260,30 @@ def rows_in_box(v, rows, lo, hi):
                 break
         out[i] = inside
     return out
+
+
+@njit(cache=True, nogil=True)
+def segment_lengths(v, a, b):
+    """(k,) lengths of the segments from ``v[a]`` to ``v[b]`` ((k,) vertex ids each): the same
+    arithmetic as ``np.linalg.norm(v[a] - v[b], axis=1)``, without the (k, 3) gathers."""
+    out = np.empty(a.shape[0])
+    for k in range(a.shape[0]):
+        dx = v[a[k], 0] - v[b[k], 0]
+        dy = v[a[k], 1] - v[b[k], 1]
+        dz = v[a[k], 2] - v[b[k], 2]
+        out[k] = np.sqrt(dx * dx + dy * dy + dz * dz)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def masked_box(v, mask):
+    """(lo, hi) (3,) the bounding box of the vertices ``mask`` (n,) bool marks (lo > hi where
+    it marks none): ``v[mask].min(axis=0)``, ``.max(axis=0)`` without the copy."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for i in range(v.shape[0]):
+        if mask[i]:
+            for ax in range(3):
+                lo[ax] = min(lo[ax], v[i, ax])
+                hi[ax] = max(hi[ax], v[i, ax])
+    return lo, hi

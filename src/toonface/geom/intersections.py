@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import os
 import threading
+from collections import OrderedDict
 
 import numpy as np
 import scipy.sparse as sp
 
-from toonface.geom.crossing_search import crossing_pairs, rows_in_box
+from toonface.geom.crossing_search import crossing_pairs, masked_box, rows_in_box, segment_lengths
 from toonface.geom.laplacian import adjacency, solve_with_fixed
 from toonface.geom.threads import CORES, worker_pool
 
@@ -52,6 +53,27 @@ def _forget_running() -> None:
 os.register_at_fork(after_in_child=_forget_running)
 
 
+_EDGES: OrderedDict = OrderedDict()      # id(faces) -> (faces, its unique edges): the last few
+
+
+def edges_of(faces: np.ndarray) -> np.ndarray:
+    """``unique_edges(faces)``, remembered for the last few triangle arrays (by identity: the
+    rig searches the same arrays of a template's triangles pose after pose; they are never
+    written in place)."""
+    with _LOCK:
+        hit = _EDGES.get(id(faces))
+        if hit is not None and hit[0] is faces:
+            _EDGES.move_to_end(id(faces))
+            return hit[1]
+    edges = unique_edges(faces)
+    edges.setflags(write=False)
+    with _LOCK:
+        _EDGES[id(faces)] = (faces, edges)
+        while len(_EDGES) > 8:
+            _EDGES.popitem(last=False)
+    return edges
+
+
 def _pairs(v: np.ndarray, edges: np.ndarray, f: np.ndarray, size: float, mask: np.ndarray) -> np.ndarray:
     """``crossing_pairs`` keys of ``edges`` against ``f``: in two halves side by side (one in
     geom.threads' pool, one in this thread) when the search is large and no other search is
@@ -79,7 +101,7 @@ def _crossings(v: np.ndarray, edges: np.ndarray, f: np.ndarray, moving: np.ndarr
     if len(edges) == 0 or len(f) == 0:
         return np.zeros((0, 2), np.int64)
     v = np.ascontiguousarray(v, dtype=np.float64)
-    lengths = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
+    lengths = segment_lengths(v, np.ascontiguousarray(edges[:, 0]), np.ascontiguousarray(edges[:, 1]))
     # cells one and a half typical edges wide: few triangles per cell; long edges span more
     size = max(1.5 * float(np.median(lengths)), 1e-9)
     mask = NO_MASK if moving is None else np.ascontiguousarray(moving, np.bool_)
@@ -144,12 +166,13 @@ def untangle_start(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray,
     known to cross nowhere among ``faces`` (a pose of a clean rest face: the vertices the pose
     moves, and those of any crossing the rest has); only crossings involving them are searched
     for, since the others cannot cross."""
-    v = np.asarray(vertices, dtype=np.float64)
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    edge_len = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
+    edge_len = float(np.median(segment_lengths(v, np.ascontiguousarray(f[:, 0]), np.ascontiguousarray(f[:, 1]))))
     pad = 4.0 * edge_len
-    local = f[faces_near(v, f, movable, pad)]
-    local_edges = unique_edges(local)
+    rows = faces_near(v, f, movable, pad)
+    local = f if len(rows) == len(f) else f[rows]
+    local_edges = edges_of(local)
     hits = _crossings(v, local_edges, local, moving)
     return local, local_edges, pad, np.concatenate([local_edges[hits[:, 0]], local[hits[:, 1]]], axis=1)
 
@@ -291,8 +314,8 @@ def faces_near(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, pad: 
     """Row indices of the triangles that could meet what ``moved`` ((n,) bool) covers: those
     inside the moved vertices' bounding box grown by ``pad`` (a moving surface can pass
     through a still one, so still triangles near the motion count too)."""
-    if not moved.any():
-        return np.zeros(0, np.int64)
-    lo, hi = vertices[moved].min(axis=0) - pad, vertices[moved].max(axis=0) + pad
     v = np.ascontiguousarray(vertices, dtype=np.float64)
-    return np.flatnonzero(rows_in_box(v, np.ascontiguousarray(faces, np.int64), lo, hi))
+    lo, hi = masked_box(v, np.ascontiguousarray(moved, np.bool_))
+    if not lo[0] <= hi[0]:
+        return np.zeros(0, np.int64)          # nothing moved
+    return np.flatnonzero(rows_in_box(v, np.ascontiguousarray(faces, np.int64), lo - pad, hi + pad))
