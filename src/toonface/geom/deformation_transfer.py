@@ -16,7 +16,9 @@ import scipy.sparse as sp
 from numba import njit
 
 from toonface.geom.align import estimate_similarity_weighted
+from toonface.geom.memo import IdentityCache
 from toonface.geom.sparse_solve import factor_spd, solve_columns
+from toonface.geom.threads import CORES, worker_pool
 
 # V4 = V1 + (V2 - V1) x (V3 - V1) / sqrt(|(V2 - V1) x (V3 - V1)|)   (Eq. 14)
 REGULARISATION = 1e-8   # weight tying vertices to the target neutral (removes the translation null space)
@@ -98,7 +100,16 @@ class TransferSystem:
         vertices (``_scatter_changes``, compiled).  The same sums as the sparse product of the
         reduced operator ``A_v^T - N_v4 N_44^-1 A_4^T`` with ``gradients.change``."""
         ptr, tri, change_t = gradients.moved_flat
-        return _scatter_changes(self.reduced_blocks, self.faces, ptr, tri, change_t, self.n_vertices)
+        m = len(ptr) - 1
+        out = np.zeros((3 * m, self.n_vertices))
+        # the shapes in two halves side by side (the compiled loop lets go of the GIL)
+        half = m // 2 if CORES > 1 and m >= 8 else m
+        rest = worker_pool().submit(_scatter_changes, out, half, m, self.reduced_blocks, self.faces, ptr, tri,
+                                    change_t) if half < m else None
+        _scatter_changes(out, 0, half, self.reduced_blocks, self.faces, ptr, tri, change_t)
+        if rest is not None:
+            rest.result()
+        return out.T
 
     def solve_changes(self, gradients: "SourceGradients") -> np.ndarray:
         """(k, n, 3) displacements of the target's vertices from its rest (aligned frame) for
@@ -118,12 +129,11 @@ class TransferSystem:
 
 
 @njit(cache=True, nogil=True)
-def _scatter_changes(reduced_blocks, faces, ptr, tri, change_t, n):
-    """``TransferSystem.reduced_rhs``: column (s, d) of the (n, 3m) result gets, for each
-    triangle j that shape s moves, ``sum_c R_j[a, c] (Q_j - I)[d, c]`` on the triangle's vertex a."""
-    m = ptr.shape[0] - 1
-    out = np.zeros((3 * m, n))
-    for s in range(m):
+def _scatter_changes(out, first, last, reduced_blocks, faces, ptr, tri, change_t):
+    """``TransferSystem.reduced_rhs`` for shapes ``first`` to ``last`` (rows 3s..3s+2 of ``out``
+    (3m, n), zeroed): for each triangle j that shape s moves, ``sum_c R_j[a, c] (Q_j - I)[d, c]``
+    added to row 3s + d at the triangle's vertex a."""
+    for s in range(first, last):
         for r in range(ptr[s], ptr[s + 1]):
             j = tri[r]
             for a in range(3):
@@ -133,7 +143,6 @@ def _scatter_changes(reduced_blocks, faces, ptr, tri, change_t, n):
                     for c in range(3):
                         acc += reduced_blocks[j, a, c] * change_t[r, c, d]
                     out[3 * s + d, vert] += acc
-    return out.T
 
 
 def triangle_terms(corner_map: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -151,21 +160,7 @@ def triangle_terms(corner_map: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     return schur, reduced, inv4
 
 
-_PATTERNS: dict = {}
-
-
-def _remembered(kind: str, faces: np.ndarray, n: int, build):
-    """A pattern of ``faces`` (by identity) built once by ``build()`` and kept for the next faces
-    of the same mesh (a few meshes at most)."""
-    key = (kind, id(faces), n)
-    hit = _PATTERNS.get(key)
-    if hit is not None and hit[0] is faces:
-        return hit[1]
-    value = build()
-    if len(_PATTERNS) >= 8:
-        _PATTERNS.pop(next(iter(_PATTERNS)))
-    _PATTERNS[key] = (faces, value)
-    return value
+_PATTERNS = IdentityCache(4)      # the Schur complement's pattern, per triangle array
 
 
 def _schur_pattern(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -180,7 +175,7 @@ def _schur_pattern(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, n
         counts = np.bincount(uniq // n, minlength=n)
         indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
         return indptr, (uniq % n).astype(np.int32), slot[:9 * len(f)], slot[9 * len(f):]
-    return _remembered("schur", faces, n, build)
+    return _PATTERNS.get([faces], build, extra=n)
 
 
 def schur_matrix(blocks: np.ndarray, faces: np.ndarray, n: int) -> sp.csc_matrix:
@@ -191,16 +186,19 @@ def schur_matrix(blocks: np.ndarray, faces: np.ndarray, n: int) -> sp.csc_matrix
     return sp.csc_matrix((data, indices, indptr), shape=(n, n))
 
 
+def frame_inverses(fr: np.ndarray) -> np.ndarray:
+    """(f, 3, 3) ``V_j^-1`` of ``frames``, by cofactors: the rows of the inverse are
+    e2 x e3, e3 x e1, e1 x e2 over det V (np.linalg.inv's result to rounding, in half the time)."""
+    e1, e2, e3 = fr[:, :, 0], fr[:, :, 1], fr[:, :, 2]
+    rows = np.stack([np.cross(e2, e3), np.cross(e3, e1), np.cross(e1, e2)], axis=1)
+    return rows / np.einsum("ij,ij->i", e1, rows[:, 0])[:, None, None]
+
+
 def corner_maps(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(f, 4, 3) ``M_j = C V_j^-1``: triangle j's gradient ``T_j = X_j M_j`` from its four
     corners ``X_j`` (its three vertices and its fourth, Eq. 14); ``C`` maps corners to edges."""
-    fr = frames(vertices, faces)
-    e1, e2, e3 = fr[:, :, 0], fr[:, :, 1], fr[:, :, 2]
-    # V^-1 by cofactors: its rows are e2 x e3, e3 x e1, e1 x e2 over det V (the same as
-    # np.linalg.inv to rounding, in half the time)
-    rows = np.stack([np.cross(e2, e3), np.cross(e3, e1), np.cross(e1, e2)], axis=1)
-    inv = rows / np.einsum("ij,ij->i", e1, rows[:, 0])[:, None, None]
-    m = np.empty((len(fr), 4, 3))
+    inv = frame_inverses(frames(vertices, faces))
+    m = np.empty((len(inv), 4, 3))
     m[:, 1:] = inv                                                     # C = [-1 -1 -1; I]
     m[:, 0] = -inv.sum(axis=1)
     return m
@@ -291,9 +289,11 @@ class SourceGradients:
         return q
 
 
-def source_gradients(source_neutral: np.ndarray, source_shapes: np.ndarray, faces: np.ndarray) -> SourceGradients:
-    """Paper Eq. 15 for (k, n, 3) source shapes (absolute positions) on ``source_neutral``."""
-    inv = np.linalg.inv(frames(source_neutral, faces))
+def source_gradients(source_neutral: np.ndarray, source_shapes: np.ndarray, faces: np.ndarray,
+                     inverse: np.ndarray | None = None) -> SourceGradients:
+    """Paper Eq. 15 for (k, n, 3) source shapes (absolute positions) on ``source_neutral``;
+    ``inverse``: ``frame_inverses(frames(source_neutral, faces))`` when the caller keeps it."""
+    inv = frame_inverses(frames(source_neutral, faces)) if inverse is None else inverse
     tris, grads, still, mean = [], [], [], []
     for shape in source_shapes:
         # triangles the shape does not move keep the identity gradient

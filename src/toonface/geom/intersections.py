@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import os
 import threading
-from collections import OrderedDict
 
 import numpy as np
 import scipy.sparse as sp
 
 from toonface.geom.crossing_search import crossing_pairs, masked_box, rows_in_box, segment_lengths
 from toonface.geom.laplacian import adjacency, solve_with_fixed
+from toonface.geom.memo import IdentityCache
 from toonface.geom.threads import CORES, worker_pool
 
 
@@ -53,25 +53,18 @@ def _forget_running() -> None:
 os.register_at_fork(after_in_child=_forget_running)
 
 
-_EDGES: OrderedDict = OrderedDict()      # id(faces) -> (faces, its unique edges): the last few
+_EDGES = IdentityCache(8)      # unique edges of the last few triangle arrays searched
 
 
 def edges_of(faces: np.ndarray) -> np.ndarray:
     """``unique_edges(faces)``, remembered for the last few triangle arrays (by identity: the
     rig searches the same arrays of a template's triangles pose after pose; they are never
-    written in place)."""
-    with _LOCK:
-        hit = _EDGES.get(id(faces))
-        if hit is not None and hit[0] is faces:
-            _EDGES.move_to_end(id(faces))
-            return hit[1]
-    edges = unique_edges(faces)
-    edges.setflags(write=False)
-    with _LOCK:
-        _EDGES[id(faces)] = (faces, edges)
-        while len(_EDGES) > 8:
-            _EDGES.popitem(last=False)
-    return edges
+    written in place).  Read-only."""
+    def build():
+        edges = unique_edges(faces)
+        edges.setflags(write=False)
+        return edges
+    return _EDGES.get([faces], build)
 
 
 def _pairs(v: np.ndarray, edges: np.ndarray, f: np.ndarray, size: float, mask: np.ndarray) -> np.ndarray:

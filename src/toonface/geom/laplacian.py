@@ -171,7 +171,9 @@ class FixedSolver:
         n = quadratic.shape[0]
         self.n = n
         self.fixed = np.asarray(fixed, dtype=np.int64)
-        self.free = np.setdiff1d(np.arange(n), self.fixed)
+        free = np.ones(n, bool)
+        free[self.fixed] = False
+        self.free = np.flatnonzero(free)          # np.setdiff1d(arange(n), fixed), without its sorts
         q = sp.csr_matrix(quadratic)[self.free]
         self.q_fk = q[:, self.fixed]
         self._lu = factor_spd(q[:, self.free])

@@ -18,7 +18,13 @@ from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
 from toonface.geom.align import estimate_similarity_weighted
-from toonface.geom.deformation_transfer import SourceGradients, source_gradients, transfer, transfer_system
+from toonface.geom.deformation_transfer import (
+    SourceGradients,
+    frames,
+    source_gradients,
+    transfer,
+    transfer_system,
+)
 from toonface.geom.folds import moved_turned_over, turned_over
 from toonface.geom.intersections import (
     crossing_vertices,
@@ -35,6 +41,7 @@ from toonface.geom.laplacian import (
     cached_bilaplacian_solver,
     ring_weights,
 )
+from toonface.geom.memo import IdentityCache
 from toonface.geom.spatial_field import settle_in_balls
 from toonface.io.files import cache_dir, load_npz_cache, save_npz_cache
 from toonface.landmarks import topology as mpt
@@ -105,18 +112,9 @@ def shape_corrections(step: str, before: Mapping[str, np.ndarray], after: Mappin
 
 
 _TEMPLATE_SHAPES: OrderedDict = OrderedDict()    # cache key -> the template's shapes (last few templates)
-_GRADIENTS: OrderedDict = OrderedDict()          # the template side of the transfer, per set of shapes
-_MASKS: OrderedDict = OrderedDict()              # locality_masks of the template's own shapes
-
-
-def _remember(cache: OrderedDict, key: tuple, arrays: list, value):
-    """``value`` kept in ``cache`` under ``key``, a key made of the ids of ``arrays``: the arrays
-    are kept with the entry, so their ids cannot be reused while it lives; the two newest
-    entries stay."""
-    cache[key] = (arrays, value)
-    while len(cache) > 2:
-        cache.popitem(last=False)
-    return value
+_GRADIENTS = IdentityCache()                     # the template side of the transfer, per set of shapes
+_MASKS = IdentityCache()                         # locality_masks of the template's own shapes
+_INVERSES = IdentityCache()                      # the template's inverted triangle frames
 
 
 def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
@@ -150,17 +148,19 @@ def template_expressions(model: FaceModel) -> dict[str, np.ndarray]:
     return dict(shapes)
 
 
+def template_frame_inverses(model: FaceModel) -> np.ndarray:
+    """The template's triangle frames inverted (Eq. 15's ``V_j^-1``), once per template."""
+    return _INVERSES.get([model.vertices, model.faces], lambda: np.linalg.inv(frames(model.vertices, model.faces)))
+
+
 def template_gradients(model: FaceModel, shapes: Mapping[str, np.ndarray]) -> SourceGradients:
     """The source side of the transfer (Eq. 15: each shape's gradients on the template) for
     ``shapes`` in their order; computed once while the same arrays are passed (the template's
     own shapes from ``template_expressions``), since it depends on the template only."""
     names = list(shapes)
-    key = (id(model.vertices), id(model.faces)) + tuple((n, id(shapes[n])) for n in names)
-    hit = _GRADIENTS.get(key)
-    if hit is not None:
-        return hit[1]
-    grads = source_gradients(model.vertices, np.stack([model.vertices + shapes[n] for n in names]), model.faces)
-    return _remember(_GRADIENTS, key, [model.vertices, model.faces] + [shapes[n] for n in names], grads)
+    return _GRADIENTS.get([model.vertices, model.faces] + [shapes[n] for n in names],
+                          lambda: source_gradients(model.vertices, np.stack([model.vertices + shapes[n] for n in names]),
+                                                   model.faces, template_frame_inverses(model)), extra=tuple(names))
 
 
 def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[str, np.ndarray],
@@ -170,9 +170,11 @@ def transfer_expressions(model: FaceModel, neutral: np.ndarray, shapes: Mapping[
     built-in's contacts: the lids' (``enforce_contacts``), with ``corners`` the lips' corners
     (``settle_mouth_corners``), and the lips' order (``keep_lips_in_order``, last, so it holds)."""
     names = list(shapes)
-    source = None if gradients is not None else np.stack([model.vertices + shapes[n] for n in names])
+    if gradients is None:
+        source = np.stack([model.vertices + shapes[n] for n in names])
+        gradients = source_gradients(model.vertices, source, model.faces, template_frame_inverses(model))
     system = transfer_system(neutral, model.faces, model.vertices)
-    disp = transfer(model.vertices, source, neutral, model.faces, system, gradients)
+    disp = transfer(model.vertices, None, neutral, model.faces, system, gradients)
     masks = locality_masks(model, [shapes[n] for n in names])
     out = {name: d * m[:, None] for name, d, m in zip(names, disp, masks)}
     if model.identity_basis is None and "left_eye_opening" in model.parts:
@@ -274,16 +276,15 @@ def locality_masks(model: FaceModel, template_shapes: list[np.ndarray]) -> np.nd
     masks are computed once per process."""
     if not template_shapes:
         return np.zeros((0, len(model.vertices)))
-    key = (id(model.faces),) + tuple(id(d) for d in template_shapes)
-    hit = _MASKS.get(key)
+    hit = _MASKS.lookup([model.faces] + list(template_shapes))
     if hit is not None:
-        return hit[1]
+        return hit
     support = np.stack([np.any(d != 0, axis=1) for d in template_shapes], axis=1)     # (n, k)
     masks = ring_weights(_adjacency_cached(model), support, *LOCAL_RINGS).T
     masks.setflags(write=False)
     if all(not d.flags.writeable for d in template_shapes):
         # the template's own read-only shapes (template_expressions): the same masks for every face
-        _remember(_MASKS, key, [model.faces] + list(template_shapes), masks)
+        _MASKS.put([model.faces] + list(template_shapes), masks)
     return masks
 
 
