@@ -151,12 +151,29 @@ def triangle_terms(corner_map: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     ``corner_map`` M_j (4, 3)) and ``d_j = K_j[3, 3] + eps``, triangle j adds to the n x n
     matrix ``K_j[:3, :3] - K_j[:3, 3] K_j[3, :3] / d_j`` on its three vertices, and to the
     reduced right-hand side operator ``M_j[:3] - K_j[:3, 3] M_j[3] / d_j`` (3 vertices x 3
-    columns).  Returns those (f, 3, 3) blocks and the (f,) ``1 / d_j``."""
-    k = corner_map @ corner_map.transpose(0, 2, 1)
-    inv4 = 1.0 / (k[:, 3, 3] + REGULARISATION)
-    k_v4 = k[:, :3, 3] * inv4[:, None]
-    schur = k[:, :3, :3] - k_v4[:, :, None] * k[:, None, 3, :3]
-    reduced = corner_map[:, :3] - k_v4[:, :, None] * corner_map[:, None, 3]
+    columns).  Returns those (f, 3, 3) blocks and the (f,) ``1 / d_j`` (``_triangle_terms``,
+    compiled)."""
+    return _triangle_terms(np.ascontiguousarray(corner_map, np.float64), REGULARISATION)
+
+
+@njit(cache=True, nogil=True)
+def _triangle_terms(m, eps):
+    f = m.shape[0]
+    schur = np.empty((f, 3, 3))
+    reduced = np.empty((f, 3, 3))
+    inv4 = np.empty(f)
+    k = np.empty((4, 4))
+    for j in range(f):
+        for a in range(4):
+            for b in range(4):
+                k[a, b] = m[j, a, 0] * m[j, b, 0] + m[j, a, 1] * m[j, b, 1] + m[j, a, 2] * m[j, b, 2]
+        d = 1.0 / (k[3, 3] + eps)
+        inv4[j] = d
+        for a in range(3):
+            kv = k[a, 3] * d
+            for b in range(3):
+                schur[j, a, b] = k[a, b] - kv * k[3, b]
+                reduced[j, a, b] = m[j, a, b] - kv * m[j, 3, b]
     return schur, reduced, inv4
 
 
@@ -196,11 +213,34 @@ def frame_inverses(fr: np.ndarray) -> np.ndarray:
 
 def corner_maps(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(f, 4, 3) ``M_j = C V_j^-1``: triangle j's gradient ``T_j = X_j M_j`` from its four
-    corners ``X_j`` (its three vertices and its fourth, Eq. 14); ``C`` maps corners to edges."""
-    inv = frame_inverses(frames(vertices, faces))
-    m = np.empty((len(inv), 4, 3))
-    m[:, 1:] = inv                                                     # C = [-1 -1 -1; I]
-    m[:, 0] = -inv.sum(axis=1)
+    corners ``X_j`` (its three vertices and its fourth, Eq. 14); ``C`` maps corners to edges.
+    ``V_j^-1`` by cofactors (``_corner_maps``, compiled; ``frame_inverses``' arithmetic)."""
+    return _corner_maps(np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(faces, np.int64))
+
+
+@njit(cache=True, nogil=True)
+def _corner_maps(v, faces):
+    f = faces.shape[0]
+    m = np.empty((f, 4, 3))
+    for j in range(f):
+        a, b, c = faces[j, 0], faces[j, 1], faces[j, 2]
+        e10, e11, e12 = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+        e20, e21, e22 = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+        n0 = e11 * e22 - e12 * e21
+        n1 = e12 * e20 - e10 * e22
+        n2 = e10 * e21 - e11 * e20
+        s = np.sqrt(max(np.sqrt(n0 * n0 + n1 * n1 + n2 * n2), 1e-30))
+        # the fourth vertex (Eq. 14) less the first, rounded as frames() rounds it
+        e30, e31, e32 = (v[a, 0] + n0 / s) - v[a, 0], (v[a, 1] + n1 / s) - v[a, 1], (v[a, 2] + n2 / s) - v[a, 2]
+        r00, r01, r02 = e21 * e32 - e22 * e31, e22 * e30 - e20 * e32, e20 * e31 - e21 * e30   # e2 x e3
+        r10, r11, r12 = e31 * e12 - e32 * e11, e32 * e10 - e30 * e12, e30 * e11 - e31 * e10   # e3 x e1
+        r20, r21, r22 = e11 * e22 - e12 * e21, e12 * e20 - e10 * e22, e10 * e21 - e11 * e20   # e1 x e2
+        det = e10 * r00 + e11 * r01 + e12 * r02
+        m[j, 1, 0], m[j, 1, 1], m[j, 1, 2] = r00 / det, r01 / det, r02 / det
+        m[j, 2, 0], m[j, 2, 1], m[j, 2, 2] = r10 / det, r11 / det, r12 / det
+        m[j, 3, 0], m[j, 3, 1], m[j, 3, 2] = r20 / det, r21 / det, r22 / det
+        for cc in range(3):                                     # C = [-1 -1 -1; I]
+            m[j, 0, cc] = -(m[j, 1, cc] + m[j, 2, cc] + m[j, 3, cc])
     return m
 
 
