@@ -554,11 +554,16 @@ def settle_mouth_corners(model: FaceModel, rest: np.ndarray, shapes: dict[str, n
     out = dict(shapes)
     if not names:
         return out
-    settled = settle_in_balls(rest, np.stack([shapes[n] for n in names]), corners, CORNER_CORE_MW * width,
+    # only the vertices within the balls' rim take part: settled on those alone (the same field,
+    # fitted to the same points in the same order), put back into copies of the shapes they change
+    near = np.flatnonzero(np.linalg.norm(rest[:, None, :] - corners[None], axis=2).min(axis=1)
+                          < 1.001 * CORNER_RIM_MW * width)     # a hair wide: settle_in_balls decides
+    settled = settle_in_balls(rest[near], np.stack([shapes[n][near] for n in names]), corners, CORNER_CORE_MW * width,
                               CORNER_RIM_MW * width, CORNER_SPACING_MW * width)
     for name, d in zip(names, settled):
-        if not np.array_equal(d, shapes[name]):
-            out[name] = d
+        if not np.array_equal(d, shapes[name][near]):
+            out[name] = shapes[name].copy()
+            out[name][near] = d
     return out
 
 
