@@ -476,6 +476,7 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
     shapes = template_expressions(model)
     removed: dict[str, float] = {}
     corrections: list[dict | None] = []
+    known_clean: dict = {}
     rest = neutral
     if not keep_expression:
         removed = estimate_expression(model, neutral, shapes, scores)
@@ -499,7 +500,7 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
             if attempt and not closed:
                 break             # nothing left to close: the last attempt's face is untangled
             before = rest
-            rest = untangle_rest(model, rest)
+            rest = untangle_rest(model, rest)[0]
             corrections.append(correction_record("untangle_rest", before, rest, attempt=attempt))
             if not closed:
                 break
@@ -510,11 +511,15 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
         rest = rebuild_mouth_bag(model, rest)
         corrections.append(correction_record("rebuild_cavity", before, rest))
         before = rest
-        rest = untangle_rest(model, rest, cavity=True)
+        rest, left = untangle_rest(model, rest, cavity=True)
         corrections.append(correction_record("untangle_cavity", before, rest))
+        if left == 0:
+            # every triangle searched and none crossing: the shapes' checks need not search the
+            # rest face again for crossings of its own
+            known_clean = {"rest": (rest, np.zeros(0, np.int64))}
     basis = transfer_expressions(model, rest, shapes, template_gradients(model, shapes), corners=True)
     if model.identity_basis is None and "mouth_bag" in model.parts and MEND_SHAPES:
-        clean: dict = {}
+        clean: dict = dict(known_clean)
         mended = untangle_shapes(model, rest, basis, shapes, clean=clean)
         corrections.append(shape_corrections("mend_shapes", basis, mended))
         # smoothing a crossing apart can fold triangles over: unfold what the mending changed,
@@ -801,13 +806,14 @@ def _shares(shapes: Mapping[str, np.ndarray], names: list[str]) -> np.ndarray:
     return np.where(total > 1e-12, mags / np.maximum(total, 1e-12), 1.0 / len(names))
 
 
-def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False) -> np.ndarray:
+def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False) -> tuple[np.ndarray, int]:
     """Where taking the expression off and closing the lips left the face passing through
     itself (lip corners, mostly; nostrils of some drawn faces), it is smoothed apart, or where
     that fails the template's surface is put back there, bent to fit
     (intersections.patch_from_template).  The mouth cavity is always
     solved for, never held; it is searched only with ``cavity`` (once it has been laid out
-    afresh by ``rebuild_mouth_bag``: before that its crossings mean nothing)."""
+    afresh by ``rebuild_mouth_bag``: before that its crossings mean nothing).  Returns the
+    vertices and the number of crossings left among the triangles searched."""
     faces, free = model.faces, None
     if "mouth_bag" in model.parts:
         if not cavity:
@@ -818,13 +824,14 @@ def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False) 
     return mend_crossings(vertices, faces, model.vertices, _bilaplacian_cached(model), movable, free)
 
 
+
 def mend_crossings(vertices: np.ndarray, faces: np.ndarray, reference: np.ndarray, bilaplacian,
-                   movable: np.ndarray, free: np.ndarray | None) -> np.ndarray:
+                   movable: np.ndarray, free: np.ndarray | None) -> tuple[np.ndarray, int]:
     """``vertices`` with its crossings among ``faces`` undone: a few crossings smooth apart
     with small changes (intersections.untangle, ``movable`` vertices); a tangle (a drawn grin
     closed) needs the ``reference`` surface, which also takes the face's own shape there
     (intersections.patch_from_template), so only where smoothing fails; what that leaves is
-    smoothed once more."""
+    smoothed once more.  Returns the vertices and the number of crossings left."""
 
     start = untangle_start(vertices, faces, movable)
     out, rows = untangle_rows(vertices, faces, movable, start=start)
@@ -835,8 +842,8 @@ def mend_crossings(vertices: np.ndarray, faces: np.ndarray, reference: np.ndarra
         every = len(start[0]) == len(faces)
         out, left = patch_from_template(out, faces, reference, bilaplacian, free=free, crossings=rows if every else None)
     if left:
-        out = untangle(out, faces, movable)[0]
-    return out
+        out, left = untangle(out, faces, movable)
+    return out, left
 
 
 def rebuild_mouth_bag(model: FaceModel, vertices: np.ndarray) -> np.ndarray:
