@@ -102,6 +102,15 @@ def ring_weights(adjacency: sp.spmatrix, support: np.ndarray, full: int, fade: i
     return weight
 
 
+def cached_degrees(n_vertices: int, faces: np.ndarray) -> np.ndarray:
+    """Each vertex's number of neighbours (at least 1), once per topology (read-only)."""
+    def build():
+        deg = np.maximum(np.asarray(cached_adjacency(n_vertices, faces).sum(axis=1)).ravel(), 1)
+        deg.setflags(write=False)
+        return deg
+    return _cached(("deg",) + topology_key(n_vertices, faces), build)
+
+
 def cached_laplacian(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
     """``uniform_laplacian``, built once per topology (do not modify the result)."""
     return _cached(("lap",) + topology_key(n_vertices, faces), lambda: uniform_laplacian(n_vertices, faces))

@@ -39,6 +39,7 @@ from toonface.geom.laplacian import (
     cached_adjacency,
     cached_bilaplacian,
     cached_bilaplacian_solver,
+    cached_degrees,
     ring_weights,
 )
 from toonface.geom.memo import IdentityCache
@@ -251,7 +252,7 @@ def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: n
 
     bad = folded(disp)
     adj = _adjacency_cached(model)
-    deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+    deg = cached_degrees(len(model.vertices), model.faces)
     disp = disp.copy()
     for _ in range(UNFOLD_ROUNDS):
         verts = np.unique(faces[bad])
