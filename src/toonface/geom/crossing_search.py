@@ -287,3 +287,19 @@ def masked_box(v, mask):
                 lo[ax] = min(lo[ax], v[i, ax])
                 hi[ax] = max(hi[ax], v[i, ax])
     return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def pose_motion(posed, rest, threshold):
+    """(n,) bool twice: the vertices ``posed`` moves off ``rest`` farther than ``threshold``
+    (the distance as ``np.linalg.norm`` computes it), and those it moves at all."""
+    n = posed.shape[0]
+    far = np.empty(n, np.bool_)
+    any_ = np.empty(n, np.bool_)
+    for i in range(n):
+        dx = posed[i, 0] - rest[i, 0]
+        dy = posed[i, 1] - rest[i, 1]
+        dz = posed[i, 2] - rest[i, 2]
+        far[i] = np.sqrt(dx * dx + dy * dy + dz * dz) > threshold
+        any_[i] = posed[i, 0] != rest[i, 0] or posed[i, 1] != rest[i, 1] or posed[i, 2] != rest[i, 2]
+    return far, any_

@@ -163,8 +163,11 @@ def untangle_start(vertices: np.ndarray, faces: np.ndarray, movable: np.ndarray,
     f = np.asarray(faces, dtype=np.int64)
     edge_len = float(np.median(segment_lengths(v, np.ascontiguousarray(f[:, 0]), np.ascontiguousarray(f[:, 1]))))
     pad = 4.0 * edge_len
-    rows = faces_near(v, f, movable, pad)
-    local = f if len(rows) == len(f) else f[rows]
+    if len(f) and movable[f].all():
+        local = f               # every vertex movable: every triangle lies in their box
+    else:
+        rows = faces_near(v, f, movable, pad)
+        local = f if len(rows) == len(f) else f[rows]
     local_edges = edges_of(local)
     hits = _crossings(v, local_edges, local, moving)
     return local, local_edges, pad, np.concatenate([local_edges[hits[:, 0]], local[hits[:, 1]]], axis=1)

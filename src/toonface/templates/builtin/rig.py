@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
 from toonface.geom.align import estimate_similarity_weighted
+from toonface.geom.crossing_search import pose_motion
 from toonface.geom.deformation_transfer import (
     SourceGradients,
     frames,
@@ -686,11 +687,11 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         wide = len(group) > 1 or group[0].startswith("jaw")
         faces, movable = searches[CHECK_RADIUS["wide" if wide else "mouth"]]
         # the rest face is clean: only what this pose moves (and what lies near it) can cross
-        moved = (np.linalg.norm(posed - rest, axis=1) > MOVED_MM * 1e-3) & movable
-        near = faces_near(posed, faces, moved, 4 * edge)
+        far, moving = pose_motion(posed, rest, MOVED_MM * 1e-3)
+        near = faces_near(posed, faces, far & movable, 4 * edge)
         if len(near) < 0.7 * len(faces):
             faces = faces[near]
-        moving = np.any(posed != rest, axis=1) | rest_crossing
+        moving |= rest_crossing
         mended, left = smooth_apart(posed, faces, movable | free, free, seam, moving)
         delta = mended - posed
         if not np.any(delta):
