@@ -124,7 +124,9 @@ class TransferSystem:
         if len(moving) == 0:
             return out
         x = solve_columns(self.lu, self.reduced_rhs(gradients))
-        out[moving] = x.reshape(n, len(moving), 3).transpose(1, 0, 2)   # shapes that move nothing stay 0
+        # x (n, 3m), column (shape, coordinate): its transpose read as (m, 3, n); shapes that move
+        # nothing stay 0
+        out[moving] = np.asarray(x).T.reshape(len(moving), 3, n).transpose(0, 2, 1)
         return out
 
 

@@ -41,12 +41,19 @@ def factor_spd(matrix: sp.spmatrix):
 def solve_columns(lu, rhs: np.ndarray) -> np.ndarray:
     """``lu.solve(rhs)`` for a factorisation ``lu`` (SciPy ``SuperLU``) and ``rhs`` (n,) or
     (n, k): the columns split into :data:`SOLVE_THREADS` blocks solved side by side when there
-    are enough of them, one BLAS thread each.  Same result as one call (each column's solve is
-    independent of the others)."""
+    are enough of them, one BLAS thread each, into one column-major result.  Same values as one
+    call (each column's solve is independent of the others)."""
     b = np.asarray(rhs, dtype=np.float64)
     with _blas().limit(limits=1, user_api="blas"):
         if b.ndim == 1 or SOLVE_THREADS < 2 or b.shape[1] < SOLVE_THREADS * COLUMNS_PER_THREAD:
             return np.asarray(lu.solve(np.asfortranarray(b)))
-        blocks = np.array_split(np.arange(b.shape[1]), SOLVE_THREADS)
-        parts = list(worker_pool().map(lambda cols: lu.solve(np.asfortranarray(b[:, cols])), blocks))
-    return np.hstack(parts)
+        bounds = np.linspace(0, b.shape[1], SOLVE_THREADS + 1).astype(int)
+        out = np.empty(b.shape, order="F")
+
+        def solve_block(k: int) -> None:
+            # each thread writes its own columns of the one (column-major) result
+            lo, hi = bounds[k], bounds[k + 1]
+            out[:, lo:hi] = lu.solve(np.asfortranarray(b[:, lo:hi]))
+
+        list(worker_pool().map(solve_block, range(SOLVE_THREADS)))
+    return out

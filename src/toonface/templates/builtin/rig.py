@@ -106,7 +106,8 @@ def shape_corrections(step: str, before: Mapping[str, np.ndarray], after: Mappin
     for name, d in after.items():
         if d is before[name]:
             continue
-        moved = np.linalg.norm(d - before[name], axis=1)
+        diff = d - before[name]
+        moved = np.linalg.norm(diff[np.any(diff != 0, axis=1)], axis=1)     # the rows it changed
         if (moved > 1e-6).any():
             touched[name] = {"vertices_moved": int((moved > 1e-6).sum()),
                              "max_move_mm": round(float(moved.max()) * 1000, 3)}
@@ -665,11 +666,15 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
         # the cavity is searched too (jawOpen shows it), and always solved for, never held
         faces = model.faces[(near | free)[model.faces].all(axis=1)]
         searches[radius] = (faces, near & ~free)
-    near_mouth = dist < CHECK_RADIUS["mouth"]
-    moves_lips = {n for n in shapes
-                  if np.linalg.norm(template_shapes[n][near_mouth & ~free], axis=1).max() > 1e-4}
-
     known = {} if clean is None else clean
+    seen_lips = known.get("moves_lips")
+    if seen_lips is not None and seen_lips[0] is rest and seen_lips[1] is template_shapes:
+        moves_lips = seen_lips[2]             # worked out by an earlier call on this rest face
+    else:
+        near_mouth = dist < CHECK_RADIUS["mouth"]
+        moves_lips = {n for n in shapes
+                      if np.linalg.norm(template_shapes[n][near_mouth & ~free], axis=1).max() > 1e-4}
+        known["moves_lips"] = (rest, template_shapes, moves_lips)
     # a pose can cross only where it moves something: the rest face crosses nowhere else (its
     # own crossings, if any are left, are searched in every pose, as everything used to be)
     if known.get("rest", (None,))[0] is not rest:
