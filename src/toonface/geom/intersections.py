@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from toonface.geom.crossing_search import crossing_pairs, masked_box, rows_in_box, segment_lengths
-from toonface.geom.laplacian import adjacency, solve_with_fixed
+from toonface.geom.laplacian import adjacency, cached_adjacency, solve_with_fixed
 from toonface.geom.memo import IdentityCache
 from toonface.geom.threads import CORES, worker_pool
 
@@ -34,6 +34,7 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
 
 
 NO_MASK = np.zeros(0, np.bool_)
+SIZE_SAMPLE = 8        # the grid's cell width from every 8th edge's length
 SEARCH_THREADS = CORES
 # a search of more edges than this, started while no other search runs, is split in two halves
 # searched side by side (the compiled search lets go of the GIL); searches already running side
@@ -94,8 +95,11 @@ def _crossings(v: np.ndarray, edges: np.ndarray, f: np.ndarray, moving: np.ndarr
     if len(edges) == 0 or len(f) == 0:
         return np.zeros((0, 2), np.int64)
     v = np.ascontiguousarray(v, dtype=np.float64)
-    lengths = segment_lengths(v, np.ascontiguousarray(edges[:, 0]), np.ascontiguousarray(edges[:, 1]))
-    # cells one and a half typical edges wide: few triangles per cell; long edges span more
+    # cells one and a half typical edges wide: few triangles per cell; long edges span more.  The
+    # pairs found do not depend on the width, so the typical edge is taken from every
+    # SIZE_SAMPLE-th one
+    some = edges[::SIZE_SAMPLE]
+    lengths = segment_lengths(v, np.ascontiguousarray(some[:, 0]), np.ascontiguousarray(some[:, 1]))
     size = max(1.5 * float(np.median(lengths)), 1e-9)
     mask = NO_MASK if moving is None else np.ascontiguousarray(moving, np.bool_)
     key = np.unique(_pairs(v, np.ascontiguousarray(edges, np.int64), np.ascontiguousarray(f, np.int64), size, mask))
@@ -280,7 +284,7 @@ def patch_from_template(vertices: np.ndarray, faces: np.ndarray, template: np.nd
         rows = np.asarray(crossings, np.int64).reshape(-1, 5)
     if len(rows) == 0:
         return v, 0
-    adj = adjacency(len(v), f)
+    adj = cached_adjacency(len(v), f)
     region = np.zeros(len(v), bool)
     if free is not None:
         region |= free
