@@ -4,7 +4,14 @@ does not touch, by signed volumes (a different formulation of the same test), no
 import numpy as np
 import pytest
 
-from toonface.geom.crossing_search import crossing_pairs, crossing_pairs_dense
+from toonface.geom.crossing_search import (
+    crossing_pairs,
+    crossing_pairs_dense,
+    grid_order,
+    masked_box,
+    pose_motion,
+    segment_lengths,
+)
 from toonface.geom.intersections import self_intersections, unique_edges
 
 
@@ -170,3 +177,39 @@ def test_a_search_split_in_two_halves_matches_the_oracle(seed, monkeypatch):
     for t in threads:
         t.join()
     assert results == [expected] * 4
+
+
+def test_grid_order_is_a_stable_permutation_by_cell():
+    """crossing_search.grid_order (the order the search walks edges and triangles in) lists
+    every row once, cell by cell in x, y, z order, rows of one cell in their own order."""
+    rng = np.random.default_rng(11)
+    verts, faces = crumpled_sheet(rng, 0.3, n=9)
+    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    size = 0.2
+    order = grid_order(verts, faces, size, lo, hi)
+    assert sorted(order.tolist()) == list(range(len(faces)))
+    cells = np.floor((verts[faces].mean(axis=1) - lo) / size).astype(int)
+    dims = np.floor((hi - lo) / size).astype(int) + 1
+    cells = np.minimum(np.maximum(cells, 0), dims - 1)
+    key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    assert np.array_equal(order, np.argsort(key, kind="stable"))
+
+
+def test_search_helpers_match_numpy():
+    """The compiled helpers behind the search give numpy's numbers: segment lengths,
+    a masked bounding box (an empty mask gives lo > hi), and a pose's far and moved vertices."""
+    rng = np.random.default_rng(12)
+    v = rng.normal(size=(200, 3))
+    a, b = rng.integers(0, 200, 300), rng.integers(0, 200, 300)
+    assert np.array_equal(segment_lengths(v, a, b), np.linalg.norm(v[a] - v[b], axis=1))
+    mask = rng.random(200) < 0.3
+    lo, hi = masked_box(v, mask)
+    assert np.array_equal(lo, v[mask].min(axis=0)) and np.array_equal(hi, v[mask].max(axis=0))
+    lo, hi = masked_box(v, np.zeros(200, bool))
+    assert (lo > hi).all()
+    posed = v.copy()
+    posed[:50] += rng.normal(0, 1e-4, (50, 3))
+    posed[50:60, 1] += 1e-9
+    far, moved = pose_motion(posed, v, 5e-5)
+    assert np.array_equal(far, np.linalg.norm(posed - v, axis=1) > 5e-5)
+    assert np.array_equal(moved, np.any(posed != v, axis=1)) and moved[50:60].all() and not moved[60:].any()
