@@ -480,6 +480,7 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
     removed: dict[str, float] = {}
     corrections: list[dict | None] = []
     known_clean: dict = {}
+    uncrossed = None
     rest = neutral
     if not keep_expression:
         removed = estimate_expression(model, neutral, shapes, scores)
@@ -503,7 +504,8 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
             if attempt and not closed:
                 break             # nothing left to close: the last attempt's face is untangled
             before = rest
-            rest = untangle_rest(model, rest)[0]
+            rest, left = untangle_rest(model, rest)
+            uncrossed = rest if left == 0 else None       # no crossing left outside the cavity
             corrections.append(correction_record("untangle_rest", before, rest, attempt=attempt))
             if not closed:
                 break
@@ -514,7 +516,7 @@ def _rig_face(model: FaceModel, neutral: np.ndarray, scores: Mapping[str, float]
         rest = rebuild_mouth_bag(model, rest)
         corrections.append(correction_record("rebuild_cavity", before, rest))
         before = rest
-        rest, left = untangle_rest(model, rest, cavity=True)
+        rest, left = untangle_rest(model, rest, cavity=True, uncrossed=uncrossed)
         corrections.append(correction_record("untangle_cavity", before, rest))
         if left == 0:
             # every triangle searched and none crossing: the shapes' checks need not search the
@@ -813,13 +815,16 @@ def _shares(shapes: Mapping[str, np.ndarray], names: list[str]) -> np.ndarray:
     return np.where(total > 1e-12, mags / np.maximum(total, 1e-12), 1.0 / len(names))
 
 
-def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False) -> tuple[np.ndarray, int]:
+def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False,
+                  uncrossed: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Where taking the expression off and closing the lips left the face passing through
     itself (lip corners, mostly; nostrils of some drawn faces), it is smoothed apart, or where
     that fails the template's surface is put back there, bent to fit
     (intersections.patch_from_template).  The mouth cavity is always
     solved for, never held; it is searched only with ``cavity`` (once it has been laid out
-    afresh by ``rebuild_mouth_bag``: before that its crossings mean nothing).  Returns the
+    afresh by ``rebuild_mouth_bag``: before that its crossings mean nothing).  ``uncrossed``:
+    an earlier version of the face known to cross nowhere outside the cavity: only crossings
+    that involve what changed since, or the cavity, are searched for at first.  Returns the
     vertices and the number of crossings left among the triangles searched."""
     faces, free = model.faces, None
     if "mouth_bag" in model.parts:
@@ -828,19 +833,26 @@ def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False) 
         free = np.zeros(len(vertices), bool)
         free[model.parts["mouth_bag"]] = True
     movable = np.ones(len(vertices), bool) if free is None else ~free
-    return mend_crossings(vertices, faces, model.vertices, _bilaplacian_cached(model), movable, free)
+    moving = None
+    if uncrossed is not None:
+        moving = np.any(vertices != uncrossed, axis=1)
+        if free is not None:
+            moving |= free
+    return mend_crossings(vertices, faces, model.vertices, _bilaplacian_cached(model), movable, free, moving)
 
 
 
 def mend_crossings(vertices: np.ndarray, faces: np.ndarray, reference: np.ndarray, bilaplacian,
-                   movable: np.ndarray, free: np.ndarray | None) -> tuple[np.ndarray, int]:
+                   movable: np.ndarray, free: np.ndarray | None,
+                   moving: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """``vertices`` with its crossings among ``faces`` undone: a few crossings smooth apart
     with small changes (intersections.untangle, ``movable`` vertices); a tangle (a drawn grin
     closed) needs the ``reference`` surface, which also takes the face's own shape there
     (intersections.patch_from_template), so only where smoothing fails; what that leaves is
-    smoothed once more.  Returns the vertices and the number of crossings left."""
+    smoothed once more.  ``moving``: as untangle_start's (only crossings that involve them can
+    exist).  Returns the vertices and the number of crossings left."""
 
-    start = untangle_start(vertices, faces, movable)
+    start = untangle_start(vertices, faces, movable, moving)
     out, rows = untangle_rows(vertices, faces, movable, start=start)
     left = len(rows)
     if left:
