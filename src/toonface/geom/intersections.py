@@ -55,6 +55,7 @@ os.register_at_fork(after_in_child=_forget_running)
 
 
 _EDGES = IdentityCache(8)      # unique edges of the last few triangle arrays searched
+_ADJACENCY = IdentityCache(4)  # the smoothing adjacency of the last few triangle arrays (read only)
 
 
 def edges_of(faces: np.ndarray) -> np.ndarray:
@@ -145,7 +146,7 @@ def smoothing_neighbours(n_vertices: int, faces: np.ndarray,
     """The (n, n) 0/1 adjacency ``untangle`` smooths with, and each vertex's degree in it (at
     least 1): the triangles' vertex adjacency; with ``behind`` (n,) bool, a vertex outside it
     keeps only its neighbours outside it (see ``untangle``)."""
-    adj = adjacency(n_vertices, np.asarray(faces, dtype=np.int64))
+    adj = _ADJACENCY.get([faces], lambda: adjacency(n_vertices, np.asarray(faces, dtype=np.int64)), extra=n_vertices)
     if behind is not None:
         # a vertex in front is smoothed among its neighbours in front only
         coo = adj.tocoo()
