@@ -52,6 +52,21 @@ def test_sparse_right_hand_side_solves_as_the_dense_one():
     assert np.abs(sparse[0]).max() > 1e-3
 
 
+def sparse_change(grads) -> sp.csr_matrix:
+    """(3f, 3m) ``b - b_I`` of the moving shapes as a sparse matrix: row (triangle j, column c),
+    column (shape, coordinate d) holds ``Q_j[d, c] - I[d, c]`` (the product reduced_rhs must equal)."""
+    rows, cols, vals = [], [], []
+    c, d = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+    for s, k in enumerate(grads.moving):
+        tri = grads.triangles[k]
+        delta = grads.gradients[k] - np.eye(3)                          # (t, d, c)
+        rows.append((3 * tri[:, None, None] + c[None]).ravel())
+        cols.append(np.broadcast_to(3 * s + d[None], (len(tri), 3, 3)).ravel())
+        vals.append(delta.transpose(0, 2, 1).ravel())
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(3 * grads.n_faces, 3 * len(grads.moving)))
+
+
 def test_triangle_by_triangle_right_hand_side_is_the_sparse_product():
     """solve_changes' right-hand side (``reduced_rhs``: each moved triangle's block added on its
     three vertices) equals the two-step sparse product ``A^T (b - b_I)`` with the fourth
@@ -72,7 +87,7 @@ def test_triangle_by_triangle_right_hand_side_is_the_sparse_product():
     grads = source_gradients(v, shapes, f)
     assert list(grads.moving) == list(range(10))
     n = len(v)
-    rhs = (system.matrix.T @ grads.change).toarray()
+    rhs = (system.matrix.T @ sparse_change(grads)).toarray()
     two_step = rhs[:n] - system.coupling @ (system.inv_diag4[:, None] * rhs[n:])
     blockwise = system.reduced_rhs(grads)
     assert blockwise.shape == two_step.shape and np.abs(two_step).max() > 1.0

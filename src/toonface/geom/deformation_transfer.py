@@ -98,7 +98,7 @@ class TransferSystem:
         ``gradients`` that move something (columns: shape, coordinate d), triangle by
         triangle: the moved triangle j adds ``R_j (Q_j - I)^T`` (``reduced_blocks``) on its three
         vertices (``_scatter_changes``, compiled).  The same sums as the sparse product of the
-        reduced operator ``A_v^T - N_v4 N_44^-1 A_4^T`` with ``gradients.change``."""
+        reduced operator ``A_v^T - N_v4 N_44^-1 A_4^T`` with the gradients' change ``b - b_I``."""
         ptr, tri, change_t = gradients.moved_flat
         m = len(ptr) - 1
         out = np.zeros((3 * m, self.n_vertices))
@@ -205,18 +205,11 @@ def schur_matrix(blocks: np.ndarray, faces: np.ndarray, n: int) -> sp.csc_matrix
     return sp.csc_matrix((data, indices, indptr), shape=(n, n))
 
 
-def frame_inverses(fr: np.ndarray) -> np.ndarray:
-    """(f, 3, 3) ``V_j^-1`` of ``frames``, by cofactors: the rows of the inverse are
-    e2 x e3, e3 x e1, e1 x e2 over det V (np.linalg.inv's result to rounding, in half the time)."""
-    e1, e2, e3 = fr[:, :, 0], fr[:, :, 1], fr[:, :, 2]
-    rows = np.stack([np.cross(e2, e3), np.cross(e3, e1), np.cross(e1, e2)], axis=1)
-    return rows / np.einsum("ij,ij->i", e1, rows[:, 0])[:, None, None]
-
-
 def corner_maps(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(f, 4, 3) ``M_j = C V_j^-1``: triangle j's gradient ``T_j = X_j M_j`` from its four
     corners ``X_j`` (its three vertices and its fourth, Eq. 14); ``C`` maps corners to edges.
-    ``V_j^-1`` by cofactors (``_corner_maps``, compiled; ``frame_inverses``' arithmetic)."""
+    ``V_j^-1`` by cofactors: its rows are e2 x e3, e3 x e1, e1 x e2 over det V
+    (``_corner_maps``, compiled)."""
     return _corner_maps(np.ascontiguousarray(vertices, np.float64), np.ascontiguousarray(faces, np.int64))
 
 
@@ -295,24 +288,6 @@ class SourceGradients:
         return np.array([k for k, tri in enumerate(self.triangles) if len(tri)], dtype=np.int64)
 
     @cached_property
-    def change(self) -> sp.csr_matrix:
-        """(3f, 3m) sparse ``b - b_I`` of the moving shapes: row (triangle j, column c), column
-        (shape, coordinate d) holds ``Q_j[d, c] - I[d, c]``; built once (template side)."""
-        rows, cols, vals = [], [], []
-        c, d = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")      # (c, d) grids
-        for s, k in enumerate(self.moving):
-            tri = self.triangles[k]
-            delta = self.gradients[k] - np.eye(3)                          # (t, d, c)
-            rows.append((3 * tri[:, None, None] + c[None]).ravel())        # row (j, c)
-            cols.append(np.broadcast_to(3 * s + d[None], (len(tri), 3, 3)).ravel())   # column (shape, d)
-            vals.append(delta.transpose(0, 2, 1).ravel())                  # Q_j[d, c] at [(c, d)]
-        if not rows:
-            return sp.csr_matrix((3 * self.n_faces, 0))
-        # rows-major: the product with the system's reduced operator (csr) takes it as it is
-        return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                             shape=(3 * self.n_faces, 3 * len(self.moving)))
-
-    @cached_property
     def moved_flat(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The moving shapes' triangles and ``(Q_j - I)^T`` ([j, c, d]) end to end: (m + 1,)
         offsets, (T,) triangle rows, (T, 3, 3) blocks; built once (template side)."""
@@ -334,8 +309,8 @@ class SourceGradients:
 def source_gradients(source_neutral: np.ndarray, source_shapes: np.ndarray, faces: np.ndarray,
                      inverse: np.ndarray | None = None) -> SourceGradients:
     """Paper Eq. 15 for (k, n, 3) source shapes (absolute positions) on ``source_neutral``;
-    ``inverse``: ``frame_inverses(frames(source_neutral, faces))`` when the caller keeps it."""
-    inv = frame_inverses(frames(source_neutral, faces)) if inverse is None else inverse
+    ``inverse``: ``np.linalg.inv(frames(source_neutral, faces))`` when the caller keeps it."""
+    inv = np.linalg.inv(frames(source_neutral, faces)) if inverse is None else inverse
     tris, grads, still, mean = [], [], [], []
     for shape in source_shapes:
         # triangles the shape does not move keep the identity gradient
