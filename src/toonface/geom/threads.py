@@ -1,7 +1,8 @@
 """The geometry's worker threads: one pool of as many threads as the machine has cores (at most
-two), shared by the many-column solves (sparse_solve.py) and the split crossing searches
-(intersections.py), whose compiled work lets go of the GIL.  A forked child (a batch worker) has
-none of its parent's threads: it starts its own pool when it needs one."""
+two), shared by the many-column solves (sparse_solve.py), the split crossing searches
+(intersections.py) and the transfer's right-hand side (deformation_transfer.py), whose compiled
+work lets go of the GIL.  A forked child (a batch worker) has none of its parent's threads: it
+starts its own pool when it needs one."""
 from __future__ import annotations
 
 import os
@@ -24,7 +25,8 @@ os.register_at_fork(after_in_child=_forget_pool)
 
 def worker_pool() -> ThreadPoolExecutor:
     """The process's pool of :data:`CORES` threads, started on first use.  Its tasks must not
-    wait on other tasks of the pool (none does: each is one solve or one half of a search)."""
+    wait on other tasks of the pool (none does: each is one solve, one half of a search or one
+    half of the transfer's right-hand side)."""
     global _POOL
     with _LOCK:
         if _POOL is None:

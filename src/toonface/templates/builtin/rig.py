@@ -240,8 +240,9 @@ def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: n
     if sizeable is None:
         sizeable = sizeable_triangles(rest_normals)
     # most shapes fold nothing: one compiled pass over the triangles they move tells
-    if len(moved_turned_over(np.ascontiguousarray(rest_normals), sizeable, np.ascontiguousarray(rest, np.float64),
-                             np.ascontiguousarray(disp, np.float64), model.faces)) == 0:
+    first = moved_turned_over(np.ascontiguousarray(rest_normals), sizeable, np.ascontiguousarray(rest, np.float64),
+                              np.ascontiguousarray(disp, np.float64), model.faces)
+    if len(first) == 0:
         return disp
     moved = np.any(disp != 0, axis=1)
     tri = np.flatnonzero(moved[model.faces].any(axis=1))
@@ -252,7 +253,7 @@ def unfold(model: FaceModel, rest: np.ndarray, disp: np.ndarray, rest_normals: n
     def folded(d):
         return turned_over(n0, valid, np.ascontiguousarray(rest + d), faces)
 
-    bad = folded(disp)
+    bad = np.searchsorted(tri, first)     # the same rows, among the moved triangles
     adj = _adjacency_cached(model)
     deg = cached_degrees(len(model.vertices), model.faces)
     disp = disp.copy()
@@ -644,7 +645,8 @@ def untangle_shapes(model: FaceModel, rest: np.ndarray, shapes: dict[str, np.nda
     clean by their correction (no crossing left in the search that smoothed them), with the
     shape arrays they were clean with: a pose whose shapes are still those very arrays is not
     searched again; under the key ``"rest"`` it also keeps the rest face's own crossing
-    vertices (searched once per ``rest``), which every pose's search includes.
+    vertices (searched once per ``rest``), which every pose's search includes, and under
+    ``"moves_lips"`` the shapes that move the lips (worked out once per ``rest``).
 
     Smoothing, not the template's surface (``patch_from_template``, as for the rest face):
     the template's lips are 4-5 mm apart, and patches of it reopened the closed lips of a smile
@@ -839,7 +841,6 @@ def untangle_rest(model: FaceModel, vertices: np.ndarray, cavity: bool = False,
         if free is not None:
             moving |= free
     return mend_crossings(vertices, faces, model.vertices, _bilaplacian_cached(model), movable, free, moving)
-
 
 
 def mend_crossings(vertices: np.ndarray, faces: np.ndarray, reference: np.ndarray, bilaplacian,
